@@ -1,0 +1,261 @@
+"""JSON payloads carried over Zenoh, schema version 1.
+
+Every payload is one UTF-8 JSON object with:
+
+    "v":       schema version (1)
+    "type":    "gps" | "truth" | "plan" | "state"
+    "seq":     sender's sequence number, a non-negative integer, +1 per message
+    "stamp_s": UNIX time in seconds when the sender produced it
+
+plus its own fields (units in the names):
+
+    GroundFix    id, lat_deg, lon_deg, alt_m, accuracy_m      (WGS84, 1-sigma metres)
+    TruthSample  id, position_m [e, n, u]                     (local ENU)
+    Plan         uav_id, times_s [T], positions_m [T][3], commands_rad_s [N],
+                 cost, metric, beta                           (times are UNIX seconds)
+    UavState     uav_id, position_m, heading_rad, turn_rate_rad_s, speed_m_s, mode
+
+`encode` turns a message into bytes; `decode` (or the typed `decode_as`) validates
+strictly and raises `MessageError` naming the field for anything malformed: not UTF-8,
+not JSON, NaN or infinity, a wrong type, a missing or unknown field, an absurd value, or
+a payload over `MAX_PAYLOAD_BYTES`. Receivers log, count and drop such payloads.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from typing import Any, TypeVar
+
+from protocol.errors import MessageError, fmt_value
+from protocol.fields import Fields
+
+__all__ = [
+    "SCHEMA_VERSION",
+    "MAX_PAYLOAD_BYTES",
+    "MAX_COORD_M",
+    "GroundFix",
+    "TruthSample",
+    "Plan",
+    "UavState",
+    "Message",
+    "encode",
+    "decode",
+    "decode_as",
+]
+
+SCHEMA_VERSION = 1
+MAX_PAYLOAD_BYTES = 64 * 1024
+MAX_COORD_M = 1.0e6  # |ENU coordinate| beyond 1000 km is not a relay mission
+MAX_PLAN_POINTS = 256
+_MIN_STAMP_S = 0.0
+_MAX_STAMP_S = 1.0e11  # far beyond any real UNIX time, well inside float precision
+
+
+@dataclass(frozen=True)
+class GroundFix:
+    id: str
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+    accuracy_m: float
+    seq: int
+    stamp_s: float
+    TYPE = "gps"
+
+
+@dataclass(frozen=True)
+class TruthSample:
+    id: str
+    position_m: tuple[float, float, float]
+    seq: int
+    stamp_s: float
+    TYPE = "truth"
+
+
+@dataclass(frozen=True)
+class Plan:
+    uav_id: int
+    times_s: tuple[float, ...]
+    positions_m: tuple[tuple[float, float, float], ...]
+    commands_rad_s: tuple[float, ...]
+    cost: float
+    metric: str
+    beta: int
+    seq: int
+    stamp_s: float
+    TYPE = "plan"
+
+
+@dataclass(frozen=True)
+class UavState:
+    uav_id: int
+    position_m: tuple[float, float, float]
+    heading_rad: float
+    turn_rate_rad_s: float
+    speed_m_s: float
+    mode: str
+    seq: int
+    stamp_s: float
+    TYPE = "state"
+
+
+Message = GroundFix | TruthSample | Plan | UavState
+M = TypeVar("M", GroundFix, TruthSample, Plan, UavState)
+_TYPES: dict[str, type] = {c.TYPE: c for c in (GroundFix, TruthSample, Plan, UavState)}
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, tuple):
+        return [_plain(v) for v in value]
+    return value
+
+
+def encode(msg: Message) -> bytes:
+    """Compact UTF-8 JSON for ``msg``. Raises MessageError if it would not decode."""
+    fields = {k: _plain(v) for k, v in msg.__dict__.items()}
+    obj = {"v": SCHEMA_VERSION, "type": msg.TYPE, **fields}
+    try:
+        data = json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
+    except ValueError as exc:
+        raise MessageError(msg.TYPE, f"cannot encode: {exc}") from None
+    decode(data)  # the encoder never emits what the decoder would refuse
+    return data
+
+
+def _reject_constant(name: str) -> float:
+    raise ValueError(f"{name} is not allowed")
+
+
+def _id(f: Fields, name: str) -> str:
+    value = f.string(name)
+    if not value or len(value) > 64 or any(c in "/*$?# " for c in value):
+        f.fail(name, f"invalid id {fmt_value(value)}")
+    return value
+
+
+def _uav_id(f: Fields) -> int:
+    return f.integer("uav_id", min=1, max=255)
+
+
+def _vec3(f: Fields, name: str) -> tuple[float, float, float]:
+    v = f.vector(name, 3)
+    for i, x in enumerate(v):
+        if abs(x) > MAX_COORD_M:
+            f.fail(f"{name}[{i}]", f"absurd coordinate {x:g} m")
+    return v  # type: ignore[return-value]
+
+
+def _header(f: Fields) -> tuple[int, float]:
+    seq = f.integer("seq", min=0, max=2**63 - 1)
+    stamp = f.number("stamp_s", min=_MIN_STAMP_S, max=_MAX_STAMP_S)
+    return seq, stamp
+
+
+def _parse_gps(f: Fields) -> GroundFix:
+    seq, stamp = _header(f)
+    return GroundFix(
+        id=_id(f, "id"),
+        lat_deg=f.number("lat_deg", min=-90.0, max=90.0),
+        lon_deg=f.number("lon_deg", min=-180.0, max=180.0),
+        alt_m=f.number("alt_m", min=-1.0e4, max=1.0e5),
+        accuracy_m=f.number("accuracy_m", positive=True, max=1.0e4),
+        seq=seq,
+        stamp_s=stamp,
+    )
+
+
+def _parse_truth(f: Fields) -> TruthSample:
+    seq, stamp = _header(f)
+    return TruthSample(id=_id(f, "id"), position_m=_vec3(f, "position_m"), seq=seq,
+                       stamp_s=stamp)
+
+
+def _parse_plan(f: Fields) -> Plan:
+    seq, stamp = _header(f)
+    uav_id = _uav_id(f)
+    times_raw = f.array("times_s", min_len=1)
+    if len(times_raw) > MAX_PLAN_POINTS:
+        f.fail("times_s", f"too many points ({len(times_raw)} > {MAX_PLAN_POINTS})")
+    tf = Fields({}, "times_s", MessageError)
+    times = tuple(tf.check_number(t, i, min=_MIN_STAMP_S, max=_MAX_STAMP_S)
+                  for i, t in enumerate(times_raw))
+    if any(b <= a for a, b in zip(times, times[1:], strict=False)):
+        f.fail("times_s", "must be strictly increasing")
+    pos_raw = f.array("positions_m")
+    if len(pos_raw) != len(times):
+        f.fail("positions_m", f"expected {len(times)} points (one per time), got {len(pos_raw)}")
+    pf = Fields({}, "positions_m", MessageError)
+    positions = tuple(pf.check_vector(p, i, 3) for i, p in enumerate(pos_raw))
+    for i, p in enumerate(positions):
+        if max(abs(x) for x in p) > MAX_COORD_M:
+            f.fail(f"positions_m[{i}]", "absurd coordinate")
+    cmd_raw = f.array("commands_rad_s")
+    if len(cmd_raw) > MAX_PLAN_POINTS:
+        f.fail("commands_rad_s", "too many commands")
+    cf = Fields({}, "commands_rad_s", MessageError)
+    commands = tuple(cf.check_number(c, i, min=-10.0, max=10.0) for i, c in enumerate(cmd_raw))
+    return Plan(
+        uav_id=uav_id,
+        times_s=times,
+        positions_m=positions,  # type: ignore[arg-type]
+        commands_rad_s=commands,
+        cost=f.number("cost", min=0.0),
+        metric=f.string("metric", choices=("gmc", "wcc", "mgmc")),
+        beta=f.integer("beta", min=0, max=1_000_000),
+        seq=seq,
+        stamp_s=stamp,
+    )
+
+
+def _parse_state(f: Fields) -> UavState:
+    seq, stamp = _header(f)
+    return UavState(
+        uav_id=_uav_id(f),
+        position_m=_vec3(f, "position_m"),
+        heading_rad=f.number("heading_rad", min=-1.0e3, max=1.0e3),
+        turn_rate_rad_s=f.number("turn_rate_rad_s", min=-10.0, max=10.0),
+        speed_m_s=f.number("speed_m_s", min=0.0, max=1.0e3),
+        mode=f.string("mode"),
+        seq=seq,
+        stamp_s=stamp,
+    )
+
+
+_PARSERS = {"gps": _parse_gps, "truth": _parse_truth, "plan": _parse_plan,
+            "state": _parse_state}
+
+
+def decode(data: bytes | bytearray | memoryview | str) -> Message:
+    """Validate one payload strictly. Raises MessageError naming the bad field."""
+    if isinstance(data, str):
+        data = data.encode()
+    raw = bytes(data)
+    if len(raw) > MAX_PAYLOAD_BYTES:
+        raise MessageError("payload", f"too large ({len(raw)} > {MAX_PAYLOAD_BYTES} bytes)")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise MessageError("payload", f"not UTF-8 at byte {exc.start}") from None
+    try:
+        obj = json.loads(text, parse_constant=_reject_constant)
+    except RecursionError:
+        raise MessageError("payload", "JSON nested too deeply") from None
+    except ValueError as exc:
+        raise MessageError("payload", f"not valid JSON: {exc}") from None
+    f = Fields(obj, "", MessageError)
+    version = f.raw("v")
+    if version != SCHEMA_VERSION or isinstance(version, bool):
+        f.fail("v", f"unsupported schema version {fmt_value(version)}; expected 1")
+    kind = f.string("type", choices=_PARSERS)
+    msg = _PARSERS[kind](f)
+    f.done()
+    return msg
+
+
+def decode_as(cls: type[M], data: bytes | bytearray | memoryview | str) -> M:
+    """Decode and check the payload is a ``cls`` (e.g. a GroundFix on a gps key)."""
+    msg = decode(data)
+    if not isinstance(msg, cls):
+        raise MessageError("type", f"expected {cls.TYPE!r}, got {msg.TYPE!r}")
+    return msg

@@ -1,0 +1,171 @@
+"""Zenoh payload codecs: round-trips (hypothesis) and clear errors on garbage."""
+
+import json
+import math
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from protocol.errors import MessageError
+from protocol.messages import (
+    MAX_PAYLOAD_BYTES,
+    GroundFix,
+    Plan,
+    TruthSample,
+    UavState,
+    decode,
+    decode_as,
+    encode,
+)
+
+ids = st.text(alphabet="abcdefghijklmnopqrstuvwxyz0123456789_-", min_size=1, max_size=20)
+stamps = st.floats(min_value=0.0, max_value=4.0e9, allow_nan=False)
+seqs = st.integers(min_value=0, max_value=2**40)
+coords = st.floats(min_value=-1.0e5, max_value=1.0e5, allow_nan=False)
+vec3 = st.tuples(coords, coords, coords)
+
+fixes = st.builds(
+    GroundFix,
+    id=ids,
+    lat_deg=st.floats(-90, 90),
+    lon_deg=st.floats(-180, 180),
+    alt_m=st.floats(-100, 5000),
+    accuracy_m=st.floats(0.01, 100),
+    seq=seqs,
+    stamp_s=stamps,
+)
+truths = st.builds(TruthSample, id=ids, position_m=vec3, seq=seqs, stamp_s=stamps)
+states = st.builds(
+    UavState,
+    uav_id=st.integers(1, 255),
+    position_m=vec3,
+    heading_rad=st.floats(-7, 7),
+    turn_rate_rad_s=st.floats(-1, 1),
+    speed_m_s=st.floats(0, 60),
+    mode=st.sampled_from(["GUIDED", "LOITER", "RTL"]),
+    seq=seqs,
+    stamp_s=stamps,
+)
+
+
+@st.composite
+def plans(draw):
+    n = draw(st.integers(1, 12))
+    t0 = draw(st.floats(1.0e9, 2.0e9))
+    steps = draw(st.lists(st.floats(0.01, 10), min_size=n, max_size=n))
+    times = tuple(t0 + sum(steps[: i + 1]) for i in range(n))
+    if any(b <= a for a, b in zip(times, times[1:], strict=False)):
+        times = tuple(t0 + i + 1.0 for i in range(n))
+    return Plan(
+        uav_id=draw(st.integers(1, 255)),
+        times_s=times,
+        positions_m=tuple(draw(vec3) for _ in range(n)),
+        commands_rad_s=tuple(draw(st.lists(st.sampled_from([-0.2, -0.1, 0.0, 0.1, 0.2]),
+                                            max_size=10))),
+        cost=draw(st.floats(0, 1e12)),
+        metric=draw(st.sampled_from(["gmc", "wcc", "mgmc"])),
+        beta=draw(st.integers(0, 40)),
+        seq=draw(seqs),
+        stamp_s=t0,
+    )
+
+
+@settings(max_examples=200)
+@given(st.one_of(fixes, truths, states, plans()))
+def test_encode_decode_round_trips(msg):
+    assert decode(encode(msg)) == msg
+    assert decode_as(type(msg), encode(msg)) == msg
+
+
+def good_fix() -> dict:
+    return json.loads(encode(GroundFix("g1", 52.0, 4.36, 1.5, 3.0, 7, 1.7e9)))
+
+
+@pytest.mark.parametrize(
+    "mutate, where",
+    [
+        (lambda d: d.pop("lat_deg"), "lat_deg: missing"),
+        (lambda d: d.update(lat_deg="52"), "lat_deg: expected a number"),
+        (lambda d: d.update(lat_deg=1e300), "lat_deg: must be <="),
+        (lambda d: d.update(accuracy_m=0), "accuracy_m"),
+        (lambda d: d.update(seq=-1), "seq"),
+        (lambda d: d.update(seq=True), "seq"),
+        (lambda d: d.update(v=2), "v: unsupported"),
+        (lambda d: d.update(type="bogus"), "type"),
+        (lambda d: d.update(extra=1), "extra: unknown field"),
+        (lambda d: d.update(id="a/b"), "id"),
+        (lambda d: d.update(stamp_s=-5), "stamp_s"),
+    ],
+)
+def test_bad_fields_are_named(mutate, where):
+    d = good_fix()
+    mutate(d)
+    with pytest.raises(MessageError) as err:
+        decode(json.dumps(d).encode())
+    assert where in str(err.value)
+
+
+@pytest.mark.parametrize(
+    "payload",
+    [
+        b"",
+        b"\xff\xfe\x00",
+        b"{",
+        b'{"v":1,"type":"gps","lat_deg":NaN}',
+        b'{"v":1,"type":"gps","lat_deg":Infinity}',
+        b"[1,2,3]",
+        b"null",
+        b"[" * 5000 + b"]" * 5000,
+        b" " * (MAX_PAYLOAD_BYTES + 1),
+    ],
+)
+def test_garbage_gives_the_clear_error(payload):
+    with pytest.raises(MessageError):
+        decode(payload)
+
+
+@settings(max_examples=300)
+@given(st.binary(max_size=300))
+def test_random_bytes_never_crash(data):
+    try:
+        decode(data)
+    except MessageError:
+        pass
+
+
+@settings(max_examples=300)
+@given(st.integers(0, 200), st.integers(0, 255))
+def test_truncated_or_flipped_payloads_never_crash(cut, byte):
+    data = bytearray(encode(GroundFix("g1", 52.0, 4.36, 1.5, 3.0, 7, 1.7e9)))
+    mutated = bytes(data[: cut % len(data)])
+    flipped = bytearray(data)
+    flipped[cut % len(data)] = byte
+    for candidate in (mutated, bytes(flipped)):
+        try:
+            decode(candidate)
+        except MessageError:
+            pass
+
+
+def test_plan_checks_shapes_and_order():
+    plan = Plan(1, (10.0, 11.0), ((0, 0, 100), (1, 0, 100)), (0.1,), 5.0, "mgmc", 2, 0, 9.0)
+    d = json.loads(encode(plan))
+    d["positions_m"] = d["positions_m"][:1]
+    with pytest.raises(MessageError, match="positions_m"):
+        decode(json.dumps(d))
+    d = json.loads(encode(plan))
+    d["times_s"] = [11.0, 10.0]
+    with pytest.raises(MessageError, match="strictly increasing"):
+        decode(json.dumps(d))
+
+
+def test_decode_as_checks_the_type():
+    data = encode(TruthSample("g1", (1.0, 2.0, 1.5), 0, 5.0))
+    with pytest.raises(MessageError, match="expected 'gps'"):
+        decode_as(GroundFix, data)
+
+
+def test_encoder_refuses_nan():
+    with pytest.raises(MessageError):
+        encode(TruthSample("g1", (math.nan, 0.0, 0.0), 0, 5.0))
