@@ -1,0 +1,254 @@
+"""Link weights of the relay network, Eqs. 1-8.
+
+Theory of operation. Node i transmits with power P_i; node j receives with noise
+power sigma_j^2. Under Rayleigh fading the probability that the SNR of the link
+i -> j reaches the threshold gamma is (Eq. 3)
+
+    P_r^ij = exp(-sigma_j^2 * gamma * D_ij^alpha / (C_ij * P_i)),
+
+and the link's cost is W_o = -ln(P_r^ij) (Eq. 4). The exponent is computed directly,
+
+    W_o = sigma_j^2 * gamma * D_ij^alpha / (C_ij * P_i),
+
+never as -ln(exp(-x)), which becomes inf once x passes about 745. D_ij is the 3-D
+distance. To that come a penalty per metre of line of sight inside buildings,
+W_b = W_pb * l_b (Eq. 6; l_b is an input here), and a height penalty W_h = W_ph on
+every link of a UAV flying below the minimum altitude (Eq. 7). The total is
+W_t = W_o + W_b + W_h (Eq. 8).
+
+Eq. 7 for a link between two low UAVs: W^h_ij is one term of the link ij, present
+"if below minimum height", so the link gets W_ph ONCE, whether one or both of its
+ends are low UAVs. "Below" is strict (z < min_uav_altitude_m, z up in the local
+ENU frame); ground nodes never draw the penalty.
+
+Range (PAPER-NOTES): with ``range_policy="cut"`` a link longer than ``max_range_m``
+weighs ``range_cut_weight + W_t``: large and finite, so a spanning tree still spans
+every node and the order among cut links is kept. With ``"none"`` Eq. 3 alone
+punishes distance.
+
+Different radios (`NodeRadios`): node i has its own transmit power P_i, receiver
+noise sigma_i^2 and antenna gain g_i, and the link constant is C_ij = g_i * g_j
+(both antennas' gains; shadowing is not modelled). Then W_ij != W_ji in general;
+`undirected_weights` gives max(W_ij, W_ji), the weaker direction, which the spanning
+tree and the metrics use (PAPER-NOTES). Without per-node radios every node has the
+scenario's P, sigma^2 and C_ij = C, and W_t is exactly symmetric: D_ij and D_ji are
+computed from differences that are exact negatives of each other, so every later
+operation sees identical operands.
+
+Zero weights are real links: two coincident nodes in free space have W_t = 0.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from protocol.fields import check
+from protocol.params import RadioParams
+
+__all__ = [
+    "NodeRadios",
+    "low_uav_mask",
+    "distances_m",
+    "link_constant",
+    "pair_weights",
+    "weight_matrix",
+    "undirected_weights",
+]
+
+log = logging.getLogger(__name__)
+
+
+def _positive_vector(name: str, value: object) -> np.ndarray:
+    arr = np.array(value, dtype=np.float64)
+    check(arr.ndim == 1, name, value, "must be a 1-D array, one value per node")
+    check(bool(np.all(np.isfinite(arr) & (arr > 0))), name, value,
+          "every entry must be a finite number > 0")
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclass(frozen=True, eq=False)
+class NodeRadios:
+    """Per-node radio hardware, one entry per node in matrix order.
+
+    ``antenna_gain`` is g_i; a link's constant is C_ij = g_i * g_j (ours: the paper
+    gives one C for all links, Table 1). ``noise_power_w`` is the node's noise as a
+    receiver (sigma_j^2 of Eq. 3).
+    """
+
+    tx_power_w: np.ndarray  # P_i, W
+    noise_power_w: np.ndarray  # sigma_i^2, W
+    antenna_gain: np.ndarray  # g_i, dimensionless
+
+    def __post_init__(self) -> None:
+        for name in ("tx_power_w", "noise_power_w", "antenna_gain"):
+            object.__setattr__(self, name, _positive_vector(name, getattr(self, name)))
+        n = len(self.tx_power_w)
+        for name in ("noise_power_w", "antenna_gain"):
+            check(len(getattr(self, name)) == n, name, getattr(self, name),
+                  f"must have one entry per node ({n}, like tx_power_w)")
+
+    @classmethod
+    def uniform(cls, radio: RadioParams, n: int) -> NodeRadios:
+        """n identical radios of ``radio``; g_i = sqrt(C) so that g_i * g_j = C."""
+        g = np.sqrt(radio.antenna_gain)
+        return cls(np.full(n, radio.tx_power_w), np.full(n, radio.noise_power_w),
+                   np.full(n, g))
+
+    def __len__(self) -> int:
+        return len(self.tx_power_w)
+
+    def subset(self, index: np.ndarray | list[int]) -> NodeRadios:
+        """The radios of the nodes ``index``, in that order."""
+        idx = np.asarray(index, dtype=np.intp)
+        return NodeRadios(self.tx_power_w[idx], self.noise_power_w[idx],
+                          self.antenna_gain[idx])
+
+
+def _positions(pos_m: object, name: str = "pos_m") -> np.ndarray:
+    pos = np.asarray(pos_m, dtype=np.float64)
+    if pos.ndim < 2 or pos.shape[-1] != 3:
+        raise ValueError(f"{name}: expected shape (..., n, 3), got {pos.shape}")
+    if not np.all(np.isfinite(pos)):
+        raise ValueError(f"{name}: every coordinate must be finite")
+    return pos
+
+
+def _node_flags(is_uav: object, n: int) -> np.ndarray:
+    flags = np.asarray(is_uav)
+    if flags.shape != (n,) or flags.dtype != np.bool_:
+        raise ValueError(f"is_uav: expected a bool array of shape ({n},), got "
+                         f"{flags.dtype} {flags.shape}")
+    return flags
+
+
+def low_uav_mask(pos_m: np.ndarray, is_uav: np.ndarray, radio: RadioParams) -> np.ndarray:
+    """Nodes that draw the Eq. 7 penalty: UAVs strictly below min_uav_altitude_m."""
+    pos = _positions(pos_m)
+    flags = _node_flags(is_uav, pos.shape[-2])
+    return flags & (pos[..., 2] < radio.min_uav_altitude_m)
+
+
+def distances_m(pos_m: np.ndarray) -> np.ndarray:
+    """D_ij, the (..., n, n) 3-D distance matrix of (..., n, 3) positions."""
+    pos = _positions(pos_m)
+    diff = pos[..., :, None, :] - pos[..., None, :, :]
+    return np.sqrt(np.sum(diff * diff, axis=-1))
+
+
+def link_constant(radio: RadioParams, radios: NodeRadios | None, n: int) -> np.ndarray | float:
+    """sigma_j^2 * gamma / (C_ij * P_i) of Eq. 3 for every directed pair, (n, n) or scalar."""
+    if radios is None:
+        return radio.noise_power_w * radio.snr_threshold / (radio.antenna_gain * radio.tx_power_w)
+    if len(radios) != n:
+        raise ValueError(f"radios: expected {n} nodes, got {len(radios)}")
+    p_i = radios.tx_power_w[:, None]
+    sigma2_j = radios.noise_power_w[None, :]
+    c_ij = radios.antenna_gain[:, None] * radios.antenna_gain[None, :]
+    return sigma2_j * radio.snr_threshold / (c_ij * p_i)
+
+
+def _total_weight(
+    d_m: np.ndarray,
+    inside_m: np.ndarray,
+    low_link: np.ndarray,
+    coef: np.ndarray | float,
+    radio: RadioParams,
+) -> np.ndarray:
+    # Eqs. 3-4, directly: W_o = sigma_j^2 gamma D^alpha / (C_ij P_i). An overflow is
+    # reported below as an error naming the link length.
+    with np.errstate(over="ignore"):
+        w = coef * d_m**radio.path_loss_exponent
+    # Eq. 6: W_b = W_pb * l_b.
+    w = w + radio.building_penalty_per_m * inside_m
+    # Eq. 7: W_h = W_ph, once per link with a low UAV at either end.
+    w = w + np.where(low_link, radio.height_penalty, 0.0)
+    if radio.range_policy == "cut":
+        w = w + np.where(d_m > radio.max_range_m, radio.range_cut_weight, 0.0)
+    if not np.all(np.isfinite(w)):
+        worst = float(np.max(d_m))
+        raise ValueError(f"pos_m: a link weight overflows float64 (longest link {worst:.3g} m)")
+    return w
+
+
+def _inside(inside_m: object, shape: tuple[int, ...], name: str = "inside_m") -> np.ndarray:
+    arr = np.asarray(inside_m, dtype=np.float64)
+    try:
+        arr = np.broadcast_to(arr, shape)
+    except ValueError:
+        raise ValueError(f"{name}: shape {arr.shape} does not match {shape}") from None
+    if not np.all(np.isfinite(arr) & (arr >= 0)):
+        raise ValueError(f"{name}: in-building lengths must be finite and >= 0")
+    return arr
+
+
+def pair_weights(
+    pos_m: np.ndarray,
+    i: np.ndarray,
+    j: np.ndarray,
+    inside_m: np.ndarray,
+    is_uav: np.ndarray,
+    radio: RadioParams,
+    radios: NodeRadios | None = None,
+) -> np.ndarray:
+    """W_t (Eq. 8) of the directed links i[p] -> j[p] (transmitter i, receiver j).
+
+    ``pos_m`` is (..., n, 3): a leading batch of configurations is allowed.
+    ``inside_m`` holds l_b of each pair, shape (..., P). Returns (..., P).
+    """
+    pos = _positions(pos_m)
+    n = pos.shape[-2]
+    flags = _node_flags(is_uav, n)
+    ii = np.asarray(i, dtype=np.intp)
+    jj = np.asarray(j, dtype=np.intp)
+    if ii.ndim != 1 or ii.shape != jj.shape:
+        raise ValueError(f"i, j: expected two 1-D index arrays of one length, got "
+                         f"{ii.shape} and {jj.shape}")
+    if ii.size and (min(ii.min(), jj.min()) < 0 or max(ii.max(), jj.max()) >= n):
+        raise ValueError(f"i, j: node indices must lie in [0, {n})")
+    out_shape = pos.shape[:-2] + ii.shape
+    lb = _inside(inside_m, out_shape)
+    diff = pos[..., ii, :] - pos[..., jj, :]
+    d = np.sqrt(np.sum(diff * diff, axis=-1))
+    low = flags & (pos[..., 2] < radio.min_uav_altitude_m)
+    low_link = low[..., ii] | low[..., jj]
+    coef = link_constant(radio, radios, n)
+    if not np.isscalar(coef):
+        coef = coef[ii, jj]
+    return _total_weight(d, lb, low_link, coef, radio)
+
+
+def weight_matrix(
+    pos_m: np.ndarray,
+    is_uav: np.ndarray,
+    inside_m: np.ndarray,
+    radio: RadioParams,
+    radios: NodeRadios | None = None,
+) -> np.ndarray:
+    """The full W_t matrix (Eq. 8), entry [i, j] for the link i -> j, zero diagonal.
+
+    ``pos_m`` is (..., n, 3) and ``inside_m`` the matching (..., n, n) l_b matrix
+    (its diagonal is ignored). Symmetric exactly when ``radios`` is None.
+    """
+    pos = _positions(pos_m)
+    n = pos.shape[-2]
+    flags = _node_flags(is_uav, n)
+    lb = _inside(inside_m, pos.shape[:-1] + (n,))
+    d = distances_m(pos)
+    low = flags & (pos[..., 2] < radio.min_uav_altitude_m)
+    low_link = low[..., :, None] | low[..., None, :]
+    w = _total_weight(d, lb, low_link, link_constant(radio, radios, n), radio)
+    diag = np.arange(n)
+    w[..., diag, diag] = 0.0
+    return w
+
+
+def undirected_weights(weights: np.ndarray) -> np.ndarray:
+    """max(W_ij, W_ji): a link is as good as its weaker direction (PAPER-NOTES)."""
+    w = np.asarray(weights, dtype=np.float64)
+    if w.ndim < 2 or w.shape[-1] != w.shape[-2]:
+        raise ValueError(f"weights: expected shape (..., n, n), got {w.shape}")
+    return np.maximum(w, np.swapaxes(w, -1, -2))
