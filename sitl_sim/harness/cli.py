@@ -18,7 +18,14 @@ import sys
 from protocol.errors import ProtocolError
 
 # Subcommand modules, in the order --help lists them.
-SUBCOMMANDS: tuple[str, ...] = ()
+SUBCOMMANDS: tuple[str, ...] = (
+    "sitl_sim.harness.evaluate",
+    "sitl_sim.harness.place",
+    "sitl_sim.harness.scenario_cmd",
+    "sitl_sim.harness.bench",
+    "sitl_sim.harness.run_cmd",
+    "sitl_sim.harness.fast_cmd",
+)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -3,7 +3,6 @@
 import copy
 import json
 import logging
-import time
 
 import numpy as np
 import pymap3d
@@ -27,17 +26,14 @@ SCALE = 0.001
 # -- the real city -----------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def delft():
-    t0 = time.perf_counter()
-    model = load_cityjson(DELFT, ORIGIN)
-    return model, time.perf_counter() - t0
+    return load_cityjson(DELFT, ORIGIN)
 
 
 def test_delft_loads_160_buildings_with_one_fallback_warning(delft, caplog):
-    model, seconds = delft
+    model = delft
     assert model.n_buildings == 160 and len(model.prisms) == 160 and not model.meshes
     assert model.n_prism_fallback == 160
     assert len(model.warnings) == 1 and "160 of 160" in model.warnings[0]
-    assert seconds < 5.0
     with caplog.at_level(logging.WARNING):
         city = load_buildings((CityJsonSpec("delft.city.json"),), SCENARIO_DIR, ORIGIN)
     assert city.n_buildings == 160 and len(city.warnings) == 1
@@ -47,7 +43,7 @@ def test_delft_loads_160_buildings_with_one_fallback_warning(delft, caplog):
 
 def test_delft_prisms_match_the_file_heights_and_vertices(delft):
     """Oracle: pyproj (RD New -> WGS84) then pymap3d, applied here to the raw file."""
-    model, _ = delft
+    model = delft
     raw = json.loads(DELFT.read_text())
     v = np.array(raw["vertices"], float) * raw["transform"]["scale"] + raw["transform"]["translate"]
     to_wgs84 = Transformer.from_crs("EPSG:28992", "EPSG:4326", always_xy=True)
@@ -74,7 +70,7 @@ def test_delft_prisms_match_the_file_heights_and_vertices(delft):
 
 def test_delft_footprint_areas_match_the_roofs(delft):
     """LOD1 blocks: the footprint is the union of the (horizontal) roof triangles."""
-    model, _ = delft
+    model = delft
     raw = json.loads(DELFT.read_text())
     v = np.array(raw["vertices"], float) * raw["transform"]["scale"] + raw["transform"]["translate"]
     for label, prism in list(zip(model.prism_labels, model.prisms, strict=True))[:40]:

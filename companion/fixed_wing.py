@@ -1,0 +1,220 @@
+"""The relay aircraft's kinematic model, Eq. 18, integrated over unequal horizon steps.
+
+Theory of operation. The state is x = (x, y, psi, omega): ENU position (m), heading
+psi (rad, 0 = east, counter-clockwise positive) and turn rate omega (rad/s). The speed
+v is constant and omega follows the commanded turn rate u through a first-order lag
+(Eq. 18):
+
+    x' = v cos psi,   y' = v sin psi,   psi' = omega,   omega' = (u - omega) / tau.
+
+The paper discretises Eq. 18 with one Euler step per horizon step (Eq. 21); at 20 m/s
+a 5 s step is then 100 m of straight line while the aircraft turns (PAPER-NOTES).
+Here each horizon step of length dt, with u held constant, is split into
+n = ceil(dt / substep_s) equal sub-steps h = dt / n <= substep_s. Over a sub-step the
+turn-rate and heading parts of Eq. 18 are linear and are solved exactly:
+
+    omega(s) = u + (omega_0 - u) e^{-s/tau}
+    psi(s)   = psi_0 + u s + (omega_0 - u) tau (1 - e^{-s/tau}),
+
+so the lag is exact at any step length. The position is then a pure quadrature of
+v (cos psi(s), sin psi(s)), done with Simpson's rule on each sub-step (classic RK4
+reduces to Simpson's rule when the right-hand side depends on time only); its error
+per sub-step is h^5 / 2880 * max |d^4/ds^4 (v cos psi)|: at h = 0.1 s, v = 20 m/s and
+tau = 1/3 s about 5e-7 m in the sharpest lag transient (omega jumping by 0.4 rad/s),
+and below 1e-10 m in a steady turn.
+
+Heading is kept unwrapped (continuous), which is what the integration needs;
+`wrap_heading_rad` maps it to [-pi, pi) for display or for messages.
+
+`propagate` is the pure, vectorised entry point (many candidate command sequences
+from one or many start states); its numba kernel is `_advance_kernel`.
+`reference_propagate` integrates the full four-state Eq. 18 with classic RK4 on the
+same sub-steps in plain Python; the tests compare the two.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+
+import numpy as np
+from numba import njit
+
+from protocol.params import FleetParams
+
+__all__ = [
+    "STATE_FIELDS",
+    "substep_counts",
+    "advance",
+    "propagate",
+    "reference_propagate",
+    "wrap_heading_rad",
+]
+
+log = logging.getLogger(__name__)
+
+# Layout of a state vector (last axis of every state array).
+STATE_FIELDS = ("x_m", "y_m", "heading_rad", "turn_rate_rad_s")
+
+
+def substep_counts(steps_s: np.ndarray, substep_s: float) -> np.ndarray:
+    """Sub-steps per horizon step: the least n with dt / n <= substep_s (PAPER-NOTES)."""
+    steps = np.asarray(steps_s, dtype=np.float64)
+    # The 1e-9 keeps an exact multiple (0.5 s / 0.1 s) from rounding up to one more.
+    return np.maximum(1, np.ceil(steps / substep_s - 1e-9)).astype(np.int64)
+
+
+@njit(cache=True)
+def _advance_kernel(state, u, dt_s, n_sub, speed_m_s, tau_s, out):
+    """Hold command u[k] for dt_s on start state[k]; write the end state to out[k]."""
+    h = dt_s / n_sub
+    decay = math.exp(-h / tau_s)
+    half_decay = math.exp(-0.5 * h / tau_s)
+    for k in range(state.shape[0]):
+        x = state[k, 0]
+        y = state[k, 1]
+        psi = state[k, 2]
+        omega = state[k, 3]
+        uk = u[k]
+        cos0 = math.cos(psi)
+        sin0 = math.sin(psi)
+        for _ in range(n_sub):
+            lag = omega - uk
+            # Exact heading at the sub-step's middle and end (solution of Eq. 18).
+            psi_mid = psi + uk * 0.5 * h + lag * tau_s * (1.0 - half_decay)
+            psi_end = psi + uk * h + lag * tau_s * (1.0 - decay)
+            cos_mid = math.cos(psi_mid)
+            sin_mid = math.sin(psi_mid)
+            cos1 = math.cos(psi_end)
+            sin1 = math.sin(psi_end)
+            # Simpson's rule (= RK4 for a right-hand side in time only).
+            x += speed_m_s * h / 6.0 * (cos0 + 4.0 * cos_mid + cos1)
+            y += speed_m_s * h / 6.0 * (sin0 + 4.0 * sin_mid + sin1)
+            psi = psi_end
+            omega = uk + lag * decay
+            cos0 = cos1
+            sin0 = sin1
+        out[k, 0] = x
+        out[k, 1] = y
+        out[k, 2] = psi
+        out[k, 3] = omega
+
+
+def _check_state(state: object) -> np.ndarray:
+    s = np.asarray(state, dtype=np.float64)
+    if s.ndim not in (1, 2) or s.shape[-1] != 4:
+        raise ValueError(f"state: expected shape (4,) or (K, 4) as {STATE_FIELDS}, "
+                         f"got {s.shape}")
+    if not np.all(np.isfinite(s)):
+        raise ValueError("state: every component must be finite")
+    return s
+
+
+def _check_steps(steps_s: object) -> np.ndarray:
+    steps = np.asarray(steps_s, dtype=np.float64)
+    if steps.ndim != 1 or steps.size == 0:
+        raise ValueError(f"steps_s: expected a non-empty 1-D array of step lengths, got "
+                         f"shape {steps.shape}")
+    if not np.all(np.isfinite(steps) & (steps > 0)):
+        raise ValueError(f"steps_s: every step must be finite and > 0, got {steps.tolist()}")
+    return steps
+
+
+def advance(
+    state: np.ndarray, command_rad_s: np.ndarray | float, dt_s: float, params: FleetParams
+) -> np.ndarray:
+    """States after holding ``command_rad_s`` for ``dt_s`` seconds, Eq. 18.
+
+    ``state`` is (4,) or (K, 4); ``command_rad_s`` a scalar or (K,). Returns the same
+    shape as ``state`` (K, 4 when either is batched).
+    """
+    s = _check_state(state)
+    if not (math.isfinite(dt_s) and dt_s > 0):
+        raise ValueError(f"dt_s: must be finite and > 0, got {dt_s!r}")
+    u = np.asarray(command_rad_s, dtype=np.float64)
+    if not np.all(np.isfinite(u)):
+        raise ValueError("command_rad_s: every command must be finite")
+    batched = s.ndim == 2 or u.ndim == 1
+    k = max(len(s) if s.ndim == 2 else 1, u.size if u.ndim == 1 else 1)
+    try:
+        s2 = np.ascontiguousarray(np.broadcast_to(s, (k, 4)))
+        u2 = np.ascontiguousarray(np.broadcast_to(u, (k,)))
+    except ValueError:
+        raise ValueError(f"command_rad_s: shape {u.shape} does not match state "
+                         f"{s.shape}") from None
+    out = np.empty((k, 4))
+    n_sub = int(substep_counts(np.array([dt_s]), params.substep_s)[0])
+    _advance_kernel(s2, u2, float(dt_s), n_sub, params.speed_m_s, params.tau_s, out)
+    return out if batched else out[0]
+
+
+def propagate(
+    state: np.ndarray, commands_rad_s: np.ndarray, steps_s: np.ndarray, params: FleetParams
+) -> np.ndarray:
+    """The states at the horizon points t_0 = 0, t_1, ..., t_N of command sequences.
+
+    ``state`` (4,) or (K, 4); ``commands_rad_s`` (N,) or (K, N), command k held over
+    ``steps_s[k]``. Returns (K, N + 1, 4), or (N + 1, 4) when nothing is batched;
+    index 0 is the start state.
+    """
+    s = _check_state(state)
+    steps = _check_steps(steps_s)
+    u = np.asarray(commands_rad_s, dtype=np.float64)
+    if u.ndim not in (1, 2) or u.shape[-1] != len(steps):
+        raise ValueError(f"commands_rad_s: expected shape ({len(steps)},) or (K, "
+                         f"{len(steps)}) to match steps_s, got {u.shape}")
+    if not np.all(np.isfinite(u)):
+        raise ValueError("commands_rad_s: every command must be finite")
+    batched = s.ndim == 2 or u.ndim == 2
+    k = max(len(s) if s.ndim == 2 else 1, len(u) if u.ndim == 2 else 1)
+    try:
+        cur = np.ascontiguousarray(np.broadcast_to(s, (k, 4)))
+        u2 = np.broadcast_to(u, (k, len(steps)))
+    except ValueError:
+        raise ValueError(f"commands_rad_s: shape {u.shape} does not match state "
+                         f"{s.shape}") from None
+    n_sub = substep_counts(steps, params.substep_s)
+    out = np.empty((k, len(steps) + 1, 4))
+    out[:, 0] = cur
+    for i, dt in enumerate(steps):
+        nxt = np.empty((k, 4))
+        _advance_kernel(cur, np.ascontiguousarray(u2[:, i]), float(dt), int(n_sub[i]),
+                        params.speed_m_s, params.tau_s, nxt)
+        out[:, i + 1] = nxt
+        cur = nxt
+    return out if batched else out[0]
+
+
+def _rhs(x: list[float], u: float, v: float, tau: float) -> list[float]:
+    # Eq. 18.
+    return [v * math.cos(x[2]), v * math.sin(x[2]), x[3], (u - x[3]) / tau]
+
+
+def reference_propagate(
+    state: np.ndarray, commands_rad_s: np.ndarray, steps_s: np.ndarray, params: FleetParams
+) -> np.ndarray:
+    """Classic RK4 on all four states of Eq. 18, same sub-steps, one sequence, plain Python.
+
+    ``state`` (4,), ``commands_rad_s`` (N,); returns (N + 1, 4).
+    """
+    x = [float(c) for c in _check_state(state).reshape(4)]
+    steps = _check_steps(steps_s)
+    v, tau = params.speed_m_s, params.tau_s
+    n_sub = substep_counts(steps, params.substep_s)
+    out = [list(x)]
+    for dt, n, u in zip(steps, n_sub, np.asarray(commands_rad_s, dtype=float), strict=True):
+        h = float(dt) / int(n)
+        for _ in range(int(n)):
+            k1 = _rhs(x, u, v, tau)
+            k2 = _rhs([a + 0.5 * h * b for a, b in zip(x, k1, strict=True)], u, v, tau)
+            k3 = _rhs([a + 0.5 * h * b for a, b in zip(x, k2, strict=True)], u, v, tau)
+            k4 = _rhs([a + h * b for a, b in zip(x, k3, strict=True)], u, v, tau)
+            x = [a + h / 6.0 * (p + 2.0 * q + 2.0 * r + s)
+                 for a, p, q, r, s in zip(x, k1, k2, k3, k4, strict=True)]
+        out.append(list(x))
+    return np.array(out)
+
+
+def wrap_heading_rad(heading_rad: np.ndarray | float) -> np.ndarray | float:
+    """Heading mapped to [-pi, pi)."""
+    return (np.asarray(heading_rad) + math.pi) % (2.0 * math.pi) - math.pi

@@ -1,0 +1,149 @@
+"""The paper's discrete genetic algorithm for the NMPC command sequence, Eqs. 32-42.
+
+Theory of operation (Sec. 4.2.5, Table 2 defaults from PlannerParams).
+
+- Chromosome: a sequence of N grid levels (Eq. 32). The initial population of M
+  chromosomes starts from the command executed in the previous step, u_{-1}; every
+  gene is the previous gene plus a * du, a drawn uniformly from {-1, 0, +1}
+  (Eq. 33), clipped to the grid (Eq. 28), so generation 1 is feasible.
+- Fitness f = 1 / (J_d + J_e)^b (Eq. 34), J_e = A for a chromosome that breaks
+  Eq. 28 or 29 (Eq. 35; `PlanningProblem.penalised_cost`). b is
+  PlannerParams.fitness_exponent, 1 by default: the paper leaves it open, and b = 1
+  makes the selection odds the plain ratio of costs.
+- Selection (Eqs. 38-41): fc_j = 100 * sum_{i<=j} f_i / F_s is the cumulative
+  percentage fitness; each of M draws mu ~ U(0, 100) picks the first j with
+  fc_j - mu >= 0. f_i / F_s is computed as (J_min / J_i)^b / sum_j (J_min / J_j)^b,
+  equal to Eq. 38-40 but free of overflow; chromosomes with J = 0 (infinite
+  fitness) share the wheel equally.
+- Crossover: M children; each takes two different breeding-population slots x != y
+  at random and a cut c uniform in {1..N-1}: genes 1..c from Gm_x, c+1..N from Gm_y.
+  With N = 1 there is no cut and the child copies Gm_x.
+- Mutation (Eq. 42): each gene, left to right, mutates with probability
+  PlannerParams.mutation_prob (0.5), or final_mutation_prob (0.17) in the last
+  final_generations (3) generations, to the (already mutated) previous gene plus
+  a * du, a uniform in {-1, 0, +1}; gene 0's previous gene is u_{-1}. This can break
+  Eqs. 28-29; the penalty removes such chromosomes.
+- Elitism (PlannerParams.elitism, default on; not in the paper): the best
+  chromosome so far replaces the last child of every new generation.
+- Stopping: N_g generations in all, the initial one counted (M * N_g evaluations),
+  or the wall-time budget. The result is the best chromosome ever evaluated.
+
+All randomness comes from the one np.random.Generator passed in, in a fixed order,
+so one seed gives one result, bit for bit.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+
+import numpy as np
+
+from companion.command_grid import MOVES
+from companion.nmpc_cost import PlanningProblem
+from companion.planners.base import Budget, Clock, Planner, PlanResult, make_result, require_rng
+from protocol.params import PlannerParams
+
+__all__ = ["GaPlanner", "selection_percentages", "roulette", "crossover", "mutate"]
+
+log = logging.getLogger(__name__)
+
+
+def selection_percentages(penalised_cost: np.ndarray, b: float) -> np.ndarray:
+    """f_i / F_s * 100 of Eqs. 34 and 38-40, from J_d + J_e (all >= 0)."""
+    j = np.asarray(penalised_cost, dtype=np.float64)
+    if j.ndim != 1 or j.size == 0 or not np.all(np.isfinite(j) & (j >= 0)):
+        raise ValueError("penalised_cost: expected a non-empty 1-D array of finite costs >= 0")
+    zero = j == 0.0
+    if zero.any():
+        share = zero / zero.sum()
+    else:
+        r = (j.min() / j) ** b
+        share = r / r.sum()
+    return 100.0 * share
+
+
+def roulette(penalised_cost: np.ndarray, b: float, rng: np.random.Generator) -> np.ndarray:
+    """Indices of the breeding population, Eqs. 38-41 (one draw per chromosome)."""
+    fc = np.cumsum(selection_percentages(penalised_cost, b))  # Eq. 40
+    fc[-1] = 100.0  # the wheel closes at 100 % (guards rounding)
+    mu = rng.uniform(0.0, 100.0, size=len(fc))  # mu ~ U(0, 100)
+    # Eq. 41: the first j with fc_j - mu >= 0.
+    return np.searchsorted(fc, mu, side="left")
+
+
+def crossover(breeding: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Single-point crossover of random pairs of the breeding population."""
+    m, n = breeding.shape
+    x = rng.integers(0, m, size=m)
+    y = (x + rng.integers(1, m, size=m)) % m  # a different slot
+    if n < 2:
+        return breeding[x].copy()
+    c = rng.integers(1, n, size=m)  # c in {1..N-1}
+    head = np.arange(n)[None, :] < c[:, None]
+    return np.where(head, breeding[x], breeding[y])
+
+
+def mutate(
+    children: np.ndarray, previous_level: int, prob: float, rng: np.random.Generator
+) -> np.ndarray:
+    """Eq. 42 gene by gene: u_k <- u_{k-1} + a du with probability ``prob``."""
+    out = children.copy()
+    m, n = out.shape
+    hit = rng.random(size=(m, n)) < prob
+    a = MOVES[rng.integers(0, 3, size=(m, n))]
+    before = np.full(m, int(previous_level), dtype=np.int64)
+    for k in range(n):
+        out[:, k] = np.where(hit[:, k], before + a[:, k], out[:, k])
+        before = out[:, k]
+    return out
+
+
+class GaPlanner(Planner):
+    """The discrete GA of Sec. 4.2.5; ``params`` None uses the problem's PlannerParams."""
+
+    name = "ga"
+
+    def __init__(self, params: PlannerParams | None = None) -> None:
+        if params is not None and not isinstance(params, PlannerParams):
+            raise ValueError(f"params: expected PlannerParams or None, got {params!r}")
+        self.params = params
+
+    def plan(
+        self,
+        problem: PlanningProblem,
+        rng: np.random.Generator | None = None,
+        *,
+        budget_s: float | None = None,
+        clock: Clock = time.perf_counter,
+    ) -> PlanResult:
+        budget = Budget(budget_s, clock)
+        rng = require_rng(self.name, rng)
+        p = self.params or problem.planner
+        m, n_g, b = p.population, p.generations, p.fitness_exponent
+        prev = problem.previous_level
+
+        pop = problem.grid.random_walk(prev, problem.n_steps, rng, size=m)  # Eqs. 32-33
+        cost = problem.penalised_cost(pop)
+        evaluations = m
+        i = int(np.argmin(cost))
+        best, best_cost = pop[i].copy(), float(cost[i])
+        stop = "generations"
+        for g in range(1, n_g):
+            if budget.expired():
+                stop = "deadline"
+                break
+            breeding = pop[roulette(cost, b, rng)]  # Eqs. 34, 38-41
+            children = crossover(breeding, rng)
+            final = g >= n_g - p.final_generations
+            children = mutate(children, prev, p.final_mutation_prob if final
+                              else p.mutation_prob, rng)  # Eq. 42
+            if p.elitism:
+                children[-1] = best
+            pop = children
+            cost = problem.penalised_cost(pop)
+            evaluations += m
+            i = int(np.argmin(cost))
+            if cost[i] < best_cost:
+                best, best_cost = pop[i].copy(), float(cost[i])
+        return make_result(self.name, problem, best, evaluations, budget, stop)

@@ -1,0 +1,147 @@
+"""One control step of one UAV from plain inputs: the planning problem, then the plan.
+
+Theory of operation. The decentralised scheme (end of Sec. 4.2.4, PAPER-NOTES):
+each UAV plans only its own commands. At a control step at time ``now_s`` it needs
+
+- its own state (x, y, psi, omega) and the command executed in the previous step;
+- the ground vehicles at the N + 1 horizon times t_k = now_s + (0, cumsum of the
+  horizon steps) — the tracker's predictions (`horizon_times_s` gives the times);
+- the other UAVs' latest shared predicted trajectories (`UavTrack`: times and
+  positions), which `track_positions_m` interpolates linearly to this UAV's horizon
+  times. Before a track's first time or after its last the UAV is held at that end
+  point: a shared plan is at most one control period old, so the gap is short, and
+  holding never invents a turn the other UAV did not announce.
+
+`build_problem` assembles the node arrays in the order [other UAVs..., ground...]
+behind this UAV and builds the `PlanningProblem`; `plan_step` adds the planner call,
+so a daemon or a fast-time simulator makes one call per UAV per control step.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion.network import Obstructing
+from companion.nmpc_cost import PlanningProblem, horizon_offsets_s
+from companion.planners.base import Clock, Planner, PlanResult
+from companion.radio import NodeRadios
+from protocol.params import FleetParams, PlannerParams, RadioParams
+
+__all__ = ["UavTrack", "horizon_times_s", "track_positions_m", "build_problem", "plan_step"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class UavTrack:
+    """A UAV's shared predicted trajectory: strictly increasing ``times_s`` (T,) and
+    ``positions_m`` (T, 3) ENU."""
+
+    times_s: np.ndarray
+    positions_m: np.ndarray
+
+    def __post_init__(self) -> None:
+        t = np.asarray(self.times_s, dtype=np.float64)
+        p = np.asarray(self.positions_m, dtype=np.float64)
+        if t.ndim != 1 or t.size == 0 or not np.all(np.isfinite(t)):
+            raise ValueError(f"times_s: expected a non-empty 1-D array of finite times, got "
+                             f"shape {t.shape}")
+        if np.any(np.diff(t) <= 0):
+            raise ValueError("times_s: must be strictly increasing")
+        if p.shape != (t.size, 3) or not np.all(np.isfinite(p)):
+            raise ValueError(f"positions_m: expected ({t.size}, 3) finite positions, got "
+                             f"shape {p.shape}")
+        object.__setattr__(self, "times_s", t)
+        object.__setattr__(self, "positions_m", p)
+
+
+def horizon_times_s(planner: PlannerParams, now_s: float) -> np.ndarray:
+    """The N + 1 absolute horizon times t_0 = now_s, ..., t_N."""
+    return float(now_s) + horizon_offsets_s(planner)
+
+
+def track_positions_m(track: UavTrack, query_s: np.ndarray) -> np.ndarray:
+    """(Q, 3) positions of ``track`` at ``query_s``: linear inside, held beyond its ends."""
+    q = np.asarray(query_s, dtype=np.float64)
+    return np.column_stack([np.interp(q, track.times_s, track.positions_m[:, a])
+                            for a in range(3)])
+
+
+def _ground(ground_pos_m: object, n_points: int, ground_height_m: float | None) -> np.ndarray:
+    g = np.asarray(ground_pos_m, dtype=np.float64)
+    if g.ndim != 3 or g.shape[0] != n_points or g.shape[2] not in (2, 3):
+        raise ValueError(f"ground_pos_m: expected shape ({n_points}, m, 2) or ({n_points}, "
+                         f"m, 3), one row per horizon time, got {g.shape}")
+    if g.shape[2] == 2:
+        if ground_height_m is None:
+            raise ValueError("ground_height_m: needed when ground_pos_m has no z column")
+        g = np.concatenate([g, np.full(g.shape[:2] + (1,), float(ground_height_m))], axis=2)
+    if not np.all(np.isfinite(g)):
+        raise ValueError("ground_pos_m: every coordinate must be finite (no NaN or inf)")
+    return g
+
+
+def build_problem(
+    *,
+    own_state: np.ndarray,
+    previous_command_rad_s: float,
+    altitude_m: float,
+    ground_pos_m: np.ndarray,
+    other_tracks: Sequence[UavTrack] = (),
+    now_s: float = 0.0,
+    desired_weight: float,
+    radio: RadioParams,
+    fleet: FleetParams,
+    planner: PlannerParams,
+    obstruction: Obstructing | None = None,
+    ground_height_m: float | None = None,
+    radios: NodeRadios | None = None,
+    beta: int | None = None,
+) -> PlanningProblem:
+    """The `PlanningProblem` of one UAV at ``now_s``.
+
+    ``ground_pos_m`` is (N + 1, m, 3), or (N + 1, m, 2) with ``ground_height_m``, at
+    `horizon_times_s` (planner, now_s). ``radios`` (optional) lists the radios in node
+    order [this UAV, other UAVs in ``other_tracks`` order, ground vehicles].
+    """
+    times = horizon_times_s(planner, now_s)
+    ground = _ground(ground_pos_m, len(times), ground_height_m)
+    for i, tr in enumerate(other_tracks):
+        if not isinstance(tr, UavTrack):
+            raise ValueError(f"other_tracks[{i}]: expected a UavTrack, got {type(tr).__name__}")
+    others = np.stack([track_positions_m(tr, times) for tr in other_tracks], axis=1) \
+        if other_tracks else np.zeros((len(times), 0, 3))
+    fixed = np.concatenate([others, ground], axis=1)
+    is_uav = np.concatenate([np.ones(len(other_tracks), dtype=np.bool_),
+                             np.zeros(ground.shape[1], dtype=np.bool_)])
+    return PlanningProblem(
+        own_state, previous_command_rad_s, fixed, is_uav, desired_weight,
+        altitude_m=altitude_m, radio=radio, fleet=fleet, planner=planner,
+        obstruction=obstruction, radios=radios, beta=beta, now_s=now_s,
+    )
+
+
+def plan_step(
+    planner_impl: Planner,
+    rng: np.random.Generator | None = None,
+    *,
+    budget_s: float | None = None,
+    clock: Clock = time.perf_counter,
+    **inputs,
+) -> tuple[PlanningProblem, PlanResult]:
+    """`build_problem` (``inputs``) then ``planner_impl.plan``; returns both.
+
+    ``budget_s`` covers the whole step: the planner gets what the build left of it.
+    """
+    start = clock()
+    problem = build_problem(**inputs)
+    remaining = None if budget_s is None else max(0.0, budget_s - (clock() - start))
+    result = planner_impl.plan(problem, rng, budget_s=remaining, clock=clock)
+    log.debug("plan_step: %s -> u0=%s in %.3g s", planner_impl.name, result.command_rad_s,
+              clock() - start)
+    return problem, result

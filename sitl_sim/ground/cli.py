@@ -1,0 +1,246 @@
+"""`relay-ground`: publish simulated ground-vehicle GPS fixes and truth over Zenoh.
+
+    relay-ground --scenario FILE [--fleet NAME] [--zenoh-connect EP] [--zenoh-listen EP]
+                 [--rate-hz R] [--noise-m S] [--seed S] [--duration S] [--speedup K]
+
+The shell around `GroundPublisher`: it maps the flags onto the scenario's traffic
+parameters, opens a Zenoh session (``--zenoh-config`` JSON5 file, then the endpoint
+flags; giving an endpoint turns multicast scouting off), declares one publisher per
+key, and waits for each scheduled epoch on the monotonic clock. Deadlines are absolute
+(start + t / speedup), so the rate does not drift; a late tick publishes everything due
+with its scheduled stamp. SIGINT or SIGTERM ends the run after the current tick and
+closes the session (exit 0); a second signal exits at once. Bad input (scenario, flag
+values) prints one line and exits 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import logging
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from protocol import keys
+from protocol.errors import ProtocolError
+
+__all__ = ["build_parser", "traffic_from_args", "zenoh_config", "ZenohSink", "serve", "main"]
+
+log = logging.getLogger(__name__)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="relay-ground",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--scenario", required=True, help="scenario file (format v1)")
+    p.add_argument("--fleet", default=keys.DEFAULT_FLEET, help="fleet name in the keys")
+    p.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT", default=[],
+                   help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
+    p.add_argument("--zenoh-listen", action="append", metavar="ENDPOINT", default=[],
+                   help="Zenoh endpoint to listen on (repeatable)")
+    p.add_argument("--zenoh-mode", choices=("peer", "client"), default=None,
+                   help="Zenoh session mode (default: the config's, else peer)")
+    p.add_argument("--zenoh-config", metavar="FILE", default=None,
+                   help="Zenoh JSON5 configuration file, applied before the flags above")
+    p.add_argument("--rate-hz", type=float, default=None,
+                   help="GPS fix rate (default: the scenario's traffic.gps_rate_hz)")
+    p.add_argument("--truth-rate-hz", type=float, default=None,
+                   help="ground-truth rate (default: the GPS rate)")
+    p.add_argument("--noise-m", type=float, default=None,
+                   help="GPS sigma per horizontal axis (default: traffic.gps_noise_m)")
+    p.add_argument("--dropout-prob", type=float, default=None,
+                   help="probability of a missing fix (default: traffic.gps_dropout_prob)")
+    p.add_argument("--outlier-prob", type=float, default=None,
+                   help="probability of an outlier fix (default: traffic.gps_outlier_prob)")
+    p.add_argument("--seed", type=int, default=0, help="random seed of the traffic (0)")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="stop after S simulated seconds (default: run until signalled)")
+    p.add_argument("--speedup", type=float, default=1.0, metavar="K",
+                   help="simulated seconds per wall-clock second (default 1)")
+    p.add_argument("--summary-s", type=float, default=10.0,
+                   help="wall-clock seconds between summary log lines (default 10)")
+    p.add_argument("-v", "--verbose", action="count", default=0,
+                   help="-v for DEBUG (INFO is the default)")
+    p.add_argument("-q", "--quiet", action="store_true", help="warnings and errors only")
+    return p
+
+
+def traffic_from_args(base, args: argparse.Namespace):
+    """The scenario's TrafficParams with the flags' overrides (validated)."""
+    overrides = {
+        "gps_rate_hz": ("--rate-hz", args.rate_hz),
+        "gps_noise_m": ("--noise-m", args.noise_m),
+        "gps_dropout_prob": ("--dropout-prob", args.dropout_prob),
+        "gps_outlier_prob": ("--outlier-prob", args.outlier_prob),
+    }
+    changes = {name: value for name, (_, value) in overrides.items() if value is not None}
+    try:
+        return dataclasses.replace(base, **changes)
+    except ProtocolError as exc:
+        flag = overrides.get(exc.path, (exc.path, None))[0]
+        raise ProtocolError(flag, exc.message) from None
+
+
+def zenoh_config(args: argparse.Namespace):
+    """A zenoh.Config from ``--zenoh-config`` and the endpoint flags."""
+    import zenoh
+
+    if args.zenoh_config:
+        if not Path(args.zenoh_config).is_file():
+            raise ProtocolError("--zenoh-config", f"file not found: {args.zenoh_config}")
+        try:
+            conf = zenoh.Config.from_file(args.zenoh_config)
+        except Exception as exc:  # zenoh raises its own ZError for a malformed file
+            raise ProtocolError("--zenoh-config", f"cannot load {args.zenoh_config}: {exc}"
+                                ) from None
+    else:
+        conf = zenoh.Config()
+    try:
+        if args.zenoh_mode:
+            conf.insert_json5("mode", json.dumps(args.zenoh_mode))
+        if args.zenoh_connect:
+            conf.insert_json5("connect/endpoints", json.dumps(args.zenoh_connect))
+        if args.zenoh_listen:
+            conf.insert_json5("listen/endpoints", json.dumps(args.zenoh_listen))
+        if args.zenoh_connect or args.zenoh_listen:
+            # Explicit endpoints: do not also join whatever answers on multicast.
+            conf.insert_json5("scouting/multicast/enabled", "false")
+    except Exception as exc:
+        raise ProtocolError("--zenoh-connect/--zenoh-listen", f"rejected by Zenoh: {exc}"
+                            ) from None
+    return conf
+
+
+class ZenohSink:
+    """`Sink` over a Zenoh session: one declared publisher per key."""
+
+    def __init__(self, session, key_list: list[str]) -> None:
+        self._pubs = {k: session.declare_publisher(k) for k in key_list}
+
+    def put(self, key: str, payload: bytes) -> None:
+        self._pubs[key].put(payload)
+
+    def undeclare(self) -> None:
+        for pub in self._pubs.values():
+            pub.undeclare()
+
+
+def _check_run_args(args: argparse.Namespace) -> None:
+    if not (args.speedup > 0 and args.speedup < float("inf")):
+        raise ProtocolError("--speedup", f"must be a finite number > 0, got {args.speedup:g}")
+    if args.duration is not None and not args.duration >= 0:
+        raise ProtocolError("--duration", f"must be >= 0, got {args.duration:g}")
+    if not args.summary_s > 0:
+        raise ProtocolError("--summary-s", f"must be > 0, got {args.summary_s:g}")
+    if args.truth_rate_hz is not None and not (0 < args.truth_rate_hz < float("inf")):
+        raise ProtocolError("--truth-rate-hz", f"must be a finite number > 0, got "
+                            f"{args.truth_rate_hz:g}")
+
+
+def serve(publisher, stop: threading.Event, *, speedup: float = 1.0,
+          duration_s: float | None = None, summary_s: float = 10.0,
+          clock: Callable[[], float] = time.monotonic) -> None:
+    """Run ``publisher`` on absolute deadlines until ``stop`` is set or the duration ends."""
+    t0 = clock()
+    next_summary = t0 + summary_s
+    worst_late_s = 0.0
+    while not stop.is_set():
+        t_sim = publisher.next_event_s()
+        if duration_s is not None and t_sim > duration_s + 1e-9:
+            break
+        deadline = t0 + t_sim / speedup
+        wait = deadline - clock()
+        if wait > 0 and stop.wait(wait):
+            break
+        worst_late_s = max(worst_late_s, clock() - deadline)
+        publisher.publish_until(t_sim)
+        now = clock()
+        if now >= next_summary:
+            s = publisher.stats
+            log.info("t=%.1f s: %d fixes (%d dropped, %d outliers), %d truth samples; "
+                     "worst lateness %.1f ms", t_sim, s.fixes, s.dropouts, s.outliers, s.truths,
+                     1e3 * worst_late_s)
+            next_summary = now + summary_s
+            worst_late_s = 0.0
+
+
+def _install_signals(stop: threading.Event) -> None:
+    def handler(signum, frame):  # noqa: ARG001 - the signal API's signature
+        if stop.is_set():
+            log.warning("second %s: exiting now", signal.Signals(signum).name)
+            raise SystemExit(130)
+        log.info("%s: stopping", signal.Signals(signum).name)
+        stop.set()
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+
+
+def run(args: argparse.Namespace, stop: threading.Event | None = None) -> int:
+    import numpy as np
+    import zenoh
+
+    from protocol.scenario import load_scenario
+    from sitl_sim.ground.publisher import GroundPublisher
+    from sitl_sim.ground.traffic import Traffic
+
+    _check_run_args(args)
+    keys.check_name(args.fleet, "--fleet")
+    stop = stop or threading.Event()
+    scenario = load_scenario(args.scenario)
+    traffic_params = traffic_from_args(scenario.traffic, args)
+    conf = zenoh_config(args)
+    t_build = time.perf_counter()
+    traffic = Traffic.from_scenario(scenario, np.random.default_rng(args.seed),
+                                    traffic=traffic_params)
+    log.info("scenario %s: %d ground vehicles%s, built in %.2f s", scenario.source,
+             len(traffic.ids),
+             "" if traffic.graph is None else
+             f" on {traffic.graph.total_length_m:.0f} m of road ({traffic.graph.n_edges} edges)",
+             time.perf_counter() - t_build)
+    try:
+        session = zenoh.open(conf)
+    except zenoh.ZError as exc:
+        raise ProtocolError("zenoh", f"cannot open a session: {exc}") from None
+    with session:
+        sink = ZenohSink(session, GroundPublisher.keys_for(traffic.ids, args.fleet))
+        publisher = GroundPublisher(traffic, sink, scenario.origin, fleet=args.fleet,
+                                    truth_rate_hz=args.truth_rate_hz, epoch_unix_s=time.time())
+        log.info("publishing fleet %r: GPS at %g Hz (sigma %g m, dropout %g, outliers %g), "
+                 "truth at %g Hz, speedup %g, zenoh id %s", args.fleet, publisher.gps_rate_hz,
+                 traffic_params.gps_noise_m, traffic_params.gps_dropout_prob,
+                 traffic_params.gps_outlier_prob, publisher.truth_rate_hz, args.speedup,
+                 session.zid())
+        try:
+            serve(publisher, stop, speedup=args.speedup, duration_s=args.duration,
+                  summary_s=args.summary_s)
+        finally:
+            sink.undeclare()
+    s = publisher.stats
+    log.info("stopped: %d fixes, %d truth samples published", s.fixes, s.truths)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    level = logging.WARNING if args.quiet else (logging.DEBUG if args.verbose else logging.INFO)
+    logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    stop = threading.Event()
+    _install_signals(stop)
+    try:
+        return run(args, stop)
+    except ProtocolError as exc:
+        print(f"relay-ground: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

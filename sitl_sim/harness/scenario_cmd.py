@@ -1,0 +1,112 @@
+"""`relay-sim scenario`: generate a seeded grid city and write it as a scenario file.
+
+    relay-sim scenario --seed 1 --uavs 3 --ground 12 --buildings 30 -o city.json
+
+The city is a street grid of box buildings (`sitl_sim.citygen`); ground vehicles start
+on its road graph, UAVs at the edge or the centre. The radio, fleet, planner, traffic
+and SITL parameters take the paper's defaults (Tables 1 and 2). The same arguments give
+the same file, byte for byte. A bad argument prints one error line and exits with 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+
+from protocol.errors import ProtocolError
+
+__all__ = ["add_parser", "run", "params_from_args"]
+
+log = logging.getLogger(__name__)
+
+
+def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    p = sub.add_parser(
+        "scenario",
+        help="generate a seeded grid-city scenario file",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
+    p.add_argument("--uavs", type=int, default=3, help="number of UAVs (default 3)")
+    p.add_argument("--ground", type=int, default=12, help="number of ground vehicles (12)")
+    p.add_argument("--buildings", type=int, default=30, help="number of buildings (30)")
+    p.add_argument("--size-m", type=float, default=1000.0,
+                   help="side of the square city in metres (1000)")
+    p.add_argument("--street-width-m", type=float, default=20.0,
+                   help="width of the streets between blocks (20)")
+    p.add_argument("--height-min-m", type=float, default=10.0, help="lowest building (10)")
+    p.add_argument("--height-max-m", type=float, default=60.0, help="tallest building (60)")
+    p.add_argument("--altitude-m", type=float, default=100.0, help="UAV start altitude (100)")
+    p.add_argument("--uav-start", choices=("edge", "centre"), default="edge",
+                   help="UAVs start on the city's edge heading in, or circling its centre")
+    p.add_argument("--desired-weight", type=float, default=20.0,
+                   help="W_d = -ln(P_d), Eq. 12 (default 20, Sec. 5.1.1)")
+    p.add_argument("--origin-lat-deg", type=float, default=None,
+                   help="WGS84 latitude of the ENU origin (default: Delft)")
+    p.add_argument("--origin-lon-deg", type=float, default=None,
+                   help="WGS84 longitude of the ENU origin (default: Delft)")
+    p.add_argument("--name", default="", help="scenario name (default: derived)")
+    p.add_argument("-o", "--output", required=True, help="output file, or - for stdout")
+    return p
+
+
+def params_from_args(args: argparse.Namespace):
+    """The `CityParams` of parsed arguments; raises ProtocolError naming the bad flag."""
+    from protocol.scenario import Origin
+    from sitl_sim.citygen import DEFAULT_ORIGIN, CityParams
+
+    lat = DEFAULT_ORIGIN.lat_deg if args.origin_lat_deg is None else args.origin_lat_deg
+    lon = DEFAULT_ORIGIN.lon_deg if args.origin_lon_deg is None else args.origin_lon_deg
+    if not -90.0 <= lat <= 90.0:
+        raise ProtocolError("--origin-lat-deg", f"must be in [-90, 90], got {lat:g}")
+    if not -180.0 <= lon <= 180.0:
+        raise ProtocolError("--origin-lon-deg", f"must be in [-180, 180], got {lon:g}")
+    flags = {"size_m": "--size-m", "n_buildings": "--buildings", "n_ground": "--ground",
+             "n_uavs": "--uavs", "street_width_m": "--street-width-m",
+             "height_range_m": "--height-min-m/--height-max-m",
+             "uav_altitude_m": "--altitude-m", "desired_weight": "--desired-weight"}
+    try:
+        return CityParams(
+            size_m=args.size_m,
+            n_buildings=args.buildings,
+            n_ground=args.ground,
+            n_uavs=args.uavs,
+            street_width_m=args.street_width_m,
+            height_range_m=(args.height_min_m, args.height_max_m),
+            uav_altitude_m=args.altitude_m,
+            uav_start=args.uav_start,
+            desired_weight=args.desired_weight,
+            origin=Origin(lat, lon, 0.0),
+            name=args.name,
+        )
+    except ProtocolError as exc:
+        raise ProtocolError(flags.get(exc.path, exc.path), exc.message) from None
+
+
+def run(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from protocol.scenario import parse_scenario
+    from sitl_sim.citygen import generate_city, generated_city_json
+
+    params = params_from_args(args)
+    if args.seed < 0:
+        raise ProtocolError("--seed", f"must be >= 0, got {args.seed}")
+    city = generate_city(params, np.random.default_rng(args.seed), seed=args.seed)
+    obj = generated_city_json(city)
+    parse_scenario(obj)  # never write a file the loader would refuse
+    text = json.dumps(obj, indent=2) + "\n"
+    if args.output == "-":
+        sys.stdout.write(text)
+    else:
+        out = Path(args.output)
+        try:
+            out.write_text(text, encoding="utf-8")
+        except OSError as exc:
+            raise ProtocolError("--output", f"cannot write {out}: {exc.strerror}") from None
+        log.info("wrote %s: %s", out, city.description)
+    return 0
