@@ -1,0 +1,400 @@
+"""`relay-sitl`: the I/O shell around the pure `Autopilot` state machine.
+
+    relay-sitl --scenario FILE --uav-id N [--link URL ...] [--speedup K] [--tlog PATH]
+
+`main` maps the command line onto a `SitlConfig`, then `SitlServer(config).run()` does
+``startup()`` (open the links and the tlog), ``main_loop()`` and ``shutdown()`` (close
+them). The loop keeps a steady clock: simulated time = (monotonic - t0) x speedup. Each
+pass polls every link without blocking (at most a budget of messages, so a flood cannot
+stall the physics), hands the messages to the autopilot, advances the physics to the
+simulated time and sends what comes out, then waits in ``select`` on the links'
+descriptors until the next physics step is due. If the process falls more than
+``_MAX_LAG_S`` behind (suspended, overloaded) the clock is re-based instead of
+replaying the backlog.
+
+Signal handlers only set a flag; the loop notices within one pass (< 50 ms) and exits
+with code 0 after closing links and tlog. A second signal exits at once.
+
+The tlog is pymavlink's format, a big-endian uint64 of UNIX microseconds before each
+raw packet, with every packet sent or received on any link (one record per link for a
+broadcast). Its stamps are the wall time at start plus the simulated time, so with
+--speedup they stay consistent with time_boot_ms.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import os
+import select
+import signal
+import socket
+import struct
+import sys
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+from protocol.errors import ProtocolError
+from protocol.mavlink_commands import PlaneMode, mode_number
+
+__all__ = ["SitlConfig", "SitlServer", "LinkError", "check_link_url", "build_parser", "main"]
+
+log = logging.getLogger(__name__)
+
+_NET_SCHEMES = ("udpin", "udpout", "udp", "udpbcast", "tcpin", "tcp")
+_OTHER_SCHEMES = ("mcast", "uds", "unix", "ws", "wss", "wsserver")  # passed to pymavlink
+_RX_BUDGET = 500  # messages per link per pass
+_MAX_WAIT_S = 0.05  # longest select() wait, so signals are noticed quickly
+_MAX_LAG_S = 2.0  # simulated seconds behind before the clock is re-based
+_STATS_EVERY_S = 10.0
+
+
+class LinkError(ProtocolError):
+    """A --link URL that cannot be used."""
+
+
+def default_link(uav_id: int) -> str:
+    """``udpout:127.0.0.1:<14540 + N - 1>``, where a companion listens for UAV N."""
+    return f"udpout:127.0.0.1:{14540 + uav_id - 1}"
+
+
+def check_link_url(url: str) -> str:
+    """Validate a pymavlink connection URL; raise `LinkError` with the reason if bad."""
+    scheme, sep, rest = url.partition(":")
+    if scheme in _NET_SCHEMES and sep:
+        host, sep2, port_text = rest.rpartition(":")
+        if not sep2 or not host:
+            raise LinkError("--link", f"{url!r}: expected {scheme}:HOST:PORT")
+        try:
+            port = int(port_text)
+        except ValueError:
+            raise LinkError("--link", f"{url!r}: port {port_text!r} is not a number") from None
+        listening = scheme in ("udpin", "udp", "tcpin")
+        if not (0 if listening else 1) <= port <= 65535:
+            raise LinkError("--link", f"{url!r}: port {port} out of range")
+        try:
+            socket.getaddrinfo(host, port)
+        except OSError as exc:
+            raise LinkError("--link", f"{url!r}: cannot resolve host {host!r} ({exc})") from None
+        return url
+    if scheme in _OTHER_SCHEMES and sep:
+        return url
+    device, _ = _split_baud(url)
+    if device.startswith("/dev/") or device.upper().startswith("COM"):
+        return url  # a serial device, optionally ",BAUD"
+    raise LinkError("--link", f"{url!r}: unsupported URL; use udpin:HOST:PORT, "
+                    "udpout:HOST:PORT, tcpin:HOST:PORT, tcp:HOST:PORT or a serial device")
+
+
+def _split_baud(url: str) -> tuple[str, int]:
+    """A serial ``DEVICE,BAUD`` split in two (115200 by default); other URLs unchanged."""
+    device, sep, baud = url.partition(",")
+    if sep and (device.startswith("/dev/") or device.upper().startswith("COM")):
+        if not baud.isdigit() or int(baud) == 0:
+            raise LinkError("--link", f"{url!r}: baud rate {baud!r} is not a positive integer")
+        return device, int(baud)
+    return url, 115200
+
+
+def _wind(text: str) -> tuple[float, float]:
+    try:
+        e, n = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected E,N in m/s, got {text!r}") from None
+    if not (math.isfinite(e) and math.isfinite(n)):
+        raise argparse.ArgumentTypeError(f"wind must be finite, got {text!r}")
+    return (e, n)
+
+
+def _speedup(text: str) -> float:
+    try:
+        k = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(k) and 0 < k <= 1000):
+        raise argparse.ArgumentTypeError(f"must be in (0, 1000], got {text!r}")
+    return k
+
+
+def _uav_id(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if not 1 <= n <= 255:
+        raise argparse.ArgumentTypeError(f"must be in 1..255 (the MAVLink system id), got {n}")
+    return n
+
+
+def _mode(text: str):
+    from sitl_sim.autopilot.autopilot import SUPPORTED_MODES
+
+    try:
+        mode = mode_number(text)
+    except ProtocolError as exc:
+        raise argparse.ArgumentTypeError(exc.message) from None
+    if mode not in SUPPORTED_MODES:
+        raise argparse.ArgumentTypeError(
+            f"{mode.name} is not simulated; use one of {sorted(m.name for m in SUPPORTED_MODES)}")
+    return mode
+
+
+class _OneLineParser(argparse.ArgumentParser):
+    """argparse that reports a bad flag in one line (and exits 2)."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _OneLineParser(
+        prog="relay-sitl",
+        description=(
+            "Fixed-wing autopilot stand-in that speaks MAVLink 2 like ArduPlane\n"
+            "(ardupilotmega dialect, system id = UAV id, component 1). It starts airborne\n"
+            "at the scenario UAV's position, heading and altitude, armed, in LOITER. In\n"
+            "GUIDED it obeys SET_ATTITUDE_TARGET turn commands (ArduPlane bank style or PX4\n"
+            "body-rate style) through Eq. 18's lag and limit, and switches to LOITER when\n"
+            "they stop for GUIDED_TIMEOUT. See docs/SITL.md."
+        ),
+        epilog=(
+            "examples:\n"
+            "  relay-sitl --scenario s.json --uav-id 1\n"
+            "  relay-sitl --scenario s.json --uav-id 2 --link udpout:127.0.0.1:14541 "
+            "--link udpout:127.0.0.1:14550\n"
+            "  relay-sitl --scenario s.json --uav-id 1 --speedup 10 --tlog uav1.tlog\n"
+            "A link udpout:127.0.0.1:14550 is what QGroundControl listens for; with MAVProxy\n"
+            "use mavproxy.py --master udpin:127.0.0.1:14550."
+        ),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--scenario", required=True, type=Path, metavar="FILE",
+                   help="scenario JSON file (format v1)")
+    p.add_argument("--uav-id", required=True, type=_uav_id, metavar="N",
+                   help="which UAV of the scenario to fly; also its MAVLink system id")
+    p.add_argument("--link", action="append", metavar="URL", default=None,
+                   help="pymavlink connection URL (udpin:, udpout:, tcpin:, tcp:, serial "
+                        "device); repeat for several links, e.g. one for the companion and "
+                        "one for a ground station. Default: udpout:127.0.0.1:<14540+N-1>")
+    p.add_argument("--speedup", type=_speedup, default=1.0, metavar="K",
+                   help="run K times faster than real time (default 1); MAVLink timestamps "
+                        "follow simulated time")
+    p.add_argument("--tlog", type=Path, metavar="PATH",
+                   help="write every packet sent and received to a telemetry log")
+    p.add_argument("--wind", type=_wind, metavar="E,N",
+                   help="steady wind (east, north) in m/s, overriding sitl.wind_enu_m_s")
+    p.add_argument("--mode", type=_mode, default=None, metavar="MODE",
+                   help="flight mode at start (default LOITER)")
+    p.add_argument("-v", "--verbose", action="count", default=0,
+                   help="more logging (-v INFO, -vv DEBUG)")
+    return p
+
+
+@dataclass(frozen=True)
+class SitlConfig:
+    scenario_path: Path
+    uav_id: int
+    links: tuple[str, ...]
+    speedup: float = 1.0
+    tlog_path: Path | None = None
+    wind_enu_m_s: tuple[float, float] | None = None
+    initial_mode: PlaneMode | None = None  # None: LOITER
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> SitlConfig:
+        links = tuple(args.link) if args.link else (default_link(args.uav_id),)
+        return cls(scenario_path=args.scenario, uav_id=args.uav_id, links=links,
+                   speedup=args.speedup, tlog_path=args.tlog, wind_enu_m_s=args.wind,
+                   initial_mode=args.mode)
+
+
+class _Tlog:
+    def __init__(self, path: Path) -> None:
+        self._file = open(path, "wb")  # closed by SitlServer.shutdown
+
+    def write(self, stamp_s: float, buf: bytes) -> None:
+        self._file.write(struct.pack(">Q", int(stamp_s * 1e6)) + bytes(buf))
+
+    def close(self) -> None:
+        self._file.close()
+
+
+class SitlServer:
+    """Links + tlog + clock around one `Autopilot`."""
+
+    def __init__(self, config: SitlConfig) -> None:
+        self.config = config
+        self.should_exit = False
+        self.force_exit = False
+        self.autopilot = None
+        self._links: list = []
+        self._tlog: _Tlog | None = None
+        self._unix0 = time.time()
+
+    # -- lifecycle -------------------------------------------------------------------
+    def run(self) -> int:
+        self._install_signal_handlers()
+        try:
+            self.startup()
+            self.main_loop()
+        finally:
+            self.shutdown()
+        return 0
+
+    def startup(self) -> None:
+        from protocol.scenario import load_scenario
+        from sitl_sim.autopilot.autopilot import Autopilot, AutopilotConfig
+
+        cfg = self.config
+        for url in cfg.links:
+            check_link_url(url)
+        scenario = load_scenario(cfg.scenario_path)
+        ap_config = AutopilotConfig.from_scenario(scenario, cfg.uav_id, n_links=len(cfg.links),
+                                                  wind_enu_m_s=cfg.wind_enu_m_s)
+        if cfg.initial_mode is not None:
+            ap_config = replace(ap_config, initial_mode=cfg.initial_mode)
+        self.autopilot = Autopilot(ap_config)
+        mavutil = _mavutil()
+        for url in cfg.links:
+            device, baud = _split_baud(url)
+            try:
+                conn = mavutil.mavlink_connection(device, baud=baud, source_system=cfg.uav_id,
+                                                  source_component=ap_config.component_id)
+            except ModuleNotFoundError as exc:  # serial links need pyserial
+                raise LinkError("--link", f"{url!r}: cannot open: {exc} (install pyserial "
+                                "for serial links)") from None
+            except Exception as exc:  # pymavlink raises anything from OSError to SerialException
+                raise LinkError("--link", f"{url!r}: cannot open: {exc}") from None
+            self._links.append(conn)
+            log.info("link %d: %s", len(self._links) - 1, url)
+        if cfg.tlog_path is not None:
+            try:
+                self._tlog = _Tlog(cfg.tlog_path)
+            except OSError as exc:
+                raise ProtocolError("--tlog", f"cannot write {cfg.tlog_path}: {exc.strerror}") \
+                    from None
+        log.info("relay-sitl: UAV %d from %s, %g Hz physics, speedup %g", cfg.uav_id,
+                 cfg.scenario_path, scenario.sitl.rate_hz, cfg.speedup)
+        self._send(self.autopilot.startup())
+
+    def main_loop(self) -> None:
+        ap = self.autopilot
+        speedup = self.config.speedup
+        t0 = time.monotonic()
+        next_stats = t0 + _STATS_EVERY_S
+        last_counts: dict = {}
+        while not self.should_exit:
+            for i, conn in enumerate(self._links):
+                for msg in self._poll(conn):
+                    self._log_packet(msg.get_msgbuf())
+                    self._send(ap.handle(msg, i))
+            sim_now = (time.monotonic() - t0) * speedup
+            if sim_now - ap.now_s > _MAX_LAG_S:
+                log.warning("fell %.1f s behind simulated time; re-basing the clock",
+                            sim_now - ap.now_s)
+                t0 = time.monotonic() - ap.now_s / speedup
+                sim_now = ap.now_s
+            self._send(ap.advance(sim_now))
+            wall = time.monotonic()
+            if wall >= next_stats:
+                counts = ap.counters.as_dict()
+                if counts != last_counts:
+                    log.info("input: %s", ", ".join(f"{k} {v}" for k, v in counts.items()))
+                    last_counts = counts
+                next_stats = wall + _STATS_EVERY_S
+            next_step_wall = t0 + (ap.now_s + ap.dt_s) / speedup
+            self._wait(min(_MAX_WAIT_S, max(0.0, next_step_wall - time.monotonic())))
+
+    def shutdown(self) -> None:
+        if self.autopilot is not None:
+            log.info("relay-sitl: stopping at t=%.2f s; input %s", self.autopilot.now_s,
+                     self.autopilot.counters.as_dict())
+        for conn in self._links:
+            try:
+                conn.close()
+            except OSError:
+                pass
+        self._links = []
+        if self._tlog is not None:
+            self._tlog.close()
+            self._tlog = None
+
+    def _install_signal_handlers(self) -> None:
+        def handle(signum, frame):
+            if self.should_exit:
+                self.force_exit = True
+                raise SystemExit(0)
+            self.should_exit = True
+
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, handle)
+
+    # -- I/O -------------------------------------------------------------------------
+    def _poll(self, conn) -> list:
+        out = []
+        for _ in range(_RX_BUDGET):
+            try:
+                msg = conn.recv_match(blocking=False)
+            except Exception as exc:  # the parser must never take the loop down
+                log.debug("receive error: %s", exc)
+                self.autopilot.note_bad_frame()
+                break
+            if msg is None:
+                break
+            out.append(msg)
+        return out
+
+    def _send(self, outgoing) -> None:
+        for item in outgoing:
+            targets = self._links if item.link is None else [self._links[item.link]]
+            for conn in targets:
+                try:
+                    conn.mav.send(item.msg)
+                except Exception as exc:  # a dead TCP peer or a full buffer: drop
+                    log.debug("send error: %s", exc)
+                    continue
+                self._log_packet(item.msg.get_msgbuf())
+
+    def _log_packet(self, buf) -> None:
+        if self._tlog is not None and buf:
+            self._tlog.write(self._unix0 + self.autopilot.now_s, buf)
+
+    def _wait(self, timeout_s: float) -> None:
+        fds = [c.fd for c in self._links if getattr(c, "fd", None) is not None]
+        if not fds:
+            time.sleep(timeout_s)
+            return
+        try:
+            select.select(fds, [], [], timeout_s)
+        except (OSError, ValueError):
+            time.sleep(timeout_s)
+
+
+def _mavutil():
+    """pymavlink's mavutil with MAVLink 2 and the ardupilotmega dialect."""
+    os.environ["MAVLINK20"] = "1"
+    from pymavlink import mavutil
+
+    mavutil.set_dialect("ardupilotmega")
+    return mavutil
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(
+        level={0: logging.WARNING, 1: logging.INFO}.get(args.verbose, logging.DEBUG),
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
+    server = SitlServer(SitlConfig.from_args(args))
+    try:
+        return server.run()
+    except ProtocolError as exc:
+        print(f"relay-sitl: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
