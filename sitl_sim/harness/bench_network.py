@@ -34,7 +34,9 @@ def random_symmetric_weights(
 def bench_tree_us_per_graph(
     sizes: tuple[int, ...] = (15, 50, 100), repeats: int = 5, seed: int = 0
 ) -> dict[str, float]:
-    """Median microseconds per graph of `companion.metrics.tree_metrics`, keyed "n=<size>".
+    """Median microseconds per graph of `companion.metrics.tree_metrics`.
+
+    Keyed by the graph size as a string ("15", "50", "100").
 
     Each call builds the K trees and J_GMC, J_WCC, beta (at W_d = 20) and J_mGMC.
     """
@@ -61,6 +63,6 @@ def bench_tree_us_per_graph(
             for _ in range(loops):
                 tree_metrics(w, 20.0)
             times.append((time.perf_counter() - t0) / loops)
-        out[f"n={n}"] = float(np.median(times)) / k_graphs * 1e6
-        log.info("tree + metrics, n=%s, K=%s: %s us/graph", n, k_graphs, out[f"n={n}"])
+        out[str(n)] = float(np.median(times)) / k_graphs * 1e6
+        log.info("tree + metrics, n=%s, K=%s: %s us/graph", n, k_graphs, out[str(n)])
     return out
