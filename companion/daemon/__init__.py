@@ -1,0 +1,28 @@
+"""relay-companion: the per-UAV daemon around the pure planner.
+
+    config          CompanionConfig (TOML + CLI)
+    bus             Bus interface, ZenohBus, InMemoryBus
+    autopilot_link  the pymavlink connection to the autopilot
+    core            CompanionCore: the pure decisions (values in, values out)
+    service         CompanionService: startup / main_loop / shutdown, the control clock
+    cli             the relay-companion entry point
+"""
+
+from companion.daemon.bus import Bus, BusError, InMemoryBus, InMemoryNetwork, ZenohBus
+from companion.daemon.config import CompanionConfig, ConfigError, build_config, load_toml
+from companion.daemon.core import CompanionCore, Counters, LinkState
+
+__all__ = [
+    "Bus",
+    "BusError",
+    "InMemoryBus",
+    "InMemoryNetwork",
+    "ZenohBus",
+    "CompanionConfig",
+    "ConfigError",
+    "build_config",
+    "load_toml",
+    "CompanionCore",
+    "Counters",
+    "LinkState",
+]

@@ -1,0 +1,149 @@
+"""`relay-companion`: one UAV's relay planner, between its autopilot and the fleet's bus.
+
+    relay-companion --scenario FILE --uav-id N [--config FILE.toml] [--mavlink URL]
+                    [--fleet NAME] [--zenoh-connect EP] [--zenoh-listen EP]
+                    [--zenoh-config FILE] [--planner ga|exhaustive|random|loiter|none]
+                    [--command-style bank|body_rate] [--seed S] [-v] [--log-level LEVEL]
+
+`main` maps the command line onto a `CompanionConfig` (TOML file first, flags on top),
+configures logging, then runs `CompanionService(config).run()`. A bad flag, file, URL
+or value prints one line naming it and exits 2; SIGINT or SIGTERM stops the service
+cleanly (exit 0), a second signal skips the waiting. See docs/COMPANION.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+
+from companion.daemon.autopilot_link import check_mavlink_url
+from companion.daemon.bus import zenoh_config
+from companion.daemon.config import LOG_LEVELS, build_config, load_toml
+from companion.planners import PLANNERS
+from protocol.errors import ProtocolError
+from protocol.mavlink_commands import TURN_STYLES
+
+__all__ = ["build_parser", "config_from_args", "main"]
+
+log = logging.getLogger(__name__)
+
+
+class _OneLineParser(argparse.ArgumentParser):
+    """argparse that reports a bad flag in one line (and exits 2)."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
+def _uav_id(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if not 1 <= n <= 255:
+        raise argparse.ArgumentTypeError(f"must be in 1..255 (the MAVLink system id), got {n}")
+    return n
+
+
+def _seed(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {n}")
+    return n
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _OneLineParser(
+        prog="relay-companion",
+        description=(
+            "The companion of one relay UAV: tracks the ground vehicles from their GPS\n"
+            "fixes over Zenoh, plans its turn-rate commands with the GA-NMPC around its\n"
+            "peers' shared trajectories, shares its own plan, and commands its autopilot\n"
+            "over MAVLink (ArduPlane GUIDED with --command-style bank, PX4 offboard with\n"
+            "body_rate). See docs/COMPANION.md."
+        ),
+        epilog=(
+            "examples:\n"
+            "  relay-companion --scenario s.json --uav-id 1\n"
+            "  relay-companion --scenario s.json --uav-id 2 --mavlink udpin:0.0.0.0:14541 "
+            "--zenoh-connect tcp/10.0.0.1:7447\n"
+            "  relay-companion --scenario s.json --uav-id 1 --config companion.toml "
+            "--planner exhaustive"
+        ),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--scenario", type=Path, metavar="FILE",
+                   help="scenario JSON file (format v1): map, radio, fleet, planner")
+    p.add_argument("--uav-id", type=_uav_id, metavar="N",
+                   help="which UAV of the scenario this is; also its MAVLink system id")
+    p.add_argument("--config", type=Path, metavar="FILE.toml",
+                   help="TOML configuration (see companion/daemon/example.toml); the flags "
+                        "override it")
+    p.add_argument("--mavlink", metavar="URL",
+                   help="autopilot link, a pymavlink URL (default udpin:127.0.0.1:<14540+N-1>, "
+                        "where relay-sitl sends by default)")
+    p.add_argument("--fleet", metavar="NAME", help="fleet name in the Zenoh keys (default "
+                                                   "'default')")
+    p.add_argument("--zenoh-connect", action="append", metavar="EP",
+                   help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
+    p.add_argument("--zenoh-listen", action="append", metavar="EP",
+                   help="Zenoh endpoint to listen on (repeatable)")
+    p.add_argument("--zenoh-config", type=Path, metavar="FILE",
+                   help="Zenoh JSON5 configuration; the endpoint flags are inserted on top")
+    p.add_argument("--planner", choices=sorted(PLANNERS), help="planner (default ga)")
+    p.add_argument("--command-style", choices=TURN_STYLES,
+                   help="turn-command style: bank (ArduPlane GUIDED, default) or body_rate "
+                        "(PX4 offboard)")
+    p.add_argument("--seed", type=_seed, metavar="S",
+                   help="planner random seed (default: the UAV id)")
+    p.add_argument("--log-level", choices=LOG_LEVELS, help="logging level (default INFO)")
+    p.add_argument("-v", "--verbose", action="store_true", help="DEBUG logging")
+    return p
+
+
+def config_from_args(args: argparse.Namespace):
+    """The `CompanionConfig` of parsed arguments: the TOML file, then the flags."""
+    file_values = load_toml(args.config) if args.config is not None else {}
+    cli = {
+        "scenario": args.scenario,
+        "uav_id": args.uav_id,
+        "mavlink": args.mavlink,
+        "fleet": args.fleet,
+        "zenoh_connect": tuple(args.zenoh_connect) if args.zenoh_connect else None,
+        "zenoh_listen": tuple(args.zenoh_listen) if args.zenoh_listen else None,
+        "zenoh_config": args.zenoh_config,
+        "planner": args.planner,
+        "command_style": args.command_style,
+        "seed": args.seed,
+        "log_level": "DEBUG" if args.verbose else args.log_level,
+    }
+    return build_config(file_values, cli, file_name=str(args.config) if args.config else None)
+
+
+def main(argv: list[str] | None = None) -> int:
+    from companion.daemon.service import CompanionService
+
+    args = build_parser().parse_args(argv)
+    try:
+        config = config_from_args(args)
+        check_mavlink_url(config.mavlink_url)
+        zenoh_config(config.zenoh_config, config.zenoh_connect, config.zenoh_listen)
+    except ProtocolError as exc:
+        print(f"relay-companion: error: {exc}", file=sys.stderr)
+        return 2
+    logging.basicConfig(level=getattr(logging, config.log_level),
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    try:
+        return CompanionService(config).run()
+    except ProtocolError as exc:
+        print(f"relay-companion: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,392 @@
+"""The relay-companion service: the I/O shell and the steady control clock around the core.
+
+Theory of operation (the uvicorn shape). `CompanionService(config).run()` is
+``startup()``, then ``main_loop()``, then ``shutdown()``:
+
+* startup loads the scenario and the city, builds the obstruction model, the planner
+  and the `CompanionCore`, runs one throw-away plan so the numba kernels are compiled
+  or loaded before the first tick (never inside the timed loop), opens the MAVLink
+  link and the bus, declares the liveliness token and subscribes to the ground fixes,
+  the peers' plans and the peers' liveliness (with history, so peers already alive
+  are seen). Bus callbacks only put the sample on a bounded queue and return.
+* main_loop runs on ``time.monotonic``. Ticks lie on the grid t_k = t_0 + k T with
+  absolute deadlines, so the period never drifts. Each pass: drain the queue into the
+  core, drain the MAVLink link into the core, send what ``core.poll`` asks for and our
+  1 Hz heartbeat, collect a finished plan (publish it), and when t_k comes, send the
+  tick's ONE command first, then publish the UavState and submit the plan for t_{k+1}
+  to the planner thread with a deadline of ``planning_fraction`` T after t_k. The
+  thread only computes (`core.solve` on a frozen `PlanRequest`); the main thread keeps
+  receiving and is never blocked by it, so a slow plan cannot delay a command: the
+  core falls back on the previous plan or the hold command. Between events the loop
+  sleeps in ``select`` on the link (at most 50 ms, so signals are noticed quickly).
+  A tick reached more than ``late_tick_fraction`` T late (the process was stalled) is
+  skipped, and so is every grid tick already past: the loop moves to the next tick on
+  the grid and counts the missed ones.
+* shutdown (SIGINT or SIGTERM; handlers only set flags) waits for a running plan, logs
+  the counters, closes the bus (the token is withdrawn, peers see the delete) and the
+  link. A second signal skips the wait. Exit code 0; 130 after a forced exit.
+
+Time base: the core works in UNIX seconds (fix stamps and plans are UNIX times), taken
+as monotonic + an offset read once at startup, so the control clock stays steady even
+if the system clock is stepped; keep the clock NTP-disciplined before starting.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import queue
+import signal
+import threading
+import time
+from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion.daemon.autopilot_link import AutopilotLink
+from companion.daemon.bus import Bus, ZenohBus, zenoh_config
+from companion.daemon.config import CompanionConfig, ConfigError
+from companion.daemon.core import (
+    CompanionCore,
+    LinkState,
+    PlanRequest,
+    TickCommand,
+    solve,
+    warm_up_request,
+)
+from companion.planners import make_planner
+from protocol.errors import ProtocolError
+
+__all__ = ["CompanionService", "ThreadRunner", "InlineRunner", "ServiceCounters"]
+
+log = logging.getLogger(__name__)
+
+_MAX_WAIT_S = 0.05  # longest sleep, so a signal is noticed within 50 ms
+_QUEUE_MAX = 10_000  # bus samples waiting for the main loop
+_WAITING_LOG_S = 5.0
+
+
+class ThreadRunner:
+    """Plans in one worker thread (the main thread keeps the clock)."""
+
+    def __init__(self) -> None:
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="planner")
+
+    def submit(self, fn: Callable[[], object]) -> Future:
+        return self._pool.submit(fn)
+
+    def shutdown(self, wait: bool) -> None:
+        self._pool.shutdown(wait=wait, cancel_futures=True)
+
+
+class InlineRunner:
+    """Plans synchronously in the caller's thread (tests with a fake clock)."""
+
+    def submit(self, fn: Callable[[], object]) -> Future:
+        future: Future = Future()
+        try:
+            future.set_result(fn())
+        except Exception as exc:  # handed to the core like a worker's exception
+            future.set_exception(exc)
+        return future
+
+    def shutdown(self, wait: bool) -> None:
+        return None
+
+
+@dataclass
+class ServiceCounters:
+    bus_overflow: int = 0  # samples dropped because the queue was full
+    handler_errors: int = 0  # unexpected errors while handling one input
+    publish_errors: int = 0
+    plans_overrun: int = 0  # a tick came while the previous plan was still running
+
+
+def _default_link(config: CompanionConfig) -> AutopilotLink:
+    return AutopilotLink.open(config.mavlink_url, source_system=config.uav_id,
+                              source_component=config.source_component,
+                              heartbeat_period_s=config.heartbeat_period_s)
+
+
+def _default_bus(config: CompanionConfig) -> Bus:
+    return ZenohBus(zenoh_config(config.zenoh_config, config.zenoh_connect,
+                                 config.zenoh_listen))
+
+
+class CompanionService:
+    """One relay-companion process: `run()` = startup, main_loop, shutdown."""
+
+    def __init__(
+        self,
+        config: CompanionConfig,
+        *,
+        bus_factory: Callable[[CompanionConfig], Bus] = _default_bus,
+        link_factory: Callable[[CompanionConfig], object] = _default_link,
+        runner: ThreadRunner | InlineRunner | None = None,
+        clock: Callable[[], float] = time.monotonic,
+        unix_clock: Callable[[], float] = time.time,
+    ) -> None:
+        self.config = config
+        self._bus_factory = bus_factory
+        self._link_factory = link_factory
+        self._runner = runner
+        self._clock = clock
+        self._unix_clock = unix_clock
+        self.should_exit = False
+        self.force_exit = False
+        self.counters = ServiceCounters()
+        self.core: CompanionCore | None = None
+        self.bus: Bus | None = None
+        self.link = None
+        self._token = None
+        self._queue: queue.Queue = queue.Queue(maxsize=_QUEUE_MAX)
+        self._unix_offset_s = 0.0
+        self._future: Future | None = None
+        self._request: PlanRequest | None = None
+        self._tick_index = 0
+        self._started = False
+
+    # -- lifecycle ------------------------------------------------------------------
+    def run(self) -> int:
+        if threading.current_thread() is threading.main_thread():
+            self.install_signal_handlers()
+        try:
+            self.startup()
+            self.main_loop()
+        finally:
+            self.shutdown()
+        return 130 if self.force_exit else 0
+
+    def install_signal_handlers(self) -> None:
+        def handle(signum, frame):  # noqa: ARG001 - the signal API's signature
+            if self.should_exit:
+                self.force_exit = True
+            self.should_exit = True
+
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, handle)
+
+    def unix(self, mono_s: float) -> float:
+        return mono_s + self._unix_offset_s
+
+    def startup(self) -> None:
+        from companion.obstruction import Obstruction
+        from protocol.buildings import load_city
+        from protocol.scenario import load_scenario
+
+        cfg = self.config
+        self._unix_offset_s = self._unix_clock() - self._clock()
+        t0 = time.perf_counter()
+        scenario = load_scenario(cfg.scenario)
+        try:
+            scenario.uav(cfg.uav_id)
+        except ProtocolError as exc:
+            raise ConfigError("--uav-id", f"{exc.message} in {scenario.source}") from None
+        city = load_city(scenario)
+        obstruction = Obstruction(city) if city.n_buildings else None
+        planner = make_planner(cfg.planner)
+        self.core = CompanionCore(scenario, cfg, rng=np.random.default_rng(cfg.rng_seed),
+                                  obstruction=obstruction, planner=planner,
+                                  start_s=self.unix(self._clock()))
+        t1 = time.perf_counter()
+        # Compile or load the numba kernels now, with a throw-away generator.
+        solve(warm_up_request(scenario, cfg.uav_id, planner, obstruction),
+              np.random.default_rng(0), budget_s=None, clock=time.perf_counter)
+        log.info("scenario %s: %d buildings, %d ground vehicles, UAV %d, planner %s, "
+                 "period %.3g s; loaded in %.2f s, planner warmed up in %.2f s",
+                 scenario.source, city.n_buildings, len(scenario.ground), cfg.uav_id,
+                 cfg.planner, self.core.period_s, t1 - t0, time.perf_counter() - t1)
+        if self._runner is None:
+            self._runner = ThreadRunner()
+        self.link = self._link_factory(cfg)
+        self.bus = self._bus_factory(cfg)
+        core = self.core
+        subs = core.subscriptions
+        self.bus.subscribe(subs["fix"], lambda k, p: self._enqueue("fix", k, p))
+        self.bus.subscribe(subs["plan"], lambda k, p: self._enqueue("plan", k, p))
+        self.bus.subscribe_liveliness(subs["alive"], lambda k, a: self._enqueue("alive", k, a),
+                                      history=True)
+        self._token = self.bus.declare_token(core.token_key)
+        self._started = True
+        log.info("relay-companion UAV %d ready: fleet %r, MAVLink %s, command style %s, "
+                 "token %s", cfg.uav_id, cfg.fleet, cfg.mavlink_url, cfg.command_style,
+                 core.token_key)
+
+    def _enqueue(self, kind: str, key: str, value: object) -> None:
+        # Runs on the bus's threads: never block.
+        try:
+            self._queue.put_nowait((kind, key, value, self._clock()))
+        except queue.Full:
+            self.counters.bus_overflow += 1
+
+    def main_loop(self) -> None:
+        core = self.core
+        assert core is not None and self.link is not None
+        period = core.period_s
+        late_tol = self.config.late_tick_fraction * period
+        t0 = self._clock()
+        self._tick_index = 0
+        next_tick = t0
+        next_counters = t0 + self.config.counters_period_s
+        next_waiting_log = t0
+        while not self.should_exit:
+            now = self._clock()
+            self._drain_bus()
+            self._drain_link()
+            self._send_all(core.poll(self.unix(now)))
+            self.link.heartbeat(now)
+            self._collect_plan()
+            if core.link_state is LinkState.WAITING and now >= next_waiting_log:
+                log.info("waiting for the autopilot's heartbeat on %s", self.config.mavlink_url)
+                next_waiting_log = now + _WAITING_LOG_S
+            now = self._clock()
+            if now >= next_tick:
+                if now - next_tick > late_tol:
+                    k_next = math.floor((now - t0) / period) + 1
+                    missed = k_next - self._tick_index
+                    core.note_missed_ticks(missed)
+                    log.warning("%d tick(s) missed (%.0f ms late): skipping to the next one",
+                                missed, 1e3 * (now - next_tick))
+                    self._tick_index = k_next
+                    next_tick = t0 + k_next * period
+                else:
+                    self._tick(next_tick, period)
+                    self._tick_index += 1
+                    next_tick = t0 + self._tick_index * period
+            if now >= next_counters:
+                self.log_counters()
+                next_counters = now + self.config.counters_period_s
+            self.link.wait(min(_MAX_WAIT_S, max(0.0, next_tick - self._clock())))
+
+    def _tick(self, tick_mono: float, period: float) -> None:
+        core = self.core
+        tick_unix = self.unix(tick_mono)
+        cmd = core.begin_tick(tick_unix)
+        if cmd.message is not None:
+            self.link.send(cmd.message)
+        self._log_tick(cmd)
+        payload = core.state_message(tick_unix)
+        if payload is not None:
+            self._publish(core.state_key, payload)
+        if self._future is not None:
+            self.counters.plans_overrun += 1
+            return  # the previous plan is still running; it will come late
+        try:
+            request = core.prepare_plan(tick_unix + period, self.unix(self._clock()))
+        except Exception:  # a bug in one plan's inputs must not stop the commands
+            self.counters.handler_errors += 1
+            log.exception("preparing the plan for tick %d failed", self._tick_index + 1)
+            return
+        if request is None:
+            return
+        deadline = tick_mono + self.config.planning_fraction * period
+        budget = max(0.0, deadline - self._clock())
+        rng, clock = core.rng, self._clock
+        self._request = request
+        self._future = self._runner.submit(
+            lambda: solve(request, rng, budget_s=budget, clock=clock))
+
+    def _collect_plan(self) -> None:
+        future = self._future
+        if future is None or not future.done():
+            return
+        self._future = None
+        request, self._request = self._request, None
+        try:
+            outcome = future.result()
+        except Exception as exc:  # the planner's error goes to the core, which counts it
+            outcome = exc
+        out = self.core.accept_plan(request, outcome, self.unix(self._clock()))
+        if out.payload is not None:
+            self._publish(out.key, out.payload)
+
+    def _log_tick(self, cmd: TickCommand) -> None:
+        k = self._tick_index
+        state = cmd.link_state.value
+        if cmd.command_rad_s is None:
+            # While waiting for the first heartbeat the waiting line says it all.
+            level = logging.DEBUG if cmd.link_state is LinkState.WAITING else logging.INFO
+            log.log(level, "tick %d: no command (autopilot link %s)", k, state)
+            return
+        f = cmd.plan.fields if cmd.plan is not None else {}
+        cost, beta, dt = f.get("cost"), f.get("beta"), f.get("plan_time_s")
+        log.info("tick %d: u=%+.2f rad/s (%s), J=%s beta=%s, plan %s (%s), tracks %s, "
+                 "peers %s, link %s", k, cmd.command_rad_s, cmd.source,
+                 "-" if cost is None else f"{cost:.4g}", "-" if beta is None else beta,
+                 "-" if dt is None else f"{1e3 * dt:.0f} ms", f.get("stop_reason", "-"),
+                 f.get("tracks", "-"), f.get("peers", "-"), state)
+
+    def _drain_bus(self) -> None:
+        core = self.core
+        while True:
+            try:
+                kind, key, value, recv_mono = self._queue.get_nowait()
+            except queue.Empty:
+                return
+            now_s = self.unix(recv_mono)
+            try:
+                if kind == "fix":
+                    core.on_fix(key, value, now_s)
+                elif kind == "plan":
+                    core.on_peer_plan(key, value, now_s)
+                else:
+                    core.on_peer_liveliness(key, bool(value), now_s)
+            except Exception:  # one bad input must never stop the loop
+                self.counters.handler_errors += 1
+                log.exception("error while handling a %s sample on %s", kind, key)
+
+    def _drain_link(self) -> None:
+        now_s = self.unix(self._clock())
+        for msg in self.link.receive():
+            try:
+                self.core.on_telemetry(msg, now_s)
+            except Exception:
+                self.counters.handler_errors += 1
+                log.exception("error while handling %s", msg.get_type())
+
+    def _send_all(self, messages) -> None:
+        for msg in messages:
+            self.link.send(msg)
+
+    def _publish(self, key: str, payload: bytes) -> None:
+        try:
+            self.bus.publish(key, payload)
+        except Exception as exc:  # a transport error must not stop the control loop
+            self.counters.publish_errors += 1
+            log.warning("publish on %s failed: %s", key, exc)
+
+    def log_counters(self) -> None:
+        if self.core is None:
+            return
+        values = self.core.counters.as_dict()
+        values.update(self.counters.__dict__)
+        link = getattr(self.link, "counters", None)
+        if link is not None:
+            values.update({f"mavlink_{k}": v for k, v in link.__dict__.items()})
+        text = ", ".join(f"{k} {v}" for k, v in values.items() if v)
+        log.info("counters: %s", text or "all zero")
+
+    def shutdown(self) -> None:
+        if self._runner is not None:
+            self._runner.shutdown(wait=not self.force_exit)
+        if self._started:
+            self.log_counters()
+        if self._token is not None:
+            try:
+                self._token.undeclare()
+            except Exception as exc:
+                log.debug("token undeclare: %s", exc)
+            self._token = None
+        if self.bus is not None:
+            try:
+                self.bus.close()
+            except Exception as exc:
+                log.warning("closing the bus: %s", exc)
+            self.bus = None
+        if self.link is not None:
+            self.link.close()
+            self.link = None
+        if self._started:
+            log.info("relay-companion UAV %d stopped", self.config.uav_id)

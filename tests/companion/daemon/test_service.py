@@ -1,0 +1,239 @@
+"""The service loop on a fake clock: one command per tick on a steady grid, missed ticks,
+slow plans, publication, liveliness, bad input and signals."""
+
+from __future__ import annotations
+
+import os
+import signal
+from concurrent.futures import Future
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from companion.daemon.bus import InMemoryNetwork
+from companion.daemon.config import CompanionConfig
+from companion.daemon.service import CompanionService, InlineRunner
+from protocol import keys
+from protocol.mavlink_commands import PlaneMode
+from protocol.messages import Plan, UavState, decode_as
+from tests.companion.daemon.fakes import (
+    FakeClock,
+    FakeLink,
+    IdealAutopilot,
+    fix_payload,
+    plan_payload,
+    write_scenario,
+)
+
+UNIX_OFFSET_S = 1.7e9
+
+
+class Harness:
+    """A service wired to an ideal autopilot, an in-memory bus and a fake clock."""
+
+    def __init__(self, tmp_path: Path, *, runner=None, boot_s: float = 0.3,
+                 duration_s: float = 12.0, **cfg) -> None:
+        self.clock = FakeClock(1000.0)
+        runner = runner(self.clock) if runner is not None else InlineRunner()
+        self.net = InMemoryNetwork()
+        self.ground = self.net.bus()  # the test's publisher of fixes
+        self.config = CompanionConfig(scenario=write_scenario(tmp_path), uav_id=1, **cfg)
+        self.link = None
+        self.duration_s = duration_s
+        self.events: list = []  # (fake time, callable) run once that time has come
+        self.boot_s = boot_s
+        self.service = CompanionService(
+            self.config, bus_factory=lambda c: self.net.bus(), link_factory=self._make_link,
+            runner=runner, clock=self.clock,
+            unix_clock=lambda: self.clock() + UNIX_OFFSET_S)
+        self.t0 = None
+        self.next_fix_s = 0.0
+        self.fix_seq = 0
+
+    def _make_link(self, config):
+        s = self.service.core.scenario
+        self.autopilot = IdealAutopilot(s.origin, s.fleet, boot_s=self.boot_s)
+        self.link = FakeLink(self.autopilot, self.clock, self.clock())
+        self.link.on_wait = self._on_wait
+        return self.link
+
+    def _on_wait(self) -> None:
+        now = self.clock() - self.link.t0_s
+        while now >= self.next_fix_s:  # three vehicles at 2 Hz
+            for gid, e, n in (("g1", -300.0, 0.0), ("g2", 300.0, 0.0), ("g3", 0.0, 300.0)):
+                key, payload = fix_payload(self.service.core.scenario.origin, gid,
+                                           e + self.next_fix_s, n,
+                                           UNIX_OFFSET_S + self.link.t0_s + self.next_fix_s,
+                                           self.fix_seq)
+                self.ground.publish(key, payload)
+            self.fix_seq += 1
+            self.next_fix_s += 0.5
+        for event in [e for e in self.events if now >= e[0]]:
+            self.events.remove(event)
+            event[1]()
+        if now >= self.duration_s:
+            self.service.should_exit = True
+
+    def run(self) -> None:
+        svc = self.service
+        svc.startup()
+        try:
+            svc.main_loop()
+        finally:
+            svc.shutdown()
+
+    def commands(self):
+        return [t - self.link.t0_s for t, _ in self.link.sent_of("SET_ATTITUDE_TARGET")]
+
+
+def on_grid(times, period, phase):
+    return np.allclose(np.remainder(np.asarray(times) - phase + 1e-9, period), 1e-9, atol=1e-6)
+
+
+def test_one_command_per_tick_on_a_steady_grid_and_everything_published(tmp_path):
+    h = Harness(tmp_path)
+    plans, states = [], []
+    probe = h.net.bus()
+    probe.subscribe(keys.uav_plan("default", 1), lambda k, p: plans.append(decode_as(Plan, p)))
+    probe.subscribe(keys.uav_state("default", 1), lambda k, p: states.append(decode_as(UavState,
+                                                                                       p)))
+    alive = []
+    probe.subscribe_liveliness(keys.alive_uav_all("default"), lambda k, a: alive.append((k, a)))
+    h.run()
+    period = h.service.core.period_s
+    cmds = h.commands()
+    # Ticks from t = 0 every 0.5 s; the first heartbeat comes at 0.3 s, so commands run
+    # from the 0.5 s tick to the end, exactly one per tick and exactly on the grid.
+    assert len(cmds) == len(set(np.round(cmds, 6)))
+    assert on_grid(cmds, period, 0.0)
+    assert np.allclose(np.diff(cmds), period)
+    assert cmds[0] == pytest.approx(0.5) and cmds[-1] >= 11.5
+    assert h.autopilot.mode == PlaneMode.GUIDED
+    c = h.service.core.counters
+    assert c.commands_sent == len(cmds) and c.missed_ticks == 0
+    assert c.commands_planned == len(cmds) - 1 and c.commands_hold == 1
+    # Our heartbeat at 1 Hz; a plan per tick with UNIX horizon times from the next tick.
+    beats = np.asarray(h.link.heartbeats) - h.link.t0_s
+    assert np.allclose(np.diff(beats), 1.0)
+    assert len(plans) >= len(cmds) - 1 and len(states) >= len(cmds)
+    t0_unix = UNIX_OFFSET_S + h.link.t0_s
+    for plan in plans:
+        k = (plan.times_s[0] - t0_unix) / period
+        assert k == pytest.approx(round(k), abs=1e-6)
+    assert c.fixes_accepted > 60 and plans[-1].beta >= 0
+    assert alive[0] == ("relay/v1/default/alive/uav/1", True)
+    assert alive[-1] == ("relay/v1/default/alive/uav/1", False)  # withdrawn at shutdown
+    assert h.net.alive_keys() == [] and h.link.closed
+
+
+def test_bad_bus_input_is_counted_and_the_loop_goes_on(tmp_path):
+    h = Harness(tmp_path, duration_s=6.0)
+    junk = h.net.bus()
+    h.events.append((2.0, lambda: [junk.publish(keys.ground_gps("default", "g1"), b"\x00"),
+                                   junk.publish(keys.uav_plan("default", 2), b"{}"),
+                                   junk.publish(keys.ground_gps("default", "g9"), b"[1]")]))
+    h.run()
+    c = h.service.core.counters
+    assert c.fixes_invalid == 2 and c.plans_invalid == 1
+    cmds = h.commands()
+    assert on_grid(cmds, 0.5, 0.0) and cmds[-1] >= 5.5 and len(cmds) == 11
+
+
+def test_peers_over_the_bus_are_planned_around_then_dropped(tmp_path):
+    h = Harness(tmp_path, duration_s=9.0)
+    peer = {}
+    seen = {}
+
+    def peer_up():
+        peer["bus"] = h.net.bus()
+        peer["bus"].declare_token(keys.alive_uav("default", 2))
+
+    def peer_plan(k):
+        t = UNIX_OFFSET_S + h.clock()
+        key, payload = plan_payload(2, [t, t + 0.5, t + 5.0], [[0, 200, 100], [10, 200, 100],
+                                                                [100, 200, 100]], k, t)
+        peer["bus"].publish(key, payload)
+
+    def look():
+        seen["peers"] = tuple(h.service.core.active_peers(UNIX_OFFSET_S + h.clock()))
+
+    h.events.append((1.0, peer_up))
+    h.events += [(1.0 + 0.5 * k, lambda k=k: peer_plan(k + 1)) for k in range(8)]
+    h.events.append((4.2, look))
+    h.events.append((5.2, lambda: peer["bus"].close()))  # token withdrawn
+    h.run()
+    c = h.service.core.counters
+    assert seen["peers"] == (2,)
+    assert c.plans_used == 8 and c.peers_dropped == 1
+    assert h.service.core.active_peers(UNIX_OFFSET_S + h.clock()) == {}
+    assert c.plans_own > 10  # our own plans echoed back, ignored
+
+
+def test_a_stall_skips_to_the_next_tick_on_the_grid(tmp_path):
+    h = Harness(tmp_path, duration_s=8.0)
+
+    def stall():
+        h.clock.now_s += 1.7  # the process was suspended for 1.7 s
+
+    h.events.append((3.1, stall))
+    h.run()
+    cmds = h.commands()
+    assert on_grid(cmds, 0.5, 0.0)
+    gaps = np.diff(cmds)
+    assert gaps.max() == pytest.approx(2.0)  # 3.5, 4.0, 4.5 missed: 3.0 -> 5.0
+    assert h.service.core.counters.missed_ticks == 3
+    assert h.service.core.counters.commands_sent == len(cmds)
+
+
+class SlowRunner:
+    """A worker whose plans take ``delay_s`` of fake time (a futures stand-in)."""
+
+    def __init__(self, clock: FakeClock, delay_s: float) -> None:
+        self.clock, self.delay_s = clock, delay_s
+        self.jobs: list = []
+
+    def submit(self, fn):
+        fut = _TimedFuture(self.clock, self.clock() + self.delay_s, fn)
+        self.jobs.append(fut)
+        return fut
+
+    def shutdown(self, wait):
+        return None
+
+
+class _TimedFuture(Future):
+    def __init__(self, clock, ready_s, fn):
+        super().__init__()
+        self._clock, self._ready_s, self._fn = clock, ready_s, fn
+
+    def done(self):
+        if not super().done() and self._clock() >= self._ready_s:
+            self.set_result(self._fn())
+        return super().done()
+
+
+def test_slow_plans_never_delay_a_command(tmp_path):
+    h = Harness(tmp_path, duration_s=8.0, runner=lambda clock: SlowRunner(clock, 0.7))
+    h.run()
+    cmds = h.commands()
+    assert on_grid(cmds, 0.5, 0.0) and np.allclose(np.diff(cmds), 0.5)
+    c, s = h.service.core.counters, h.service.counters
+    # Each plan takes 0.7 s > T: every one comes after its tick and is discarded, the
+    # next tick finds it still running; the commands are the hold command throughout.
+    assert c.plans_late >= 5 and s.plans_overrun >= 5 and c.commands_planned == 0
+    assert c.commands_sent == len(cmds) == c.commands_hold + c.commands_fallback
+
+
+def test_signal_handlers_only_set_flags():
+    svc = CompanionService(CompanionConfig(scenario=Path("s.json"), uav_id=1))
+    old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        svc.install_signal_handlers()
+        os.kill(os.getpid(), signal.SIGINT)
+        assert svc.should_exit and not svc.force_exit
+        os.kill(os.getpid(), signal.SIGTERM)
+        assert svc.force_exit
+    finally:
+        for s, handler in old.items():
+            signal.signal(s, handler)
