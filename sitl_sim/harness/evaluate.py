@@ -63,6 +63,7 @@ class ScenarioEvaluation:
         return {
             "nodes": list(self.node_ids),
             "weights": self.network.weights.tolist(),
+            "inside_m": self.network.inside_m.tolist(),
             "tree_edges": self.network.tree_edges.tolist(),
             "gmc": self.network.gmc,
             "wcc": self.network.wcc,
