@@ -74,8 +74,8 @@ def test_json_contract(tmp_path):
     proc = relay_sim(write(tmp_path, scenario()), "--json")
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout)  # exactly one JSON object on stdout
-    assert set(out) == {"nodes", "weights", "tree_edges", "gmc", "wcc", "mgmc", "beta",
-                        "ground_only"}
+    assert set(out) == {"nodes", "weights", "inside_m", "tree_edges", "gmc", "wcc", "mgmc",
+                        "beta", "ground_only"}
     assert out["nodes"] == [7, 3, "g-b", "g-a", "g-c", "g-d"]  # UAVs first, file order
     n = 6
     w = np.array(out["weights"])
