@@ -23,6 +23,8 @@ SUBCOMMANDS: tuple[str, ...] = (
     "sitl_sim.harness.place",
     "sitl_sim.harness.scenario_cmd",
     "sitl_sim.harness.bench",
+    "sitl_sim.harness.run_cmd",
+    "sitl_sim.harness.fast_cmd",
 )
 
 

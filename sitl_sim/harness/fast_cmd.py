@@ -1,0 +1,72 @@
+"""`relay-sim fast [SCENARIO] [--duration S] [--out DIR] [--seed S] [--planner P]`: the
+mission of `relay-sim run`, in fast time, in one process.
+
+The same ground traffic, autopilot state machine and aircraft model, and companion cores
+as the real-time mission, wired in memory (`sitl_sim.harness.fast_time`); the same
+recorder and outputs (`sitl_sim.harness.mission`): summary.json, timeseries.csv,
+map.png and metrics.png in DIR. Deterministic for a seed: the planners get no wall-time
+budget. Experiment options: --metric (J_z of Eq. 30), --horizon (a Table 3 row),
+--speed and --max-turn-rate (fleet, Table 2), --uavs N (the first N UAVs), and
+--aircraft-start S to replay a real-time run's start (its autopilots boot S seconds
+after the traffic).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+
+from protocol.params import HORIZON_PRESETS_S, METRICS
+from sitl_sim.harness.mission import add_common_arguments, default_out_dir
+
+__all__ = ["add_parser", "run"]
+
+log = logging.getLogger(__name__)
+
+
+def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    p = sub.add_parser(
+        "fast",
+        help="run a whole mission in fast time, in one process",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    add_common_arguments(p, default_duration_s=120.0)
+    p.add_argument("--metric", choices=METRICS, default=None,
+                   help="planning metric J_z (default: the scenario's)")
+    p.add_argument("--horizon", type=int, choices=sorted(HORIZON_PRESETS_S), default=None,
+                   metavar="S", help="horizon preset in seconds, a Table 3 row "
+                   f"({', '.join(str(k) for k in sorted(HORIZON_PRESETS_S))}; default: the "
+                   "scenario's)")
+    p.add_argument("--speed", type=float, default=None, metavar="M_S",
+                   help="UAV airspeed v in m/s (default: the scenario's fleet)")
+    p.add_argument("--max-turn-rate", type=float, default=None, metavar="RAD_S",
+                   help="turn-rate limit omega_max in rad/s (default: the scenario's fleet)")
+    p.add_argument("--uavs", type=int, default=None, metavar="N",
+                   help="fly only the first N UAVs of the scenario")
+    p.add_argument("--aircraft-start", type=float, default=0.0, metavar="S",
+                   help="boot the autopilots S seconds after the traffic starts, as a real-time "
+                        "run does (its summary.json's aircraft_start_s; default 0)")
+    p.add_argument("--no-plots", action="store_true", help="skip map.png and metrics.png")
+    p.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    from protocol.scenario import load_scenario
+    from sitl_sim.harness.fast_time import run_fast
+    from sitl_sim.harness.mission import format_summary, write_outputs
+
+    scenario = load_scenario(args.scenario)
+    result = run_fast(scenario, args.duration, args.seed, args.planner, metric=args.metric,
+                      horizon_s=args.horizon, speed_m_s=args.speed,
+                      max_turn_rate_rad_s=args.max_turn_rate, n_uavs=args.uavs,
+                      aircraft_start_s=args.aircraft_start, progress=not args.quiet)
+    out = Path(args.out or default_out_dir("fast"))
+    summ = write_outputs(result, out, plots=not args.no_plots)
+    if not args.quiet:
+        print(format_summary(summ, out), file=sys.stderr)
+        print(f"  wall time {result.extras['wall_time_s']:.2f} s", file=sys.stderr)
+    return 0

@@ -1,0 +1,454 @@
+"""The mission in fast time, in one process: the same world, the same companions, no clock.
+
+Theory of operation. `FastWorld` wires, in memory, exactly the pieces the real-time
+mission runs as separate processes:
+
+- ground traffic: `sitl_sim.ground.publisher.GroundPublisher` over `Traffic` (seeded as
+  relay-ground seeds it), its payloads caught by a `MemorySink`: GPS fixes at the GPS
+  rate, truth at 1 / T_s;
+- one autopilot per UAV: the pure `sitl_sim.autopilot.autopilot.Autopilot` state machine
+  relay-sitl wraps, stepped on its physics grid (``sitl.rate_hz``) through
+  `sitl_sim.autopilot.aircraft` with the commanded turn rate. It starts in LOITER,
+  like the process, and obeys SET_ATTITUDE_TARGET only in GUIDED, decoding the bank
+  style (phi = atan(-v omega / g), so omega = -g tan(phi) / v);
+- one `companion.daemon.core.CompanionCore` per UAV, the pure core of relay-companion:
+  tracker, planner, link supervision. Every message between an autopilot and its
+  companion is packed into MAVLink 2 bytes and parsed back, as over UDP, so float32
+  fields round exactly as on the wire; the companion's 1 Hz heartbeat is sent too.
+
+Telemetry. The autopilots stream at the rates the companions request (10 Hz position
+and attitude), as relay-sitl does; the streams no companion reads (SYS_STATUS,
+GPS_RAW_INT, HOME_POSITION, EXTENDED_SYS_STATE) are switched off by the harness, as a
+ground station on the link would, since building them is most of an autopilot's cost.
+
+One control period [t_k, t_(k+1)) of T_s:
+
+    1. traffic published up to t_k; every GPS fix goes to every companion;
+    2. the recorder scores the TRUE network at t_k (`MissionRecorder`);
+    3. every companion steps at t_k (`CompanionCore.step`): the command of tick t_k goes
+       to its autopilot at once, then it plans for t_(k+1) and its Plan goes to every
+       peer (the bus delivers within milliseconds, long before the next tick);
+    4. the autopilots fly to t_(k+1), one physics step at a time; their telemetry
+       reaches the companions with the simulated time it was produced at. A HEARTBEAT
+       (or a reply) is handed over at once and the companion's link supervision runs
+       (`CompanionCore.poll`), as the service polls after every read of its link, so
+       GUIDED is requested as soon as the first heartbeat arrives. Positions, attitudes
+       and speeds wait until the companion next reads its snapshot, and only the latest
+       of each kind is handed over (`FastWorld._flush`): the snapshot keeps only the
+       latest of each anyway, so the companion plans from exactly what it would hold.
+
+Start. Each autopilot may boot later than the traffic (``aircraft_start_s``), as in a
+real-time run, where the SITLs start once relay-ground publishes; until then its UAV
+sits at its start position and nothing reaches it. `replay_aircraft_starts` turns a
+run's summary into the boots that reproduce its delays from boot to first command.
+
+The planners get no wall-time budget (their clock is the simulated time), so a mission
+is a pure function of the scenario, the options and the seed. UNIX times in the
+messages are ``FAST_EPOCH_UNIX_S + t``.
+
+`run_fast(scenario, duration_s, seed, planner, ...)` returns a `MissionResult` and writes
+nothing; `apply_overrides` gives the experiment knobs (metric, horizon preset, fleet,
+number of UAVs).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from protocol.errors import ProtocolError
+from protocol.mavlink_commands import companion_heartbeat, mavlink2
+from protocol.messages import TruthSample, decode_as
+from protocol.params import HORIZON_PRESETS_S, METRICS
+from protocol.scenario import Scenario
+
+__all__ = ["FAST_EPOCH_UNIX_S", "TELEMETRY_TYPES", "apply_overrides", "FastWorld", "run_fast",
+           "replay_aircraft_starts"]
+
+log = logging.getLogger(__name__)
+
+FAST_EPOCH_UNIX_S = 1.7e9  # UNIX time of mission time 0 in fast time (any fixed value)
+# What a companion reads from its autopilot; the rest of the stream is not delivered.
+TELEMETRY_TYPES = frozenset({"HEARTBEAT", "GLOBAL_POSITION_INT", "ATTITUDE", "VFR_HUD",
+                             "COMMAND_ACK", "STATUSTEXT"})
+_GCS_SYSTEM, _GCS_COMPONENT = 255, 190  # a ground station's MAVLink ids
+# Kinds a companion's telemetry snapshot keeps only the latest of (`_Uav.pending`).
+_LATEST_ONLY = frozenset({"GLOBAL_POSITION_INT", "ATTITUDE", "VFR_HUD"})
+_UNREAD_STREAMS = ("SYS_STATUS", "GPS_RAW_INT", "HOME_POSITION", "EXTENDED_SYS_STATE")
+_EPS_S = 1e-9
+
+
+def apply_overrides(
+    scenario: Scenario,
+    *,
+    metric: str | None = None,
+    horizon_s: int | None = None,
+    speed_m_s: float | None = None,
+    max_turn_rate_rad_s: float | None = None,
+    n_uavs: int | None = None,
+) -> Scenario:
+    """``scenario`` with experiment overrides (None keeps the scenario's value).
+
+    ``horizon_s`` picks a Table 3 row (5, 10, 15, 20, 25); ``n_uavs`` keeps the first N
+    UAVs of the scenario.
+    """
+    planner, fleet, uavs = scenario.planner, scenario.fleet, scenario.uavs
+    if metric is not None:
+        if metric not in METRICS:
+            raise ProtocolError("--metric", f"must be one of {list(METRICS)}, got {metric!r}")
+        planner = dataclasses.replace(planner, metric=metric)
+    if horizon_s is not None:
+        if horizon_s not in HORIZON_PRESETS_S:
+            raise ProtocolError("--horizon", f"must be one of {sorted(HORIZON_PRESETS_S)} "
+                                             f"(Table 3), got {horizon_s!r}")
+        planner = dataclasses.replace(planner, horizon_steps_s=HORIZON_PRESETS_S[horizon_s])
+    changes = {}
+    if speed_m_s is not None:
+        changes["speed_m_s"] = speed_m_s
+    if max_turn_rate_rad_s is not None:
+        changes["max_turn_rate_rad_s"] = max_turn_rate_rad_s
+    if changes:
+        try:
+            fleet = dataclasses.replace(fleet, **changes)
+        except ProtocolError as exc:
+            flag = {"speed_m_s": "--speed", "max_turn_rate_rad_s": "--max-turn-rate"}.get(
+                exc.path, exc.path)
+            raise ProtocolError(flag, exc.message) from None
+    if n_uavs is not None:
+        if not 1 <= n_uavs <= len(uavs):
+            raise ProtocolError("--uavs", f"must be in 1..{len(uavs)} (the scenario's UAVs), "
+                                          f"got {n_uavs!r}")
+        uavs = uavs[:n_uavs]
+    return dataclasses.replace(scenario, planner=planner, fleet=fleet, uavs=uavs)
+
+
+def _wire(mav, msg):
+    """``msg`` as the receiver sees it: packed by ``mav`` (its ids) and parsed back."""
+    buf = msg.pack(mav)
+    return mav.decode(bytearray(buf))
+
+
+@dataclass(eq=False)
+class _Uav:
+    id: int
+    autopilot: object  # sitl_sim.autopilot.autopilot.Autopilot
+    core: object  # companion.daemon.core.CompanionCore
+    ap_mav: object  # MAVLink packer with the autopilot's ids
+    co_mav: object  # MAVLink packer with the companion's ids
+    start_s: float = 0.0  # mission time at which the autopilot boots
+    # The latest GLOBAL_POSITION_INT / ATTITUDE / VFR_HUD not yet handed over:
+    # kind -> (world time produced, order, message).
+    pending: dict = field(default_factory=dict)
+    booted: bool = False
+    arrivals_s: list[float] = field(default_factory=list)  # commands received, mission time
+    peers_seen: set[int] = field(default_factory=set)
+
+
+class FastWorld:
+    """Ground traffic, autopilots and companions of one scenario, stepped in fast time."""
+
+    def __init__(self, scenario: Scenario, *, seed: int = 0, planner: str = "ga",
+                 city=None, obstruction=None, fleet_name: str | None = None,
+                 aircraft_start_s: float | Mapping[int, float] = 0.0) -> None:
+        from companion.daemon.config import CompanionConfig
+        from companion.daemon.core import CompanionCore
+        from companion.obstruction import Obstruction
+        from protocol import keys
+        from protocol.buildings import load_city
+        from sitl_sim.autopilot.autopilot import Autopilot, AutopilotConfig
+        from sitl_sim.ground.publisher import GroundPublisher, MemorySink
+        from sitl_sim.ground.traffic import Traffic
+        from sitl_sim.harness.mission import planner_seed
+        from sitl_sim.harness.recorder import MissionRecorder
+
+        if not scenario.uavs:
+            raise ProtocolError(scenario.source, "the scenario has no UAVs to fly")
+        if not scenario.ground:
+            raise ProtocolError(scenario.source, "the scenario has no ground vehicles")
+        starts = _aircraft_starts(aircraft_start_s, [u.id for u in scenario.uavs])
+        self.scenario = scenario
+        self.seed = int(seed)
+        self.planner = planner
+        self.fleet_name = fleet_name or keys.DEFAULT_FLEET
+        self.period_s = float(scenario.planner.control_period_s)
+        self.rate_hz = float(scenario.sitl.rate_hz)
+        self.city = city if city is not None else load_city(scenario)
+        self.obstruction = obstruction if obstruction is not None else Obstruction(self.city)
+        self.epoch_s = FAST_EPOCH_UNIX_S
+        self.t_s = 0.0  # simulated mission time
+        self.aircraft_start_s = starts  # UAV id -> mission time its autopilot boots
+        self.k = 0  # next control period
+
+        self.traffic = Traffic.from_scenario(scenario, np.random.default_rng(self.seed))
+        self.sink = MemorySink()
+        self.publisher = GroundPublisher(self.traffic, self.sink, scenario.origin,
+                                         fleet=self.fleet_name,
+                                         truth_rate_hz=1.0 / self.period_s,
+                                         epoch_unix_s=self.epoch_s)
+        self.ground_ids = [g.id for g in scenario.ground]
+        self._ground_index = {gid: i for i, gid in enumerate(self.ground_ids)}
+        self.truth_m = np.array([g.position_m for g in scenario.ground], dtype=np.float64)
+        self.recorder = MissionRecorder(len(scenario.uavs), len(scenario.ground),
+                                        scenario.radio, self.obstruction,
+                                        scenario.desired_weight)
+        self.uavs: list[_Uav] = []
+        for u in scenario.uavs:
+            ap = Autopilot(AutopilotConfig.from_scenario(scenario, u.id))
+            config = CompanionConfig(scenario=Path(scenario.source), uav_id=u.id,
+                                     fleet=self.fleet_name, planner=planner,
+                                     seed=planner_seed(self.seed, u.id))
+            core = CompanionCore(scenario, config, rng=np.random.default_rng(config.seed),
+                                 obstruction=self.obstruction, start_s=self.epoch_s)
+            ap_mav = mavlink2.MAVLink(None, srcSystem=u.id, srcComponent=ap.component_id)
+            co_mav = mavlink2.MAVLink(None, srcSystem=u.id,
+                                      srcComponent=config.source_component)
+            self.uavs.append(_Uav(u.id, ap, core, ap_mav, co_mav, starts[u.id]))
+        self._gcs_mav = mavlink2.MAVLink(None, srcSystem=_GCS_SYSTEM, srcComponent=_GCS_COMPONENT)
+        self._order = 0  # production order of pending telemetry
+        for a in self.uavs:
+            for b in self.uavs:
+                if a is not b:
+                    a.core.on_peer_liveliness(b.core.token_key, True, self.epoch_s)
+        self._next_heartbeat_s = 0.0
+        for uav in self.uavs:
+            if uav.start_s == 0.0:
+                self._boot(uav, 0.0)
+        self.heartbeat_period_s = float(self.uavs[0].core.config.heartbeat_period_s)
+
+    def _boot(self, uav: _Uav, t_s: float) -> None:
+        uav.booted = True
+        self._deliver(uav, uav.autopilot.startup(), t_s)
+
+    def _deliver(self, uav: _Uav, outgoing, t_s: float) -> None:
+        """Telemetry to the companion; after a HEARTBEAT or a reply, what its link
+        supervision asks for at once (GUIDED, stream rates), as the service polls after
+        every read of its link."""
+        if self._to_companion(uav, outgoing, t_s):
+            self._flush(uav)
+            for msg in uav.core.poll(self.epoch_s + t_s):
+                self._to_autopilot(uav, msg, t_s)
+
+    # -- links -----------------------------------------------------------------------
+    def _to_companion(self, uav: _Uav, outgoing, t_s: float) -> bool:
+        """Hand ``outgoing`` to the companion; True if it held more than position,
+        attitude and speed (which wait in ``pending``, see `_flush`)."""
+        urgent = False
+        for item in outgoing:
+            kind = item.msg.get_type()
+            if kind in _LATEST_ONLY:
+                self._order += 1
+                uav.pending[kind] = (t_s, self._order, item.msg)
+            elif kind in TELEMETRY_TYPES:
+                self._flush(uav)
+                uav.core.on_telemetry(_wire(uav.ap_mav, item.msg), self.epoch_s + t_s)
+                urgent = True
+        return urgent
+
+    def _flush(self, uav: _Uav) -> None:
+        """Hand over the pending telemetry, in the order it was produced, with the time
+        it was produced. The companion's snapshot keeps only the latest position,
+        attitude and speed, and is read only when it polls or ticks, which is always
+        after a flush, so it reads exactly what it would have after every message."""
+        items = sorted(uav.pending.values(), key=lambda x: (x[0], x[1]))
+        uav.pending.clear()
+        for t_s, _, msg in items:
+            uav.core.on_telemetry(_wire(uav.ap_mav, msg), self.epoch_s + t_s)
+
+    def _to_autopilot(self, uav: _Uav, msg, t_s: float) -> None:
+        if not uav.booted:
+            return  # nobody listens yet: the datagram is lost, as over UDP
+        wire = _wire(uav.co_mav, msg)
+        replies = uav.autopilot.handle(wire)
+        kind = wire.get_type()
+        if kind == "SET_ATTITUDE_TARGET":
+            uav.arrivals_s.append(t_s)
+        self._to_companion(uav, replies, t_s)
+        if kind == "COMMAND_LONG" and wire.command == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL:
+            self._telemetry_plan(uav)
+
+    def _telemetry_plan(self, uav: _Uav) -> None:
+        """Switch off the streams no companion reads, as a ground station would."""
+        from protocol.mavlink_commands import set_message_interval
+
+        for name in _UNREAD_STREAMS:
+            mid = getattr(mavlink2, f"MAVLINK_MSG_ID_{name}")
+            cmd = set_message_interval(mid, 0.0, target_system=uav.id,
+                                       target_component=uav.autopilot.component_id)
+            uav.autopilot.handle(_wire(self._gcs_mav, cmd))  # its COMMAND_ACK is the GCS's
+
+    # -- one control period ------------------------------------------------------------
+    def _ground_until(self, t_s: float) -> None:
+        self.publisher.publish_until(t_s)
+        items, self.sink.items = self.sink.items, []
+        now = self.epoch_s + t_s
+        for key, payload in items:
+            if "/truth/" in key:
+                sample = decode_as(TruthSample, payload)
+                self.truth_m[self._ground_index[sample.id]] = sample.position_m
+            else:
+                for uav in self.uavs:
+                    uav.core.on_fix(key, payload, now)
+
+    def step(self):
+        """Run control period k; returns its `PeriodRecord`."""
+        t = self.k * self.period_s
+        now = self.epoch_s + t
+        self._ground_until(t)
+        rec = self.recorder.record(t, np.array([u.autopilot.state.pos_enu_m for u in self.uavs]),
+                                   self.truth_m)
+        if t + _EPS_S >= self._next_heartbeat_s:
+            for uav in self.uavs:
+                self._to_autopilot(uav, companion_heartbeat(), t)
+            self._next_heartbeat_s += self.heartbeat_period_s
+        plans = []
+        for uav in self.uavs:
+            self._flush(uav)
+            out = uav.core.step(now)
+            for msg in out.requests:
+                self._to_autopilot(uav, msg, t)
+            if out.tick.message is not None:
+                self._to_autopilot(uav, out.tick.message, t)
+            if out.plan is not None and out.plan.payload is not None:
+                plans.append((uav, out.plan.key, out.plan.payload))
+                uav.peers_seen.update(out.plan.request.peer_ids)
+        for sender, key, payload in plans:
+            for uav in self.uavs:
+                if uav is not sender:
+                    uav.core.on_peer_plan(key, payload, now)
+        self._fly(t, t + self.period_s)
+        self.k += 1
+        self.t_s = self.k * self.period_s
+        return rec
+
+    def _fly(self, t0: float, t1: float) -> None:
+        """Step the world's physics grid over (t0, t1]; each autopilot runs on its own
+        clock, ``t - start_s``, and what it sends arrives at world time t."""
+        n = int(round((t1 - t0) * self.rate_hz))
+        k0 = int(round(t0 * self.rate_hz))
+        for j in range(1, n + 1):
+            t = (k0 + j) / self.rate_hz
+            for uav in self.uavs:
+                if not uav.booted:
+                    if t + _EPS_S < uav.start_s:
+                        continue
+                    self._boot(uav, t)
+                self._deliver(uav, uav.autopilot.advance(t - uav.start_s), t)
+
+
+def _aircraft_starts(value: float | Mapping[int, float], uav_ids: list[int]
+                     ) -> dict[int, float]:
+    starts = dict(value) if isinstance(value, Mapping) else {i: value for i in uav_ids}
+    missing = sorted(set(uav_ids) - set(starts))
+    if missing:
+        raise ProtocolError("aircraft_start_s", f"no start time for UAVs {missing}")
+    out = {}
+    for i in uav_ids:
+        x = starts[i]
+        if isinstance(x, bool) or not isinstance(x, int | float) or not (
+                math.isfinite(x) and x >= 0):
+            raise ProtocolError(f"aircraft_start_s[{i}]", f"must be a finite number >= 0, "
+                                                          f"got {x!r}")
+        out[i] = float(x)
+    return out
+
+
+def replay_aircraft_starts(run_summary: dict) -> dict[int, float]:
+    """Per-UAV ``aircraft_start_s`` that replays a real-time run's start in fast time.
+
+    In the run, UAV i's autopilot booted at A_i and its first command came delta_i
+    later, at its companion's first tick after the boot. In fast time the companions
+    tick on the grid k T_s, so a boot at A'_i = m T_s - (delta_i mod T_s) gives the same
+    delay to the first tick after the boot; m T_s is the grid point nearest A_i +
+    delta_i, so the boot moves by at most T_s / 2 against the traffic (one period later
+    if that would be before mission time 0).
+    """
+    period = float(run_summary["control_period_s"])
+    starts = run_summary["aircraft_start_s"]
+    out = {}
+    for u in run_summary["uavs"]:
+        a = starts.get(str(u["id"]))
+        first = u.get("first_command_s")
+        if a is None or first is None:
+            out[u["id"]] = max(0.0, float(a or 0.0))
+            continue
+        delta = max(0.0, first - a) % period
+        start = round((a + delta) / period) * period - delta
+        out[u["id"]] = start + period if start < 0.0 else start
+    return out
+
+
+def run_fast(
+    scenario: Scenario,
+    duration_s: float,
+    seed: int = 0,
+    planner: str = "ga",
+    *,
+    metric: str | None = None,
+    horizon_s: int | None = None,
+    speed_m_s: float | None = None,
+    max_turn_rate_rad_s: float | None = None,
+    n_uavs: int | None = None,
+    aircraft_start_s: float | Mapping[int, float] = 0.0,
+    city=None,
+    obstruction=None,
+    on_period: Callable | None = None,
+    progress: bool = False,
+):
+    """A whole mission in fast time; returns its `MissionResult` (writes nothing).
+
+    ``on_period(world, record)`` is called after every period. ``city`` / ``obstruction``
+    may be passed in to share them between runs of one scenario. ``aircraft_start_s``
+    (one value, or one per UAV id) boots the autopilots that long after the traffic
+    starts, holding the UAVs at their start positions until then: a real-time run
+    starts them once relay-ground publishes, and `replay_aircraft_starts` of its
+    summary replays that start.
+    """
+    from sitl_sim.harness.mission import PLANNER_CHOICES, MissionResult
+
+    if not (math.isfinite(duration_s) and duration_s > 0):
+        raise ProtocolError("--duration", f"must be a finite number > 0, got {duration_s!r}")
+    if planner not in PLANNER_CHOICES:
+        raise ProtocolError("--planner", f"must be one of {list(PLANNER_CHOICES)}, got "
+                                         f"{planner!r}")
+    sc = apply_overrides(scenario, metric=metric, horizon_s=horizon_s, speed_m_s=speed_m_s,
+                         max_turn_rate_rad_s=max_turn_rate_rad_s, n_uavs=n_uavs)
+    wall0 = time.perf_counter()
+    world = FastWorld(sc, seed=seed, planner=planner, city=city, obstruction=obstruction,
+                      aircraft_start_s=aircraft_start_s)
+    n_periods = max(1, int(math.floor(duration_s / world.period_s + 1e-9)))
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=n_periods, desc="relay-sim fast", unit="period", leave=False)
+    try:
+        for _ in range(n_periods):
+            rec = world.step()
+            if on_period is not None:
+                on_period(world, rec)
+            if bar is not None:
+                bar.update(1)
+    finally:
+        if bar is not None:
+            bar.close()
+    wall = time.perf_counter() - wall0
+    extras = {
+        "wall_time_s": wall,
+        "peers_seen": {str(u.id): sorted(u.peers_seen) for u in world.uavs},
+        "companion_counters": {str(u.id): u.core.counters.as_dict() for u in world.uavs},
+        "final_modes": {str(u.id): u.autopilot.mode.name for u in world.uavs},
+        "aircraft_start_s": {str(u.id): u.start_s for u in world.uavs},
+    }
+    log.info("fast mission: %d periods in %.2f s of wall time", n_periods, wall)
+    return MissionResult(
+        mode="fast", scenario=sc, duration_s=float(duration_s), seed=int(seed), planner=planner,
+        records=list(world.recorder.records),
+        command_arrivals_s={u.id: np.asarray(u.arrivals_s) for u in world.uavs},
+        final_network=world.recorder.last_network, extras=extras)
