@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml
 venv: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/relay-sim evaluate
+	$(BIN)/relay-sim run --out runs/demo
 
 test: $(STAMP)
 	$(BIN)/ruff check .

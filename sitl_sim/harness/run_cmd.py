@@ -490,11 +490,24 @@ def run_mission(config: RunConfig,
     return LiveMission(config, on_period).run()
 
 
+RUN_DESCRIPTION = """\
+Run a whole mission over localhost as real processes: an embedded Zenoh router (or the
+routers of --zenoh-router), relay-ground, and one relay-companion and one relay-sitl per
+UAV. A recorder follows the ground truth over Zenoh and every aircraft over a second
+MAVLink link, and scores the true network (GMC, WCC, mGMC, beta, weak links) every control
+period, with and without the UAVs. A live progress line shows on stderr; Ctrl-C stops
+every child.
+
+DIR receives summary.json, timeseries.csv, map.png, metrics.png, the tlogs (uav<N>.tlog)
+and every process's log (logs/).
+"""
+
+
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser(
         "run",
         help="run a whole mission over localhost as real processes",
-        description=__doc__,
+        description=RUN_DESCRIPTION,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     add_common_arguments(p, default_duration_s=60.0)
