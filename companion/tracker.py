@@ -139,6 +139,10 @@ class TrackerParams:
     # about 3 m/s^2 of acceleration or braking.
     init_vel_sigma_m_s: float = 10.0
     init_acc_sigma_m_s2: float = 2.0
+    # Tracks a companion holds at once (or the scenario's vehicle count, if larger): a
+    # flood of forged vehicle ids cannot grow the planning problem, whose cost grows with
+    # the square of the node count. Five times the sample scenarios' 12 vehicles.
+    max_tracks: int = 64
 
     def __post_init__(self) -> None:
         check(self.motion_model in MOTION_MODELS, "motion_model", self.motion_model,
@@ -153,7 +157,7 @@ class TrackerParams:
             isinstance(self.gate_prob, float | int) and 0.0 < self.gate_prob < 1.0,
             "gate_prob", self.gate_prob, "must be a probability in (0, 1)",
         )
-        for name in ("max_consecutive_rejections", "buffer_len"):
+        for name in ("max_consecutive_rejections", "buffer_len", "max_tracks"):
             value = getattr(self, name)
             check(isinstance(value, int) and not isinstance(value, bool) and value >= 1,
                   name, value, "must be an integer >= 1")

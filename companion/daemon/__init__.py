@@ -2,7 +2,7 @@
 
     config          CompanionConfig (TOML + CLI)
     bus             Bus interface, ZenohBus, InMemoryBus
-    autopilot_link  the pymavlink connection to the autopilot
+    autopilot_link  the MAVLink link to the autopilot: checked input, pinned peer, signing
     core            CompanionCore: the pure decisions (values in, values out)
     service         CompanionService: startup / main_loop / shutdown, the control clock
     cli             the relay-companion entry point

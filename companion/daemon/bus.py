@@ -13,7 +13,15 @@ its subscriptions.
 
 Handlers run on the transport's own threads (Zenoh's callback threads; the caller's
 thread for the in-memory bus) and must never block: the daemon's handlers put the
-sample on a queue and return (zenoh-python's callback rule).
+sample on a queue and return (zenoh-python's callback rule). An exception escaping a
+handler is caught, counted (``counters.handler_errors``) and logged at most once per
+``LOG_INTERVAL_S``: one bad sample never reaches the transport's threads.
+
+Payload size. A sample longer than the bus's ``max_payload_bytes`` (default
+`protocol.messages.MAX_PAYLOAD_BYTES`, the largest payload any v1 message may have) is
+never copied out of the transport: the handler gets an `Oversized` record of its size
+instead of the bytes, so a flood of multi-megabyte samples cannot fill the receiver's
+memory, and the receiver still counts and logs it as one bad input.
 
 Key expressions follow Zenoh: ``*`` matches one chunk, ``**`` any number of chunks.
 The in-memory bus matches with ``zenoh.KeyExpr.intersects`` itself, so both buses
@@ -29,11 +37,14 @@ from __future__ import annotations
 import json
 import logging
 import threading
+import time
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
 
 from protocol.errors import ProtocolError
+from protocol.messages import MAX_PAYLOAD_BYTES
 
 __all__ = [
     "DataHandler",
@@ -42,6 +53,9 @@ __all__ = [
     "Token",
     "Bus",
     "BusError",
+    "BusCounters",
+    "Oversized",
+    "LOG_INTERVAL_S",
     "ZenohBus",
     "InMemoryNetwork",
     "InMemoryBus",
@@ -50,12 +64,71 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-DataHandler = Callable[[str, bytes], None]
+LOG_INTERVAL_S = 5.0  # at most one log line per kind of bus trouble per interval
+
+
+@dataclass(frozen=True)
+class Oversized:
+    """Stands for a sample too large to copy: its size, and the bus's limit."""
+
+    size_bytes: int
+    limit_bytes: int
+
+
+DataHandler = Callable[[str, bytes | Oversized], None]
 LivelinessHandler = Callable[[str, bool], None]
 
 
 class BusError(ProtocolError):
     """The bus cannot be configured or opened, or a key expression is invalid."""
+
+
+@dataclass
+class BusCounters:
+    oversized: int = 0  # samples over max_payload_bytes, handed on as `Oversized`
+    handler_errors: int = 0  # exceptions that escaped a handler (caught by the bus)
+
+
+def _check_limit(max_payload_bytes: int) -> int:
+    if isinstance(max_payload_bytes, bool) or not isinstance(max_payload_bytes, int) \
+            or max_payload_bytes < 1:
+        raise BusError("max_payload_bytes", f"must be an integer >= 1, got "
+                                            f"{max_payload_bytes!r}")
+    return max_payload_bytes
+
+
+class _Guard:
+    """Counts and rate-limits the bus's own troubles; shared by both buses."""
+
+    def __init__(self, max_payload_bytes: int, clock: Callable[[], float]) -> None:
+        self.limit = _check_limit(max_payload_bytes)
+        self.counters = BusCounters()
+        self._clock = clock
+        self._lock = threading.Lock()
+        self._last_log: dict[str, float] = {}
+
+    def sized(self, size: int) -> bool:
+        """Whether a sample of ``size`` bytes may be copied."""
+        if size <= self.limit:
+            return True
+        with self._lock:
+            self.counters.oversized += 1
+        return False
+
+    def call(self, handler: Callable, key: str, value: object) -> None:
+        try:
+            handler(key, value)
+        except Exception:  # never let one sample's error reach the transport's threads
+            with self._lock:
+                self.counters.handler_errors += 1
+                now = self._clock()
+                last = self._last_log.get("handler")
+                quiet = last is not None and now - last < LOG_INTERVAL_S
+                if not quiet:
+                    self._last_log["handler"] = now
+            if not quiet:
+                log.exception("bus handler failed on %.100s (%d so far)", key,
+                              self.counters.handler_errors)
 
 
 class Subscription(Protocol):
@@ -138,10 +211,15 @@ def zenoh_config(
 
 
 class ZenohBus:
-    """`Bus` over one zenoh-python 1.x session (opened here, closed by `close`)."""
+    """`Bus` over one zenoh-python 1.x session (opened here, closed by `close`).
 
-    def __init__(self, config) -> None:
+    ``max_payload_bytes``: larger samples reach the handler as `Oversized`, uncopied.
+    """
+
+    def __init__(self, config, *, max_payload_bytes: int = MAX_PAYLOAD_BYTES) -> None:
         import zenoh
+
+        self._guard = _Guard(max_payload_bytes, time.monotonic)
 
         self._zenoh = zenoh
         try:
@@ -157,6 +235,10 @@ class ZenohBus:
     def session(self):
         return self._session
 
+    @property
+    def counters(self) -> BusCounters:
+        return self._guard.counters
+
     def zid(self) -> str:
         return str(self._session.zid())
 
@@ -170,9 +252,13 @@ class ZenohBus:
 
     def subscribe(self, keyexpr: str, handler: DataHandler) -> Subscription:
         _key_expr(keyexpr, "subscribe key expression")
+        guard = self._guard
 
         def on_sample(sample) -> None:
-            handler(str(sample.key_expr), sample.payload.to_bytes())
+            payload = sample.payload
+            size = len(payload)  # ZBytes knows its length without a copy
+            value = payload.to_bytes() if guard.sized(size) else Oversized(size, guard.limit)
+            guard.call(handler, str(sample.key_expr), value)
 
         sub = self._session.declare_subscriber(keyexpr, on_sample)
         with self._lock:
@@ -191,9 +277,10 @@ class ZenohBus:
     ) -> Subscription:
         _key_expr(keyexpr, "liveliness key expression")
         put = self._zenoh.SampleKind.PUT
+        guard = self._guard
 
         def on_sample(sample) -> None:
-            handler(str(sample.key_expr), sample.kind == put)
+            guard.call(handler, str(sample.key_expr), sample.kind == put)
 
         sub = self._session.liveliness().declare_subscriber(keyexpr, on_sample,
                                                             history=history)
@@ -241,7 +328,9 @@ class InMemoryNetwork:
 
     Delivery is synchronous: ``publish`` calls every matching handler, on every bus of
     the network including the publisher's own (as Zenoh delivers local puts), before
-    it returns. ``published`` records every (key, payload) for inspection.
+    it returns. ``published`` records every (key, payload) for inspection. Each
+    receiving bus applies its own ``max_payload_bytes`` and error guard, as a
+    `ZenohBus` does.
     """
 
     def __init__(self) -> None:
@@ -258,14 +347,14 @@ class InMemoryNetwork:
 
     def _publish(self, key: str, payload: bytes) -> None:
         self.published.append((key, payload))
-        for _, ke, handler in list(self._subs):
+        for bus, ke, handler in list(self._subs):
             if ke.intersects(key):
-                handler(key, payload)
+                bus._deliver(handler, key, payload)
 
     def _token_event(self, key: str, alive: bool) -> None:
-        for _, ke, handler in list(self._live_subs):
+        for bus, ke, handler in list(self._live_subs):
             if ke.intersects(key):
-                handler(key, alive)
+                bus._guard.call(handler, key, alive)
 
     def _remove_bus(self, bus: object) -> None:
         self._subs = [s for s in self._subs if s[0] is not bus]
@@ -279,9 +368,20 @@ class InMemoryNetwork:
 class InMemoryBus:
     """`Bus` on an `InMemoryNetwork`; no threads, no sockets."""
 
-    def __init__(self, network: InMemoryNetwork | None = None) -> None:
+    def __init__(self, network: InMemoryNetwork | None = None, *,
+                 max_payload_bytes: int = MAX_PAYLOAD_BYTES) -> None:
         self.network = network if network is not None else InMemoryNetwork()
         self.closed = False
+        self._guard = _Guard(max_payload_bytes, time.monotonic)
+
+    @property
+    def counters(self) -> BusCounters:
+        return self._guard.counters
+
+    def _deliver(self, handler: DataHandler, key: str, payload: bytes) -> None:
+        size = len(payload)
+        value = payload if self._guard.sized(size) else Oversized(size, self._guard.limit)
+        self._guard.call(handler, key, value)
 
     def _check_open(self) -> None:
         if self.closed:
@@ -323,7 +423,7 @@ class InMemoryBus:
         if history:
             for _, key in list(self.network._tokens):
                 if ke.intersects(key):
-                    handler(key, True)
+                    self._guard.call(handler, key, True)
         return _MemEntity(lambda: self.network._live_subs.remove(entry)
                           if entry in self.network._live_subs else None)
 

@@ -3,12 +3,17 @@
     relay-companion --scenario FILE --uav-id N [--config FILE.toml] [--mavlink URL]
                     [--fleet NAME] [--zenoh-connect EP] [--zenoh-listen EP]
                     [--zenoh-config FILE] [--planner ga|exhaustive|random|loiter|none]
-                    [--command-style bank|body_rate] [--seed S] [-v] [--log-level LEVEL]
+                    [--command-style bank|body_rate] [--seed S] [--signing-key FILE]
+                    [-v] [--log-level LEVEL]
 
 `main` maps the command line onto a `CompanionConfig` (TOML file first, flags on top),
-configures logging, then runs `CompanionService(config).run()`. A bad flag, file, URL
-or value prints one line naming it and exits 2; SIGINT or SIGTERM stops the service
-cleanly (exit 0), a second signal skips the waiting. See docs/COMPANION.md.
+configures logging, then runs `CompanionService(config).run()`. A bad flag, file, URL,
+signing key or value prints one line naming it and exits 2; SIGINT or SIGTERM stops
+the service cleanly (exit 0), a second signal skips the waiting. See docs/COMPANION.md.
+
+Test hook: the hidden flag ``--fault planner-hang-after=S[,hang-for=D][,hang-every=P]``
+(not in --help) makes the planner hang on purpose (`service.FaultInjection`), for the
+hardening tests; it logs a warning at startup and must never be used in flight.
 """
 
 from __future__ import annotations
@@ -24,8 +29,9 @@ from companion.daemon.config import LOG_LEVELS, build_config, load_toml
 from companion.planners import PLANNERS
 from protocol.errors import ProtocolError
 from protocol.mavlink_commands import TURN_STYLES
+from protocol.signing import load_key
 
-__all__ = ["build_parser", "config_from_args", "main"]
+__all__ = ["build_parser", "config_from_args", "parse_fault", "main"]
 
 log = logging.getLogger(__name__)
 
@@ -55,6 +61,32 @@ def _seed(text: str) -> int:
     if n < 0:
         raise argparse.ArgumentTypeError(f"must be >= 0, got {n}")
     return n
+
+
+_FAULT_KEYS = {"planner-hang-after": "planner_hang_after_s",
+               "hang-for": "planner_hang_for_s", "hang-every": "planner_hang_every_s"}
+
+
+def parse_fault(text: str):
+    """The `FaultInjection` of ``planner-hang-after=S[,hang-for=D][,hang-every=P]``."""
+    from companion.daemon.service import FaultInjection
+
+    values: dict[str, float] = {}
+    for part in text.split(","):
+        key, sep, value = part.strip().partition("=")
+        if not sep or key not in _FAULT_KEYS:
+            raise argparse.ArgumentTypeError(
+                f"expected planner-hang-after=S[,hang-for=D][,hang-every=P], got {text!r}")
+        try:
+            values[_FAULT_KEYS[key]] = float(value)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{key}: expected seconds, got {value!r}") from None
+    if "planner_hang_after_s" not in values:
+        raise argparse.ArgumentTypeError(f"planner-hang-after=S is required, got {text!r}")
+    try:
+        return FaultInjection(**values)
+    except ProtocolError as exc:
+        raise argparse.ArgumentTypeError(exc.message) from None
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -101,6 +133,11 @@ def build_parser() -> argparse.ArgumentParser:
                         "(PX4 offboard)")
     p.add_argument("--seed", type=_seed, metavar="S",
                    help="planner random seed (default: the UAV id)")
+    p.add_argument("--signing-key", type=Path, metavar="FILE",
+                   help="MAVLink 2 signing with the autopilot: a file with the shared 32-byte "
+                        "key (raw, or 64 hex characters). Everything sent is signed; "
+                        "unsigned, MAVLink 1, wrongly signed and replayed frames are dropped")
+    p.add_argument("--fault", type=parse_fault, default=None, help=argparse.SUPPRESS)
     p.add_argument("--log-level", choices=LOG_LEVELS, help="logging level (default INFO)")
     p.add_argument("-v", "--verbose", action="store_true", help="DEBUG logging")
     return p
@@ -120,6 +157,7 @@ def config_from_args(args: argparse.Namespace):
         "planner": args.planner,
         "command_style": args.command_style,
         "seed": args.seed,
+        "signing_key": args.signing_key,
         "log_level": "DEBUG" if args.verbose else args.log_level,
     }
     return build_config(file_values, cli, file_name=str(args.config) if args.config else None)
@@ -133,13 +171,15 @@ def main(argv: list[str] | None = None) -> int:
         config = config_from_args(args)
         check_mavlink_url(config.mavlink_url)
         zenoh_config(config.zenoh_config, config.zenoh_connect, config.zenoh_listen)
+        if config.signing_key is not None:
+            load_key(config.signing_key)  # a bad key file fails now, in one line
     except ProtocolError as exc:
         print(f"relay-companion: error: {exc}", file=sys.stderr)
         return 2
     logging.basicConfig(level=getattr(logging, config.log_level),
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
-        return CompanionService(config).run()
+        return CompanionService(config, fault=args.fault).run()
     except ProtocolError as exc:
         print(f"relay-companion: error: {exc}", file=sys.stderr)
         return 2

@@ -103,6 +103,7 @@ class CompanionConfig:
     zenoh_connect: tuple[str, ...] = ()  # Zenoh endpoints to connect to
     zenoh_listen: tuple[str, ...] = ()  # Zenoh endpoints to listen on
     zenoh_config: Path | None = None  # Zenoh JSON5 config, the endpoints go on top
+    signing_key: Path | None = None  # MAVLink 2 signing key file (protocol.signing)
     planner: str = "ga"  # registry name (companion.planners)
     command_style: str = "bank"  # "bank" (ArduPlane GUIDED) or "body_rate" (PX4 offboard)
     # PX4 body-rate setpoints carry no thrust unless one is given (0..1).
@@ -111,7 +112,13 @@ class CompanionConfig:
     # Control loop (the period itself is the scenario's planner.control_period_s).
     planning_fraction: float = 0.6  # planner deadline, as a fraction of the period
     late_tick_fraction: float = 0.25  # a tick reached later than this is skipped (missed)
-    fallback_horizon_s: float = 2.0  # a plan's later commands stand in this long
+    # No fresh plan: the latest plan's later commands stand in for at most this long
+    # after the tick it was planned for; then commanding stops (heartbeats go on) and
+    # the autopilot's GUIDED timeout takes over. Keep it well below GUIDED_TIMEOUT.
+    fallback_horizon_s: float = 1.0
+    # Before the first plan, the hold command (measured turn rate) stands in for at
+    # most this long after commanding starts.
+    startup_hold_s: float = 5.0
     # Peers.
     peer_timeout_s: float = 2.0  # a peer whose latest plan is older is dropped
     # Autopilot link.
@@ -148,9 +155,10 @@ class CompanionConfig:
             raise ConfigError("fleet", exc.message) from None
         _endpoints("zenoh_connect", self.zenoh_connect)
         _endpoints("zenoh_listen", self.zenoh_listen)
-        if self.zenoh_config is not None and not isinstance(self.zenoh_config, Path):
-            raise ConfigError("zenoh_config", f"expected a path, got "
-                                              f"{fmt_value(self.zenoh_config)}")
+        for name in ("zenoh_config", "signing_key"):
+            value = getattr(self, name)
+            if value is not None and not isinstance(value, Path):
+                raise ConfigError(name, f"expected a path, got {fmt_value(value)}")
         if self.planner not in PLANNERS:
             raise ConfigError("planner", f"must be one of {sorted(PLANNERS)}, got "
                                          f"{fmt_value(self.planner)}")
@@ -167,7 +175,8 @@ class CompanionConfig:
             value = _number(name, getattr(self, name))
             if not 0.0 < value < 1.0:
                 raise ConfigError(name, f"must be in (0, 1), got {value:g}")
-        for name in ("fallback_horizon_s", "peer_timeout_s", "heartbeat_timeout_s",
+        for name in ("fallback_horizon_s", "startup_hold_s", "peer_timeout_s",
+                     "heartbeat_timeout_s",
                      "heartbeat_period_s", "guided_retry_s", "position_rate_hz",
                      "attitude_rate_hz", "vfr_hud_rate_hz", "stream_retry_s",
                      "telemetry_timeout_s", "counters_period_s", "invalid_log_interval_s"):
@@ -200,6 +209,7 @@ FLAGS: dict[str, str] = {
     "zenoh_connect": "--zenoh-connect",
     "zenoh_listen": "--zenoh-listen",
     "zenoh_config": "--zenoh-config",
+    "signing_key": "--signing-key",
     "planner": "--planner",
     "command_style": "--command-style",
     "seed": "--seed",
@@ -207,7 +217,7 @@ FLAGS: dict[str, str] = {
 }
 
 _FIELDS = {f.name: f for f in dataclasses.fields(CompanionConfig)}
-_PATH_FIELDS = ("scenario", "zenoh_config")
+_PATH_FIELDS = ("scenario", "zenoh_config", "signing_key")
 _TUPLE_FIELDS = ("zenoh_connect", "zenoh_listen")
 
 

@@ -41,9 +41,15 @@ predicted forward to t_k; planning for t_{k+1} starts right after the send:
 At t_{k+1} `begin_tick` sends the pending command if it was planned for this tick.
 Otherwise (the plan overran, or the tick before was missed) the latest plan's own
 continuation stands in: the command its sequence holds at t_{k+1}, for at most
-``fallback_horizon_s`` after the plan's start. Failing that, the hold command: the
-measured turn rate snapped to the command grid. A plan that finishes after its tick
-has passed is discarded (counted late).
+``fallback_horizon_s`` after the tick that plan was made for. Failing that, nothing
+is sent ("withheld"): a planner that has stopped producing plans (hung, crashed,
+starved) must not keep the aircraft on stale commands, so the companion falls silent
+on the command channel while its heartbeats go on, and the autopilot's own GUIDED
+timeout takes over (ArduPlane loiters; the stand-in switches to LOITER). The one
+exception is startup: before the first plan ever, the hold command (the measured
+turn rate snapped to the command grid) stands in, for at most ``startup_hold_s``
+after commanding starts. A plan that finishes after its tick has passed is discarded
+(counted late).
 
 Autopilot supervision (`LinkSupervisor`). Commanding needs a fresh autopilot heartbeat
 (at most ``heartbeat_timeout_s`` old):
@@ -59,17 +65,41 @@ Autopilot supervision (`LinkSupervisor`). Commanding needs a fresh autopilot hea
 
 Policy: GUIDED is requested only when commanding starts or resumes: at startup, when
 the heartbeat returns after a loss that began while we were engaging or engaged, and
-when the autopilot left GUIDED after our own commands had stopped for
-``heartbeat_timeout_s`` (its GUIDED timeout or heartbeat failsafe answering our own
-outage, e.g. a stalled process). A mode change made while we were commanding is the
-operator's or the autopilot's decision and is respected; YIELDED ends when the
-autopilot is put back in GUIDED. Stream intervals (SET_MESSAGE_INTERVAL) are requested
-on every (re)connection and again while the position or attitude stays missing.
+when the autopilot left GUIDED after our own commands had stopped for more than
+1.5 control periods (its GUIDED timeout or heartbeat failsafe answering our own
+outage: withheld commands, a stalled process). A mode change made while we were
+commanding is the operator's or the autopilot's decision and is respected; YIELDED
+ends when the autopilot is put back in GUIDED. GUIDED is requested only while a
+command can follow at the next tick (a fresh plan, its fallback, or the startup
+hold): after a planner outage the companion takes the aircraft back only once it
+plans again. Stream intervals (SET_MESSAGE_INTERVAL) are requested on every
+(re)connection and again while the position or attitude stays missing.
 
 Inputs are checked, never trusted: malformed payloads (MessageError), keys that do not
 match the payload, and replayed or old sequence numbers (`SequenceGuard`) are counted,
 logged at most once per ``invalid_log_interval_s`` per kind, and dropped; nothing
-already received is lost.
+already received is lost. On top of the schema (`protocol.messages`):
+
+* a payload the bus did not copy because it was too large (`bus.Oversized`) is invalid;
+* time: a fix is taken only if its stamp lies within the tracker's ``dead_timeout_s``
+  of its arrival, a plan only if its stamp lies within ``peer_timeout_s`` and its
+  trajectory overlaps [now - peer_timeout_s, now + peer_timeout_s] (counted
+  ``*_misdated``). An older input would be expired at once; a stamp further ahead is a
+  broken clock or a forgery, and the sequence guard would otherwise refuse the
+  sender's genuine inputs until that time. The window bounds such a lock-out to one
+  timeout, after which the track or peer would have been dropped anyway;
+* space: a fix whose ENU position lies beyond `protocol.messages.MAX_COORD_M` of the
+  origin is invalid (no relay mission spans 1000 km), and at most
+  max(tracker ``max_tracks``, the scenario's vehicle count) tracks are held: a fix of a
+  new vehicle beyond that is refused (``fixes_refused``), so a flood of forged ids
+  cannot grow the planning problem or the per-sender tables;
+* identity: plans and liveliness tokens count only from the scenario's UAVs (a
+  companion will not start with an id outside it); others are ``plans_foreign`` or
+  ``liveliness_invalid``.
+
+Only finite numbers pass these checks, so the planner's inputs stay finite. Routine
+events that a sender can repeat at will (a peer's token coming and going, a sender
+restarting its sequence) are logged like warnings: at most once per interval each.
 """
 
 from __future__ import annotations
@@ -79,10 +109,12 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, fields
 from enum import StrEnum
+from functools import cached_property
 
 import numpy as np
 
 from companion.command_grid import CommandGrid
+from companion.daemon.bus import Oversized
 from companion.daemon.config import CompanionConfig
 from companion.fixed_wing import advance
 from companion.network import Obstructing
@@ -90,7 +122,7 @@ from companion.planners import Planner, PlanResult, make_planner
 from companion.planning import UavTrack, horizon_times_s, plan_step
 from companion.tracker import FixStatus, Tracker
 from protocol import keys
-from protocol.errors import MessageError
+from protocol.errors import MessageError, fmt_value
 from protocol.geodesy import enu_from_geodetic
 from protocol.mavlink_commands import (
     PlaneMode,
@@ -100,7 +132,7 @@ from protocol.mavlink_commands import (
     set_mode,
     turn_command,
 )
-from protocol.messages import GroundFix, Plan, UavState, decode_as, encode
+from protocol.messages import MAX_COORD_M, GroundFix, Plan, UavState, decode_as, encode
 from protocol.params import FleetParams
 from protocol.scenario import Scenario
 from protocol.telemetry import AircraftTelemetry, wrap_pi
@@ -140,12 +172,16 @@ class Counters:
     fixes_out_of_order: int = 0  # older than the tracker's reorder buffer
     fixes_reordered: int = 0  # late but inserted in order (also counted accepted or rejected)
     fixes_replayed: int = 0  # sequence number not newer than the sender's last
+    fixes_misdated: int = 0  # stamp outside dead_timeout_s of the arrival time
+    fixes_refused: int = 0  # a new vehicle while the track table is full
     plans_received: int = 0
     plans_used: int = 0  # stored as the peer's latest trajectory
     plans_own: int = 0  # our own plans echoed back by the bus
     plans_dropped: int = 0  # from a peer whose token was withdrawn
     plans_invalid: int = 0
     plans_replayed: int = 0
+    plans_misdated: int = 0  # stamp or trajectory outside peer_timeout_s of the arrival
+    plans_foreign: int = 0  # from a UAV id that is not in the scenario
     peers_dropped: int = 0  # on token withdrawal or plan timeout
     liveliness_invalid: int = 0
     telemetry_invalid: int = 0
@@ -155,6 +191,7 @@ class Counters:
     commands_planned: int = 0
     commands_fallback: int = 0
     commands_hold: int = 0
+    commands_withheld: int = 0  # commanding ticks without a fresh plan: nothing sent
     plans_made: int = 0
     plans_late: int = 0  # finished after their tick had passed: discarded
     plans_deadline: int = 0  # the planner stopped at its deadline
@@ -196,26 +233,55 @@ class SequenceGuard:
             return self.RESTART
         return self.REPLAY
 
+    def __len__(self) -> int:
+        return len(self._last)
+
+    def forget_all_but(self, keep) -> None:
+        """Drop every sender not in ``keep`` (senders whose inputs can no longer matter)."""
+        self._last = {k: v for k, v in self._last.items() if k in keep}
+
 
 class _Warnings:
-    """At most one warning per kind per interval; the next one says how many were held."""
+    """At most one line per kind per interval; the next one says how many were held.
+
+    ``level`` is WARNING by default; routine events that a sender can repeat at will
+    are rate-limited the same way at INFO.
+    """
 
     def __init__(self, interval_s: float) -> None:
         self.interval_s = interval_s
         self._last: dict[str, float] = {}
         self._held: dict[str, int] = {}
 
-    def warn(self, kind: str, now_s: float, message: str, *args: object) -> None:
+    def warn(self, kind: str, now_s: float, message: str, *args: object,
+             level: int = logging.WARNING) -> None:
         last = self._last.get(kind)
         if last is not None and now_s - last < self.interval_s:
             self._held[kind] = self._held.get(kind, 0) + 1
             return
         held = self._held.pop(kind, 0)
         self._last[kind] = now_s
+        noun = "warning" if level >= logging.WARNING else "message"
         if held:
-            log.warning(message + " (%d more since the last such warning)", *args, held)
+            log.log(level, message + f" (%d more since the last such {noun})", *args, held)
         else:
-            log.warning(message, *args)
+            log.log(level, message, *args)
+
+
+_LOG_CHARS = 160  # longest key or error text quoted in one log line
+
+
+def _short(value: object) -> str:
+    text = str(value)
+    return text if len(text) <= _LOG_CHARS else text[:_LOG_CHARS - 3] + "..."
+
+
+def _payload_bytes(payload: bytes | Oversized) -> bytes:
+    """The payload's bytes; MessageError for one the bus did not copy (too large)."""
+    if isinstance(payload, Oversized):
+        raise MessageError("payload", f"too large ({payload.size_bytes} > "
+                                      f"{payload.limit_bytes} bytes)")
+    return payload
 
 
 class LinkState(StrEnum):
@@ -235,15 +301,19 @@ class LinkSupervisor:
     REQUEST_GUIDED, REQUEST_STREAMS = "request_guided", "request_streams"
 
     def __init__(self, *, guided_mode: int, heartbeat_timeout_s: float, guided_retry_s: float,
-                 stream_retry_s: float, telemetry_timeout_s: float) -> None:
+                 stream_retry_s: float, telemetry_timeout_s: float,
+                 own_silence_s: float | None = None) -> None:
         self.guided_mode = int(guided_mode)
         self.heartbeat_timeout_s = heartbeat_timeout_s
+        # Our commands stopped longer than this: a mode change is the autopilot's answer.
+        self.own_silence_s = heartbeat_timeout_s if own_silence_s is None else own_silence_s
         self.guided_retry_s = guided_retry_s
         self.stream_retry_s = stream_retry_s
         self.telemetry_timeout_s = telemetry_timeout_s
         self.state = LinkState.WAITING
         self._before_loss = LinkState.ENGAGING
         self._next_guided_s = -math.inf
+        self._last_guided_s = -math.inf  # when GUIDED was last requested
         self._last_streams_s = -math.inf
         self._last_mode: int | None = None
 
@@ -261,12 +331,18 @@ class LinkSupervisor:
 
     def _enter(self, state: LinkState, now_s: float) -> None:
         if state is LinkState.ENGAGING:
-            self._next_guided_s = now_s  # request at once
+            # At once, but never more often than guided_retry_s: an autopilot that keeps
+            # refusing or leaving GUIDED must not be flooded with requests.
+            self._next_guided_s = max(now_s, self._last_guided_s + self.guided_retry_s)
         self.state = state
 
-    def update(self, t: AircraftTelemetry, now_s: float, last_command_s: float | None
-               ) -> list[str]:
-        """Advance the state machine at ``now_s``; the requests to send now."""
+    def update(self, t: AircraftTelemetry, now_s: float, last_command_s: float | None,
+               can_command: bool = True) -> list[str]:
+        """Advance the state machine at ``now_s``; the requests to send now.
+
+        ``can_command`` False (no command could follow at the next tick) holds back the
+        GUIDED request of ENGAGING.
+        """
         actions: list[str] = []
         fresh = t.heartbeat_age_s(now_s) <= self.heartbeat_timeout_s
         guided = t.mode_number == self.guided_mode
@@ -298,9 +374,10 @@ class LinkSupervisor:
             self._enter(LinkState.ENGAGED, now_s)
         elif state is LinkState.ENGAGED and not guided:
             silent_s = math.inf if last_command_s is None else now_s - last_command_s
-            if silent_s > self.heartbeat_timeout_s:
+            if silent_s > self.own_silence_s:
                 log.warning("autopilot left GUIDED for %s after %.1f s without our commands: "
-                            "re-requesting GUIDED", mode, silent_s)
+                            "GUIDED is requested again %s", mode, silent_s,
+                            "now" if can_command else "once a fresh plan is ready")
                 self._enter(LinkState.ENGAGING, now_s)
             else:
                 log.warning("autopilot left GUIDED for %s on its own: commanding stopped; "
@@ -313,8 +390,9 @@ class LinkSupervisor:
         if self._last_mode is not None and t.mode_number != self._last_mode and fresh:
             log.info("autopilot mode %s -> %s", self._mode_name(self._last_mode), mode)
         self._last_mode = t.mode_number
-        if self.state is LinkState.ENGAGING and now_s >= self._next_guided_s:
+        if self.state is LinkState.ENGAGING and now_s >= self._next_guided_s and can_command:
             actions.append(self.REQUEST_GUIDED)
+            self._last_guided_s = now_s
             self._next_guided_s = now_s + self.guided_retry_s
         if fresh and self.state is not LinkState.WAITING:
             missing = any(s is None or now_s - s > self.telemetry_timeout_s
@@ -365,13 +443,13 @@ def predict_own_state(
     return state
 
 
-_MIN_SEGMENT_S = 1e-3  # a shorter last segment gives no usable velocity
+_MIN_SEGMENT_S = 5e-4  # a shorter last segment gives no usable velocity
 
 
 def extend_track(track: UavTrack, until_s: float) -> UavTrack:
     """``track`` with one more point at ``until_s`` along its last segment, if it ends
     before then (constant velocity). A one-point track, or one whose last segment is
-    shorter than a millisecond, is held instead."""
+    shorter than half a millisecond, is held instead."""
     t, p = track.times_s, track.positions_m
     if until_s <= t[-1] or t.size < 2 or t[-1] - t[-2] < _MIN_SEGMENT_S:
         return track
@@ -456,7 +534,7 @@ class TickCommand:
 
     tick_s: float
     command_rad_s: float | None  # None: nothing sent this tick
-    source: str  # "plan" | "fallback" | "hold" | "none"
+    source: str  # "plan" | "fallback" | "hold" | "withheld" (no fresh plan) | "none"
     message: object | None  # the SET_ATTITUDE_TARGET, or None
     link_state: LinkState
     plan: PlanOutput | None = None  # the plan behind a "plan" or "fallback" command
@@ -485,6 +563,7 @@ class PlanOutput:
             "beta": self.beta,
             "plan_time_s": None if r is None else r.wall_time_s,
             "stop_reason": None if r is None else r.stop_reason,
+            "evaluations": None if r is None else r.evaluations,
             "tracks": len(self.request.ground_ids),
             "peers": len(self.request.peer_ids),
         }
@@ -553,7 +632,7 @@ class CompanionCore:
             guided_mode=config.guided_custom_mode,
             heartbeat_timeout_s=config.heartbeat_timeout_s,
             guided_retry_s=config.guided_retry_s, stream_retry_s=config.stream_retry_s,
-            telemetry_timeout_s=config.telemetry_timeout_s)
+            telemetry_timeout_s=config.telemetry_timeout_s, own_silence_s=1.5 * self.period_s)
         self.counters = Counters()
         self._warn = _Warnings(config.invalid_log_interval_s)
         self._fix_seq = SequenceGuard()
@@ -563,6 +642,7 @@ class CompanionCore:
         self._pending: PlanOutput | None = None  # planned for the next tick
         self._latest: PlanOutput | None = None  # the newest accepted plan
         self._last_tick_s: float | None = None
+        self._hold_since_s: float | None = None  # first startup-hold tick
         self._plan_seq_out = 0
         self._state_seq_out = 0
         self.plan_key = keys.uav_plan(self.fleet_name, self.uav_id)
@@ -584,22 +664,55 @@ class CompanionCore:
         return self.supervisor.state
 
     # -- inputs ---------------------------------------------------------------------
-    def on_fix(self, key: str, payload: bytes, now_s: float) -> str:
-        """Feed one GroundFix; returns what became of it (a FixStatus value, "invalid"
-        or "replayed")."""
+    @property
+    def max_tracks(self) -> int:
+        """Tracks held at once: the tracker's ``max_tracks``, or the scenario's count."""
+        return max(self.tracker.params.max_tracks, len(self.scenario.ground))
+
+    def _has_room_for(self, vehicle_id: str, now_s: float) -> bool:
+        tracker = self.tracker
+        if vehicle_id in tracker or len(tracker) < self.max_tracks:
+            return True
+        tracker.prune(now_s)  # dead tracks free their places first
+        return len(tracker) < self.max_tracks
+
+    def on_fix(self, key: str, payload: bytes | Oversized, now_s: float) -> str:
+        """Feed one GroundFix; returns what became of it (a FixStatus value, "invalid",
+        "replayed", "misdated" or "refused")."""
         c = self.counters
         c.fixes_received += 1
         try:
             _, kind, key_id = keys.parse_key(key)
             if kind != "gps":
                 raise MessageError("key", f"not a ground GPS key: {key!r}")
-            fix = decode_as(GroundFix, payload)
+            fix = decode_as(GroundFix, _payload_bytes(payload))
             if fix.id != key_id:
                 raise MessageError("id", f"{fix.id!r} does not match the key {key!r}")
+            e, n, u = (float(x) for x in enu_from_geodetic(
+                fix.lat_deg, fix.lon_deg, fix.alt_m, self.scenario.origin))
+            if not max(abs(e), abs(n), abs(u)) <= MAX_COORD_M:
+                raise MessageError("lat_deg/lon_deg", f"{e:.0f}, {n:.0f}, {u:.0f} m ENU: "
+                                                      "beyond any relay mission")
         except MessageError as exc:
             c.fixes_invalid += 1
-            self._warn.warn("fix", now_s, "invalid ground fix on %s dropped: %s", key, exc)
+            self._warn.warn("fix", now_s, "invalid ground fix on %s dropped: %s", _short(key),
+                            _short(exc))
             return "invalid"
+        window_s = self.tracker.params.dead_timeout_s
+        if not abs(fix.stamp_s - now_s) <= window_s:
+            c.fixes_misdated += 1
+            self._warn.warn("fix-misdated", now_s, "ground fix %s stamped %+.1f s from its "
+                            "arrival (window +-%g s): dropped", fix.id, fix.stamp_s - now_s,
+                            window_s)
+            return "misdated"
+        if not self._has_room_for(fix.id, now_s):
+            c.fixes_refused += 1
+            self._warn.warn("fix-refused", now_s, "ground fix of a new vehicle %s refused: "
+                            "already %d tracks", fix.id, len(self.tracker))
+            return "refused"
+        if len(self._fix_seq) > 2 * self.max_tracks:
+            # Senders without a track: their stamps are all older than the window now.
+            self._fix_seq.forget_all_but(set(self.tracker.vehicle_ids))
         verdict = self._fix_seq.check(fix.id, fix.seq, fix.stamp_s)
         if verdict == SequenceGuard.REPLAY:
             c.fixes_replayed += 1
@@ -607,10 +720,9 @@ class CompanionCore:
                             "last one: dropped", fix.id, fix.seq)
             return "replayed"
         if verdict == SequenceGuard.RESTART:
-            log.info("ground vehicle %s restarted its sequence at %d", fix.id, fix.seq)
-        e, n, u = enu_from_geodetic(fix.lat_deg, fix.lon_deg, fix.alt_m, self.scenario.origin)
-        result = self.tracker.update(fix.id, fix.stamp_s, (float(e), float(n), float(u)),
-                                     fix.accuracy_m)
+            self._warn.warn("fix-restart", now_s, "ground vehicle %s restarted its sequence "
+                            "at %d", fix.id, fix.seq, level=logging.INFO)
+        result = self.tracker.update(fix.id, fix.stamp_s, (e, n, u), fix.accuracy_m)
         status = result.status
         if status is FixStatus.INVALID:
             c.fixes_invalid += 1
@@ -629,24 +741,47 @@ class CompanionCore:
                 c.fixes_rejected += 1
         return str(status.value)
 
-    def on_peer_plan(self, key: str, payload: bytes, now_s: float) -> str:
-        """Feed one Plan; returns "used", "own", "dropped", "replayed" or "invalid"."""
+    def _plan_misdated(self, plan: Plan, now_s: float) -> str:
+        """Why ``plan`` is outside the time window of its arrival ("" if it is not)."""
+        w = self.config.peer_timeout_s
+        if not abs(plan.stamp_s - now_s) <= w:
+            return f"stamped {plan.stamp_s - now_s:+.1f} s from its arrival (window +-{w:g} s)"
+        if plan.times_s[0] > now_s + w or plan.times_s[-1] < now_s - w:
+            return (f"covers {plan.times_s[0] - now_s:+.1f}..{plan.times_s[-1] - now_s:+.1f} s "
+                    f"from its arrival (window +-{w:g} s)")
+        return ""
+
+    def on_peer_plan(self, key: str, payload: bytes | Oversized, now_s: float) -> str:
+        """Feed one Plan; returns "used", "own", "dropped", "replayed", "misdated",
+        "foreign" or "invalid"."""
         c = self.counters
         c.plans_received += 1
         try:
             _, kind, key_id = keys.parse_key(key)
             if kind != "plan":
                 raise MessageError("key", f"not a plan key: {key!r}")
-            plan = decode_as(Plan, payload)
+            plan = decode_as(Plan, _payload_bytes(payload))
             if str(plan.uav_id) != key_id:
                 raise MessageError("uav_id", f"{plan.uav_id} does not match the key {key!r}")
         except MessageError as exc:
             c.plans_invalid += 1
-            self._warn.warn("plan", now_s, "invalid plan on %s dropped: %s", key, exc)
+            self._warn.warn("plan", now_s, "invalid plan on %s dropped: %s", _short(key),
+                            _short(exc))
             return "invalid"
         if plan.uav_id == self.uav_id:
             c.plans_own += 1
             return "own"
+        if plan.uav_id not in self._fleet_ids:
+            c.plans_foreign += 1
+            self._warn.warn("plan-foreign", now_s, "plan of UAV %d dropped: not a UAV of the "
+                            "scenario", plan.uav_id)
+            return "foreign"
+        why = self._plan_misdated(plan, now_s)
+        if why:
+            c.plans_misdated += 1
+            self._warn.warn("plan-misdated", now_s, "plan of UAV %d seq %d %s: dropped",
+                            plan.uav_id, plan.seq, why)
+            return "misdated"
         if self._plan_seq.check(str(plan.uav_id), plan.seq, plan.stamp_s) == \
                 SequenceGuard.REPLAY:
             c.plans_replayed += 1
@@ -658,7 +793,8 @@ class CompanionCore:
             c.plans_dropped += 1
             return "dropped"
         if peer.dropped:
-            log.info("peer UAV %d is back: plan seq %d", plan.uav_id, plan.seq)
+            self._warn.warn(f"peer-{plan.uav_id}", now_s, "peer UAV %d is back: plan seq %d",
+                            plan.uav_id, plan.seq, level=logging.INFO)
         elif peer.plan is None:
             log.info("peer UAV %d: first plan (seq %d)", plan.uav_id, plan.seq)
         peer.plan = plan
@@ -668,6 +804,10 @@ class CompanionCore:
         c.plans_used += 1
         return "used"
 
+    @cached_property
+    def _fleet_ids(self) -> frozenset[int]:
+        return frozenset(u.id for u in self.scenario.uavs)
+
     def on_peer_liveliness(self, key: str, alive: bool, now_s: float) -> None:
         """A peer's liveliness token appeared (``alive``) or was withdrawn."""
         try:
@@ -675,25 +815,27 @@ class CompanionCore:
             if kind != "alive":
                 raise MessageError("key", f"not a liveliness key: {key!r}")
             uav_id = int(key_id)
-            if not 1 <= uav_id <= 255:
+            if str(uav_id) != key_id or uav_id not in self._fleet_ids:
                 raise ValueError
         except (MessageError, ValueError):
             self.counters.liveliness_invalid += 1
-            self._warn.warn("alive", now_s, "liveliness event on an invalid key %r ignored",
-                            key)
+            self._warn.warn("alive", now_s, "liveliness event on %s ignored: not a UAV of "
+                            "the scenario", fmt_value(key, _LOG_CHARS))
             return
         if uav_id == self.uav_id:
             return
         peer = self._peers.setdefault(uav_id, _Peer(uav_id))
         if alive:
             if not peer.alive or peer.withdrawn:
-                log.info("peer UAV %d is alive", uav_id)
+                self._warn.warn(f"alive-{uav_id}", now_s, "peer UAV %d is alive", uav_id,
+                                level=logging.INFO)
             peer.alive, peer.withdrawn = True, False
             return
         peer.alive, peer.withdrawn = False, True
         if peer.plan is not None:
             self.counters.peers_dropped += 1
-        log.info("peer UAV %d withdrew its token: dropped", uav_id)
+        self._warn.warn(f"gone-{uav_id}", now_s, "peer UAV %d withdrew its token: dropped",
+                        uav_id, level=logging.INFO)
         peer.plan, peer.track, peer.dropped = None, None, True
 
     def on_telemetry(self, msg, now_s: float) -> None:
@@ -724,7 +866,7 @@ class CompanionCore:
         self._expire_peers(now_s)
         last = self._sent.last
         actions = self.supervisor.update(self.telemetry, now_s, None if last is None else
-                                         last[0])
+                                         last[0], self.can_command(now_s))
         out = []
         cfg = self.config
         target = dict(target_system=self.uav_id, target_component=cfg.target_component)
@@ -747,6 +889,21 @@ class CompanionCore:
         except ValueError:  # not an ArduPlane mode number (e.g. PX4's OFFBOARD)
             return mavlink2.MAVLink_set_mode_message(
                 self.uav_id, mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode)
+
+    def _fallback_ok(self, at_s: float) -> bool:
+        latest = self._latest
+        return latest is not None and latest.result is not None and \
+            at_s - latest.request.plan_for_s <= self.config.fallback_horizon_s + 1e-9
+
+    def _startup_hold_ok(self, at_s: float) -> bool:
+        return self._latest is None and (self._hold_since_s is None or
+                                         at_s - self._hold_since_s <= self.config.startup_hold_s)
+
+    def can_command(self, now_s: float) -> bool:
+        """Whether the next tick after ``now_s`` would have a command to send."""
+        at_s = now_s + self.period_s
+        return self._pending is not None or self._fallback_ok(now_s) or \
+            self._startup_hold_ok(at_s)
 
     def note_missed_ticks(self, n: int) -> None:
         self.counters.missed_ticks += int(n)
@@ -785,16 +942,26 @@ class CompanionCore:
         source, plan = "none", None
         if pending is not None and abs(pending.request.plan_for_s - tick_s) <= tol:
             u, source, plan = pending.result.command_rad_s, "plan", pending
-        elif self._latest is not None and self._latest.result is not None and \
-                tick_s - self._latest.request.plan_for_s <= self.config.fallback_horizon_s:
+        elif self._fallback_ok(tick_s):
             r = self._latest.result
             u = command_at(r.times_s, r.commands_rad_s, tick_s)
             if u is not None:
                 source, plan = "fallback", self._latest
-        if u is None and self.telemetry.turn_rate_rad_s is not None:
+        if u is None and self._startup_hold_ok(tick_s) and \
+                self.telemetry.turn_rate_rad_s is not None:
+            if self._hold_since_s is None:
+                self._hold_since_s = tick_s
             u = float(self.grid.to_rad_s(self.grid.snap(self.telemetry.turn_rate_rad_s)))
             source = "hold"
         if u is None:
+            if self._latest is not None or self._hold_since_s is not None:
+                self.counters.commands_withheld += 1
+                self._warn.warn("withheld", tick_s, "no fresh plan (%s): turn commands "
+                                "withheld, the autopilot's GUIDED timeout takes over",
+                                "none yet" if self._latest is None else
+                                f"the latest is {tick_s - self._latest.request.plan_for_s:.1f}"
+                                " s old")
+                return TickCommand(tick_s, None, "withheld", None, state)
             return TickCommand(tick_s, None, "none", None, state)
         msg = self._turn_message(u, tick_s)
         self._sent.add(tick_s, u)

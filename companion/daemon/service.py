@@ -6,25 +6,36 @@ Theory of operation (the uvicorn shape). `CompanionService(config).run()` is
 * startup loads the scenario and the city, builds the obstruction model, the planner
   and the `CompanionCore`, runs one throw-away plan so the numba kernels are compiled
   or loaded before the first tick (never inside the timed loop), opens the MAVLink
-  link and the bus, declares the liveliness token and subscribes to the ground fixes,
-  the peers' plans and the peers' liveliness (with history, so peers already alive
-  are seen). Bus callbacks only put the sample on a bounded queue and return.
+  link and the bus, subscribes to the ground fixes, the peers' plans and the peers'
+  liveliness (with history, so peers already alive are seen), declares the liveliness
+  token, and finally freezes the garbage collector's view of everything loaded
+  (``gc.freeze``: a full collection over the libraries' objects took 0.2-0.6 s, enough
+  to miss a tick). Bus callbacks only put the sample on a bounded queue and return.
 * main_loop runs on ``time.monotonic``. Ticks lie on the grid t_k = t_0 + k T with
   absolute deadlines, so the period never drifts. Each pass: drain the queue into the
-  core, drain the MAVLink link into the core, send what ``core.poll`` asks for and our
-  1 Hz heartbeat, collect a finished plan (publish it), and when t_k comes, send the
+  core, drain the MAVLink link into the core, send our 1 Hz heartbeat and then what
+  ``core.poll`` asks for, collect a finished plan (publish it), and when t_k comes, send the
   tick's ONE command first, then publish the UavState and submit the plan for t_{k+1}
   to the planner thread with a deadline of ``planning_fraction`` T after t_k. The
   thread only computes (`core.solve` on a frozen `PlanRequest`); the main thread keeps
   receiving and is never blocked by it, so a slow plan cannot delay a command: the
-  core falls back on the previous plan or the hold command. Between events the loop
-  sleeps in ``select`` on the link (at most 50 ms, so signals are noticed quickly).
+  core falls back on the previous plan for at most ``fallback_horizon_s`` and then
+  withholds commands (a hung planner leaves the aircraft to the autopilot's GUIDED
+  timeout while the heartbeats go on). Between events the loop sleeps in ``select``
+  on the link (at most 50 ms, so signals are noticed quickly).
   A tick reached more than ``late_tick_fraction`` T late (the process was stalled) is
   skipped, and so is every grid tick already past: the loop moves to the next tick on
   the grid and counts the missed ones.
-* shutdown (SIGINT or SIGTERM; handlers only set flags) waits for a running plan, logs
-  the counters, closes the bus (the token is withdrawn, peers see the delete) and the
-  link. A second signal skips the wait. Exit code 0; 130 after a forced exit.
+* shutdown (SIGINT or SIGTERM; handlers only set flags) waits for a running plan (at
+  most ``_PLAN_WAIT_S``: the worker is a daemon thread, so a hung planner cannot hold
+  the process), logs the counters, closes the bus (the token is withdrawn, peers see
+  the delete) and the link. A second signal skips the wait. Exit code 0; 130 after a
+  forced exit.
+
+Fault injection (a test hook, never for flight). `FaultInjection` makes the planner
+hang on purpose, so that tests can check the companion's and the autopilot's answer
+to a hung planner with real processes; relay-companion's hidden ``--fault`` flag sets
+it (docs/COMPANION.md, "Test hooks"). Without it nothing is injected.
 
 Time base: the core works in UNIX seconds (fix stamps and plans are UNIX times), taken
 as monotonic + an offset read once at startup, so the control clock stays steady even
@@ -33,6 +44,7 @@ if the system clock is stepped; keep the clock NTP-disciplined before starting.
 
 from __future__ import annotations
 
+import gc
 import logging
 import math
 import queue
@@ -40,7 +52,7 @@ import signal
 import threading
 import time
 from collections.abc import Callable
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Future
 from dataclasses import dataclass
 
 import numpy as np
@@ -59,26 +71,55 @@ from companion.daemon.core import (
 from companion.planners import make_planner
 from protocol.errors import ProtocolError
 
-__all__ = ["CompanionService", "ThreadRunner", "InlineRunner", "ServiceCounters"]
+__all__ = ["CompanionService", "ThreadRunner", "InlineRunner", "ServiceCounters",
+           "FaultInjection"]
 
 log = logging.getLogger(__name__)
 
 _MAX_WAIT_S = 0.05  # longest sleep, so a signal is noticed within 50 ms
 _QUEUE_MAX = 10_000  # bus samples waiting for the main loop
 _WAITING_LOG_S = 5.0
+_PLAN_WAIT_S = 1.0  # at shutdown, the longest wait for a running plan
 
 
 class ThreadRunner:
-    """Plans in one worker thread (the main thread keeps the clock)."""
+    """Plans in one daemon worker thread (the main thread keeps the clock).
 
-    def __init__(self) -> None:
-        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="planner")
+    The thread is a daemon so that a planner that never returns cannot keep the process
+    alive: `shutdown` waits at most ``wait_s`` for the running plan, then leaves it.
+    """
+
+    def __init__(self, wait_s: float = _PLAN_WAIT_S) -> None:
+        self.wait_s = wait_s
+        self._jobs: queue.SimpleQueue = queue.SimpleQueue()
+        self._thread = threading.Thread(target=self._work, name="planner", daemon=True)
+        self._thread.start()
+
+    def _work(self) -> None:
+        while True:
+            item = self._jobs.get()
+            if item is None:
+                return
+            future, fn = item
+            if not future.set_running_or_notify_cancel():
+                continue
+            try:
+                future.set_result(fn())
+            except BaseException as exc:  # handed to the core like any planner error
+                future.set_exception(exc)
 
     def submit(self, fn: Callable[[], object]) -> Future:
-        return self._pool.submit(fn)
+        future: Future = Future()
+        self._jobs.put((future, fn))
+        return future
 
     def shutdown(self, wait: bool) -> None:
-        self._pool.shutdown(wait=wait, cancel_futures=True)
+        self._jobs.put(None)
+        if wait:
+            self._thread.join(self.wait_s)
+            if self._thread.is_alive():
+                log.warning("the planner is still running after %.1f s: left behind",
+                            self.wait_s)
 
 
 class InlineRunner:
@@ -96,6 +137,61 @@ class InlineRunner:
         return None
 
 
+@dataclass(frozen=True)
+class FaultInjection:
+    """Test hook: plans started in a hang window block until it ends (or forever).
+
+    Windows start ``planner_hang_after_s`` after the main loop starts, last
+    ``planner_hang_for_s`` (None: forever) and repeat every ``planner_hang_every_s``
+    (None: once). A plan started inside one blocks in the worker thread, as a real
+    hang would; the main thread, the commands and the heartbeats are untouched.
+    """
+
+    planner_hang_after_s: float
+    planner_hang_for_s: float | None = None
+    planner_hang_every_s: float | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("planner_hang_after_s", "planner_hang_for_s", "planner_hang_every_s"):
+            value = getattr(self, name)
+            if value is None and name != "planner_hang_after_s":
+                continue
+            if isinstance(value, bool) or not isinstance(value, int | float) or \
+                    not math.isfinite(value) or value < 0:
+                raise ConfigError("--fault", f"{name}: must be a number >= 0, got {value!r}")
+        every, duration = self.planner_hang_every_s, self.planner_hang_for_s
+        if every is not None and (duration is None or not 0 < duration < every):
+            raise ConfigError("--fault", "hang-every needs 0 < hang-for < hang-every")
+
+    def hang_until(self, t_s: float) -> float | None:
+        """End of the hang window holding ``t_s`` (seconds since the loop started):
+        inf for a hang without end, None outside every window."""
+        start = self.planner_hang_after_s
+        if t_s < start:
+            return None
+        if self.planner_hang_for_s is None:
+            return math.inf
+        if self.planner_hang_every_s is not None:
+            start += math.floor((t_s - start) / self.planner_hang_every_s) * \
+                self.planner_hang_every_s
+        end = start + self.planner_hang_for_s
+        return end if t_s < end else None
+
+    def wrap(self, job: Callable[[], object], clock: Callable[[], float], t0_s: float
+             ) -> Callable[[], object]:
+        def hanging():
+            end = self.hang_until(clock() - t0_s)
+            if end == math.inf:
+                log.warning("fault injection: the planner hangs for good")
+                threading.Event().wait()
+            elif end is not None:
+                log.warning("fault injection: the planner hangs for %.2f s",
+                            end - (clock() - t0_s))
+                time.sleep(max(0.0, end - (clock() - t0_s)))
+            return job()
+        return hanging
+
+
 @dataclass
 class ServiceCounters:
     bus_overflow: int = 0  # samples dropped because the queue was full
@@ -107,7 +203,11 @@ class ServiceCounters:
 def _default_link(config: CompanionConfig) -> AutopilotLink:
     return AutopilotLink.open(config.mavlink_url, source_system=config.uav_id,
                               source_component=config.source_component,
-                              heartbeat_period_s=config.heartbeat_period_s)
+                              heartbeat_period_s=config.heartbeat_period_s,
+                              autopilot_component=config.target_component,
+                              signing_key=config.signing_key,
+                              pin_timeout_s=config.heartbeat_timeout_s,
+                              warn_interval_s=config.invalid_log_interval_s)
 
 
 def _default_bus(config: CompanionConfig) -> Bus:
@@ -127,8 +227,10 @@ class CompanionService:
         runner: ThreadRunner | InlineRunner | None = None,
         clock: Callable[[], float] = time.monotonic,
         unix_clock: Callable[[], float] = time.time,
+        fault: FaultInjection | None = None,
     ) -> None:
         self.config = config
+        self.fault = fault
         self._bus_factory = bus_factory
         self._link_factory = link_factory
         self._runner = runner
@@ -146,6 +248,7 @@ class CompanionService:
         self._future: Future | None = None
         self._request: PlanRequest | None = None
         self._tick_index = 0
+        self._loop_t0 = 0.0
         self._started = False
 
     # -- lifecycle ------------------------------------------------------------------
@@ -191,9 +294,11 @@ class CompanionService:
                                   obstruction=obstruction, planner=planner,
                                   start_s=self.unix(self._clock()))
         t1 = time.perf_counter()
-        # Compile or load the numba kernels now, with a throw-away generator.
+        # Compile or load the numba kernels now, with a throw-away generator. The kernels
+        # run before the planner first looks at its budget, so one control period bounds
+        # the warm-up without skipping any of them (an anytime planner would run on).
         solve(warm_up_request(scenario, cfg.uav_id, planner, obstruction),
-              np.random.default_rng(0), budget_s=None, clock=time.perf_counter)
+              np.random.default_rng(0), budget_s=self.core.period_s, clock=time.perf_counter)
         log.info("scenario %s: %d buildings, %d ground vehicles, UAV %d, planner %s, "
                  "period %.3g s; loaded in %.2f s, planner warmed up in %.2f s",
                  scenario.source, city.n_buildings, len(scenario.ground), cfg.uav_id,
@@ -209,6 +314,12 @@ class CompanionService:
         self.bus.subscribe_liveliness(subs["alive"], lambda k, a: self._enqueue("alive", k, a),
                                       history=True)
         self._token = self.bus.declare_token(core.token_key)
+        # Everything loaded so far (numpy, scipy, numba, zenoh, the dialect, the city)
+        # lives as long as the process: move it out of the collector's reach. A full
+        # collection over it took 0.2-0.6 s, long enough to miss a tick; from now on it
+        # only walks what the loop itself allocates.
+        gc.collect()
+        gc.freeze()
         self._started = True
         log.info("relay-companion UAV %d ready: fleet %r, MAVLink %s, command style %s, "
                  "token %s", cfg.uav_id, cfg.fleet, cfg.mavlink_url, cfg.command_style,
@@ -227,7 +338,10 @@ class CompanionService:
         period = core.period_s
         late_tol = self.config.late_tick_fraction * period
         t0 = self._clock()
+        self._loop_t0 = t0
         self._tick_index = 0
+        if self.fault is not None:
+            log.warning("TEST HOOK ACTIVE: %s", self.fault)
         next_tick = t0
         next_counters = t0 + self.config.counters_period_s
         next_waiting_log = t0
@@ -235,8 +349,8 @@ class CompanionService:
             now = self._clock()
             self._drain_bus()
             self._drain_link()
+            self.link.heartbeat(now)  # before any request: the autopilot hears us first
             self._send_all(core.poll(self.unix(now)))
-            self.link.heartbeat(now)
             self._collect_plan()
             if core.link_state is LinkState.WAITING and now >= next_waiting_log:
                 log.info("waiting for the autopilot's heartbeat on %s", self.config.mavlink_url)
@@ -284,9 +398,14 @@ class CompanionService:
         deadline = tick_mono + self.config.planning_fraction * period
         budget = max(0.0, deadline - self._clock())
         rng, clock = core.rng, self._clock
+
+        def job():
+            return solve(request, rng, budget_s=budget, clock=clock)
+
+        if self.fault is not None:
+            job = self.fault.wrap(job, clock, self._loop_t0)
         self._request = request
-        self._future = self._runner.submit(
-            lambda: solve(request, rng, budget_s=budget, clock=clock))
+        self._future = self._runner.submit(job)
 
     def _collect_plan(self) -> None:
         future = self._future
@@ -306,17 +425,20 @@ class CompanionService:
         k = self._tick_index
         state = cmd.link_state.value
         if cmd.command_rad_s is None:
+            if cmd.source == "withheld":
+                log.info("tick %d: no command: no fresh plan (link %s)", k, state)
+                return
             # While waiting for the first heartbeat the waiting line says it all.
             level = logging.DEBUG if cmd.link_state is LinkState.WAITING else logging.INFO
             log.log(level, "tick %d: no command (autopilot link %s)", k, state)
             return
         f = cmd.plan.fields if cmd.plan is not None else {}
         cost, beta, dt = f.get("cost"), f.get("beta"), f.get("plan_time_s")
-        log.info("tick %d: u=%+.2f rad/s (%s), J=%s beta=%s, plan %s (%s), tracks %s, "
-                 "peers %s, link %s", k, cmd.command_rad_s, cmd.source,
+        log.info("tick %d: u=%+.2f rad/s (%s), J=%s beta=%s, plan %s (%s, %s evaluations), "
+                 "tracks %s, peers %s, link %s", k, cmd.command_rad_s, cmd.source,
                  "-" if cost is None else f"{cost:.4g}", "-" if beta is None else beta,
                  "-" if dt is None else f"{1e3 * dt:.0f} ms", f.get("stop_reason", "-"),
-                 f.get("tracks", "-"), f.get("peers", "-"), state)
+                 f.get("evaluations", "-"), f.get("tracks", "-"), f.get("peers", "-"), state)
 
     def _drain_bus(self) -> None:
         core = self.core

@@ -7,7 +7,8 @@ It stands in for the hardware, so it never imports `companion`. The pieces:
     parameters.py  the MAVLink parameter table (float32 values, validation)
     streams.py     telemetry message builders and per-link stream schedules
     autopilot.py   the pure MAVLink state machine: modes, commands, failsafes
-    cli.py         the I/O shell: pymavlink links, real-time loop, --speedup, --tlog
+    cli.py         the I/O shell: pymavlink links, checked input, signing, real-time loop,
+                   --speedup, --tlog
 
 See docs/SITL.md for how it behaves on the wire.
 """

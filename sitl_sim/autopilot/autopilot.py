@@ -21,9 +21,10 @@ Per physics step, from t_(k-1) to t_k:
       GUIDED_TIMEOUT and loiters in GUIDED; the stand-in changes mode so that the
       companion sees it.)
     - companion heartbeat: in GUIDED with FS_GCS_ENABL = 1, once t_k - t_hb >
-      FS_GCS_TIMEOUT, where t_hb is the last HEARTBEAT from any (system, component)
-      other than this autopilot's own (or entering GUIDED if none ever came), take
-      FS_ACTION: 0 LOITER, 1 RTL.
+      FS_GCS_TIMEOUT, where t_hb is the later of the last HEARTBEAT from any (system,
+      component) other than this autopilot's own and the time GUIDED was entered (so
+      a companion that takes over after a silence gets a full FS_GCS_TIMEOUT for its
+      first heartbeat), take FS_ACTION: 0 LOITER, 1 RTL.
     Both say so in a STATUSTEXT;
  4. the streams due at t_k are built from the state at t_k, per link.
 
@@ -37,7 +38,11 @@ radius AIRSPEED_CRUISE / TURN_RATE_MAX. Home is the start point on the ground (z
 Bad input never raises: BAD_DATA frames (garbage, bad CRC), unknown message ids,
 messages with invalid content and messages addressed to other systems are counted in
 `Counters` and dropped. Every COMMAND_LONG / COMMAND_INT addressed to this vehicle is
-answered by a COMMAND_ACK, MAV_RESULT_UNSUPPORTED for the commands not handled.
+answered by a COMMAND_ACK, MAV_RESULT_UNSUPPORTED for the commands not handled. Frames
+the shell rejected before parsing them into a message (a datagram cut inside a frame,
+and with MAVLink 2 signing the unsigned, MAVLink 1, wrongly signed, replayed and stale
+frames of `protocol.mavlink_input`) are counted by `note_rejected` and never handled:
+in particular a rejected HEARTBEAT does not hold off the companion-heartbeat failsafe.
 """
 
 from __future__ import annotations
@@ -127,19 +132,40 @@ class Outgoing:
 
 @dataclass
 class Counters:
-    """What came in, by fate. ``errors`` feeds SYS_STATUS.errors_comm."""
+    """What came in, by fate: every frame received has exactly one, so ``received`` ==
+    `outcomes`. ``errors`` feeds SYS_STATUS.errors_comm."""
 
     received: int = 0
+    handled: int = 0  # acted on or answered
     bad_frames: int = 0  # BAD_DATA: garbage, bad prefix, bad CRC, truncated frames
     bad_messages: int = 0  # valid frames with invalid content (NaN, bad quaternion, ...)
     unknown_messages: int = 0  # message ids outside the dialect
     not_for_us: int = 0  # addressed to another system or component
     ignored: int = 0  # well-formed but not acted on (e.g. a turn command outside GUIDED)
     turn_commands: int = 0  # accepted SET_ATTITUDE_TARGET turn commands
+    truncated: int = 0  # datagrams that ended inside a frame
+    # Rejected by MAVLink 2 signing (only with a key): see protocol.signing.
+    unsigned: int = 0
+    mavlink1: int = 0
+    bad_signature: int = 0
+    replayed: int = 0
+    stale: int = 0
+    internal_errors: int = 0  # a handler failed unexpectedly (the message is dropped)
 
     @property
     def errors(self) -> int:
-        return self.bad_frames + self.bad_messages
+        return (self.bad_frames + self.bad_messages + self.truncated + self.rejected
+                + self.internal_errors)
+
+    @property
+    def outcomes(self) -> int:
+        """The sum of the fates (all counters but ``received``)."""
+        return sum(v for k, v in self.__dict__.items() if k != "received")
+
+    @property
+    def rejected(self) -> int:
+        """Frames refused by signing."""
+        return self.unsigned + self.mavlink1 + self.bad_signature + self.replayed + self.stale
 
     def as_dict(self) -> dict[str, int]:
         return dict(self.__dict__)
@@ -276,7 +302,7 @@ class Autopilot:
         if self.params["FS_GCS_ENABL"] == 1:
             fs_timeout = self.params["FS_GCS_TIMEOUT"]
             ref = self._guided_since_s if self._last_heartbeat_s is None else \
-                self._last_heartbeat_s
+                max(self._last_heartbeat_s, self._guided_since_s)
             if now - ref > fs_timeout:
                 action = PlaneMode.RTL if self.params["FS_ACTION"] == 1 else PlaneMode.LOITER
                 log.warning("sysid %d: failsafe: no companion heartbeat for %.1f s, %s",
@@ -321,6 +347,17 @@ class Autopilot:
         """Count input the shell could not even parse into a message."""
         self.counters.bad_frames += 1
 
+    REJECTIONS = ("truncated", "unsigned", "mavlink1", "bad_signature", "replayed", "stale",
+                  "internal_errors")
+
+    def note_rejected(self, kind: str) -> None:
+        """Count one frame the shell refused (``kind`` one of `REJECTIONS`)."""
+        if kind not in self.REJECTIONS:
+            raise ValueError(f"kind: must be one of {list(self.REJECTIONS)}, got {kind!r}")
+        if kind != "internal_errors":  # a failed handler's message was counted received
+            self.counters.received += 1
+        setattr(self.counters, kind, getattr(self.counters, kind) + 1)
+
     def handle(self, msg, link: int = 0) -> list[Outgoing]:
         """React to one parsed message received on ``link``; the messages to send."""
         if not 0 <= link < self.config.n_links:
@@ -341,6 +378,7 @@ class Autopilot:
         if handler is None:
             self.counters.ignored += 1
             return self._take_pending()
+        before = self.counters.outcomes
         try:
             replies = handler(msg, link, src)
         except (MessageError, ProtocolError, ValueError, TypeError, AttributeError,
@@ -348,6 +386,8 @@ class Autopilot:
             self.counters.bad_messages += 1
             log.debug("sysid %d: bad %s from %s: %s", self.system_id, kind, src, exc)
             replies = []
+        if self.counters.outcomes == before:  # the handler counted no other fate
+            self.counters.handled += 1
         return replies + self._take_pending()
 
     def _for_us(self, target_system: int, target_component: int | None = None) -> bool:
@@ -561,7 +601,7 @@ class Autopilot:
         result = self.params.set(msg.param_id, msg.param_value)
         if result is None:
             self.counters.ignored += 1  # unknown name: no answer, as ArduPilot
-            log.info("sysid %d: PARAM_SET of unknown parameter %r ignored", self.system_id,
+            log.debug("sysid %d: PARAM_SET of unknown parameter %r ignored", self.system_id,
                      msg.param_id)
             return []
         if not result.accepted:

@@ -1,16 +1,28 @@
 """`relay-sitl`: the I/O shell around the pure `Autopilot` state machine.
 
     relay-sitl --scenario FILE --uav-id N [--link URL ...] [--speedup K] [--tlog PATH]
+               [--signing-key FILE]
 
 `main` maps the command line onto a `SitlConfig`, then `SitlServer(config).run()` does
 ``startup()`` (open the links and the tlog), ``main_loop()`` and ``shutdown()`` (close
 them). The loop keeps a steady clock: simulated time = (monotonic - t0) x speedup. Each
-pass polls every link without blocking (at most a budget of messages, so a flood cannot
-stall the physics), hands the messages to the autopilot, advances the physics to the
-simulated time and sends what comes out, then waits in ``select`` on the links'
-descriptors until the next physics step is due. If the process falls more than
-``_MAX_LAG_S`` behind (suspended, overloaded) the clock is re-based instead of
-replaying the backlog.
+pass polls every link without blocking (at most a budget of datagrams or chunks, so a
+flood cannot stall the physics), parses and classifies what arrived
+(`protocol.mavlink_input.FrameReader`: one datagram at a time on UDP links), hands the
+accepted messages to the autopilot, advances the physics to the simulated time and
+sends what comes out, then waits in ``select`` on the links' descriptors until the next
+physics step is due. If the process falls more than ``_MAX_LAG_S`` behind (suspended,
+overloaded) the clock is re-based instead of replaying the backlog.
+
+Bad input is counted by kind (`Autopilot.counters`) and logged as a WARNING at most
+once per kind every ``_WARN_INTERVAL_S`` of wall time, with the number dropped since.
+A handler that fails unexpectedly is counted (``internal_errors``) and the loop goes
+on.
+
+MAVLink 2 signing (``--signing-key FILE``, `protocol.signing`): every frame sent on
+every link is signed (link id = the link's index), and only validly signed, fresh
+frames are handed to the autopilot; the rest are counted and dropped. The outgoing
+timestamps persist in ``FILE.<sysid>-1.timestamp`` beside the key.
 
 Signal handlers only set a flag; the loop notices within one pass (< 50 ms) and exits
 with code 0 after closing links and tlog. A second signal exits at once.
@@ -38,6 +50,17 @@ from pathlib import Path
 
 from protocol.errors import ProtocolError
 from protocol.mavlink_commands import PlaneMode, mode_number
+from protocol.mavlink_input import Frame, FrameReader, Verdict, WarnLimiter
+from protocol.signing import (
+    SigningVerifier,
+    TimestampClock,
+    enable_outgoing,
+    key_file_warning,
+    load_key,
+    read_timestamp_file,
+    timestamp_path,
+    write_timestamp_file,
+)
 
 __all__ = ["SitlConfig", "SitlServer", "LinkError", "check_link_url", "build_parser", "main"]
 
@@ -45,7 +68,9 @@ log = logging.getLogger(__name__)
 
 _NET_SCHEMES = ("udpin", "udpout", "udp", "udpbcast", "tcpin", "tcp")
 _OTHER_SCHEMES = ("mcast", "uds", "unix", "ws", "wss", "wsserver")  # passed to pymavlink
-_RX_BUDGET = 500  # messages per link per pass
+_RX_BUDGET = 500  # datagrams (or stream chunks) per link per pass
+_CHUNK = 4096  # bytes per read of a stream link
+_WARN_INTERVAL_S = 5.0  # at most one warning per kind of bad input this often
 _MAX_WAIT_S = 0.05  # longest select() wait, so signals are noticed quickly
 _MAX_LAG_S = 2.0  # simulated seconds behind before the clock is re-based
 _STATS_EVERY_S = 10.0
@@ -187,6 +212,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="steady wind (east, north) in m/s, overriding sitl.wind_enu_m_s")
     p.add_argument("--mode", type=_mode, default=None, metavar="MODE",
                    help="flight mode at start (default LOITER)")
+    p.add_argument("--signing-key", type=Path, metavar="FILE",
+                   help="MAVLink 2 signing: a file with the shared 32-byte key (raw, or 64 "
+                        "hex characters). Every frame sent is signed; unsigned, MAVLink 1, "
+                        "wrongly signed and replayed frames are counted and dropped")
     p.add_argument("-v", "--verbose", action="count", default=0,
                    help="more logging (-v INFO, -vv DEBUG)")
     return p
@@ -201,13 +230,14 @@ class SitlConfig:
     tlog_path: Path | None = None
     wind_enu_m_s: tuple[float, float] | None = None
     initial_mode: PlaneMode | None = None  # None: LOITER
+    signing_key: Path | None = None  # MAVLink 2 signing key file
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> SitlConfig:
         links = tuple(args.link) if args.link else (default_link(args.uav_id),)
         return cls(scenario_path=args.scenario, uav_id=args.uav_id, links=links,
                    speedup=args.speedup, tlog_path=args.tlog, wind_enu_m_s=args.wind,
-                   initial_mode=args.mode)
+                   initial_mode=args.mode, signing_key=args.signing_key)
 
 
 class _Tlog:
@@ -230,8 +260,14 @@ class SitlServer:
         self.force_exit = False
         self.autopilot = None
         self._links: list = []
+        self._readers: list[FrameReader] = []
         self._tlog: _Tlog | None = None
         self._unix0 = time.time()
+        self._key: bytes | None = None
+        self._clock: TimestampClock | None = None
+        self._timestamp_file: Path | None = None
+        self._warn = WarnLimiter(_WARN_INTERVAL_S)
+        self._warned_counts: dict[str, int] = {}
 
     # -- lifecycle -------------------------------------------------------------------
     def run(self) -> int:
@@ -250,12 +286,18 @@ class SitlServer:
         cfg = self.config
         for url in cfg.links:
             check_link_url(url)
+        if cfg.signing_key is not None:  # first, so that a bad key file fails at once
+            self._key = load_key(cfg.signing_key)
+            warning = key_file_warning(cfg.signing_key)
+            if warning:
+                log.warning("%s", warning)
         scenario = load_scenario(cfg.scenario_path)
         ap_config = AutopilotConfig.from_scenario(scenario, cfg.uav_id, n_links=len(cfg.links),
                                                   wind_enu_m_s=cfg.wind_enu_m_s)
         if cfg.initial_mode is not None:
             ap_config = replace(ap_config, initial_mode=cfg.initial_mode)
         self.autopilot = Autopilot(ap_config)
+        verifier = self._signing(ap_config.component_id) if self._key is not None else None
         mavutil = _mavutil()
         for url in cfg.links:
             device, baud = _split_baud(url)
@@ -267,7 +309,12 @@ class SitlServer:
                                 "for serial links)") from None
             except Exception as exc:  # pymavlink raises anything from OSError to SerialException
                 raise LinkError("--link", f"{url!r}: cannot open: {exc}") from None
+            if self._key is not None:
+                enable_outgoing(conn.mav, self._key, link_id=len(self._links))
+            # UDP keeps message boundaries: parse each datagram on its own.
+            datagrams = isinstance(conn, mavutil.mavudp | mavutil.mavmcast)
             self._links.append(conn)
+            self._readers.append(FrameReader(verifier, datagrams=datagrams))
             log.info("link %d: %s", len(self._links) - 1, url)
         if cfg.tlog_path is not None:
             try:
@@ -275,9 +322,19 @@ class SitlServer:
             except OSError as exc:
                 raise ProtocolError("--tlog", f"cannot write {cfg.tlog_path}: {exc.strerror}") \
                     from None
-        log.info("relay-sitl: UAV %d from %s, %g Hz physics, speedup %g", cfg.uav_id,
-                 cfg.scenario_path, scenario.sitl.rate_hz, cfg.speedup)
+        log.info("relay-sitl: UAV %d from %s, %g Hz physics, speedup %g%s", cfg.uav_id,
+                 cfg.scenario_path, scenario.sitl.rate_hz, cfg.speedup,
+                 ", MAVLink 2 signing" if self._key is not None else "")
         self._send(self.autopilot.startup())
+
+    def _signing(self, component_id: int) -> SigningVerifier:
+        self._timestamp_file = timestamp_path(self.config.signing_key, self.config.uav_id,
+                                              component_id)
+        floor = read_timestamp_file(self._timestamp_file) or 0
+        self._clock = TimestampClock(floor)
+        log.info("MAVLink 2 signing on every link; timestamps persist in %s",
+                 self._timestamp_file)
+        return SigningVerifier(self._key, self._clock)
 
     def main_loop(self) -> None:
         ap = self.autopilot
@@ -287,9 +344,11 @@ class SitlServer:
         last_counts: dict = {}
         while not self.should_exit:
             for i, conn in enumerate(self._links):
-                for msg in self._poll(conn):
-                    self._log_packet(msg.get_msgbuf())
-                    self._send(ap.handle(msg, i))
+                for frame in self._poll(i, conn):
+                    if frame.msg is not None:  # a cut datagram's bytes would break the tlog
+                        self._log_packet(frame.raw)
+                    self._dispatch(frame, i)
+            self._warn_bad_input()
             sim_now = (time.monotonic() - t0) * speedup
             if sim_now - ap.now_s > _MAX_LAG_S:
                 log.warning("fell %.1f s behind simulated time; re-basing the clock",
@@ -311,6 +370,8 @@ class SitlServer:
         if self.autopilot is not None:
             log.info("relay-sitl: stopping at t=%.2f s; input %s", self.autopilot.now_s,
                      self.autopilot.counters.as_dict())
+        if self._clock is not None and self._timestamp_file is not None:
+            self._persist_timestamp(self._clock.last)
         for conn in self._links:
             try:
                 conn.close()
@@ -332,30 +393,71 @@ class SitlServer:
             signal.signal(sig, handle)
 
     # -- I/O -------------------------------------------------------------------------
-    def _poll(self, conn) -> list:
-        out = []
+    def _poll(self, i: int, conn) -> list[Frame]:
+        out: list[Frame] = []
+        reader = self._readers[i]
         for _ in range(_RX_BUDGET):
             try:
-                msg = conn.recv_match(blocking=False)
-            except Exception as exc:  # the parser must never take the loop down
-                log.debug("receive error: %s", exc)
-                self.autopilot.note_bad_frame()
+                data = conn.recv(_CHUNK)
+            except Exception as exc:  # a reset TCP peer, a serial error: next pass
+                log.debug("link %d: receive error: %s", i, exc)
                 break
-            if msg is None:
+            if not data:
                 break
-            out.append(msg)
+            out.extend(reader.feed(bytes(data), time.time()))
         return out
+
+    def _dispatch(self, frame: Frame, link: int) -> None:
+        ap = self.autopilot
+        if frame.verdict in (Verdict.OK, Verdict.BAD_DATA, Verdict.UNKNOWN):
+            try:
+                self._send(ap.handle(frame.msg, link))
+            except Exception:  # a bug in one handler must not stop the autopilot
+                ap.note_rejected("internal_errors")
+                log.debug("link %d: handling %s failed", link, frame.msg.get_type(),
+                          exc_info=True)
+        else:
+            ap.note_rejected(frame.verdict.value)
+
+    def _warn_bad_input(self) -> None:
+        """One WARNING per kind of bad input per interval, with the count since."""
+        counts = self.autopilot.counters.as_dict()
+        now = time.monotonic()
+        for kind in ("bad_frames", "bad_messages", "unknown_messages", *self.autopilot.REJECTIONS):
+            total = counts[kind]
+            previous = self._warned_counts.get(kind, 0)
+            if total > previous and self._warn.due(kind, now) is not None:
+                log.warning("input: %d %s frame(s) dropped since the last warning (%d in all)",
+                            total - previous, kind, total)
+                self._warned_counts[kind] = total
 
     def _send(self, outgoing) -> None:
         for item in outgoing:
             targets = self._links if item.link is None else [self._links[item.link]]
             for conn in targets:
+                if self._clock is not None:
+                    conn.mav.signing.timestamp = self._next_timestamp()
                 try:
                     conn.mav.send(item.msg)
                 except Exception as exc:  # a dead TCP peer or a full buffer: drop
                     log.debug("send error: %s", exc)
                     continue
                 self._log_packet(item.msg.get_msgbuf())
+
+    def _next_timestamp(self) -> int:
+        ts = self._clock.next(time.time())
+        mark = self._clock.lease()
+        if mark is not None:
+            self._persist_timestamp(mark)
+        return ts
+
+    def _persist_timestamp(self, value: int) -> None:
+        try:
+            write_timestamp_file(self._timestamp_file, value)
+        except OSError as exc:
+            if self._warn.due("timestamp-file", time.monotonic()) is not None:
+                log.warning("cannot persist the signing timestamp in %s: %s (timestamps "
+                            "still follow the wall clock)", self._timestamp_file, exc)
 
     def _log_packet(self, buf) -> None:
         if self._tlog is not None and buf:

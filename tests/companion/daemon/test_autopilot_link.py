@@ -10,6 +10,7 @@ import pytest
 from companion.daemon.autopilot_link import (
     AutopilotLink,
     AutopilotLinkError,
+    MemoryTransport,
     check_mavlink_url,
     open_mavutil,
 )
@@ -78,15 +79,7 @@ def test_receive_send_and_heartbeat_round_trip(pair):
 
 
 def test_heartbeat_keeps_a_1_hz_grid_after_a_stall():
-    class Sink:
-        def __init__(self):
-            self.mav = self
-            self.sent = []
-
-        def send(self, msg):
-            self.sent.append(msg)
-
-    link = AutopilotLink(Sink(), heartbeat_period_s=1.0)
+    link = AutopilotLink(MemoryTransport(), heartbeat_period_s=1.0)
     sent = [t for t in (0.0, 0.4, 1.0, 1.2, 5.7, 5.8, 6.0, 6.99, 7.0)
             if link.heartbeat(t)]
     assert sent == [0.0, 1.0, 5.7, 6.0, 7.0]  # no burst after the stall, back on the grid

@@ -509,10 +509,13 @@ def test_a_missed_tick_falls_back_on_the_plan_and_late_plans_are_discarded():
                                            clock=lambda: 0.0), t7 + 0.01)
     assert late.status == "late" and late.payload is None
     assert core.counters.plans_late == 1 and core.counters.missed_ticks == 1
-    # Long after the last plan, only the hold command is left.
+    # Long after the last plan nothing is sent: no stale command, no hold; the
+    # autopilot's GUIDED timeout takes over.
     t_far = t7 + core.config.fallback_horizon_s + 1.0
     feed(core, ap, t_far)
-    assert core.begin_tick(t_far).source == "hold"
+    far = core.begin_tick(t_far)
+    assert far.source == "withheld" and far.message is None
+    assert core.counters.commands_withheld == 1
 
 
 def test_planner_errors_are_counted_and_the_loop_goes_on():
@@ -537,10 +540,11 @@ def test_commands_stop_when_the_heartbeat_is_lost_and_resume_with_guided():
     outs += run_loop(core, ap, 20, start_k=12)
     sent_at = [round(o.tick.tick_s - T0, 3) for o in outs if o.tick.message is not None]
     # Commands until the heartbeat is 3 s old (last at 4.0 s: stop after 7.0 s), none
-    # while lost, again from the first tick after it returns at 10 s.
+    # while lost, and after it returns at 10 s none until a fresh plan (planned at
+    # 10.5 s, once the position streams again) is due at 11 s.
     assert 6.5 in sent_at and 7.5 not in sent_at
-    assert not any(7.5 <= t < 10.0 for t in sent_at)
-    assert 10.0 in sent_at or 10.5 in sent_at
+    assert not any(7.5 <= t < 11.0 for t in sent_at)
+    assert 11.0 in sent_at
     modes = [t for t, m in ap.sent_of("SET_MODE")]
     assert any(t >= 10.0 for t in modes)  # GUIDED re-requested on resuming
     assert ap.mode == PlaneMode.GUIDED

@@ -181,7 +181,9 @@ def test_a_stall_skips_to_the_next_tick_on_the_grid(tmp_path):
     cmds = h.commands()
     assert on_grid(cmds, 0.5, 0.0)
     gaps = np.diff(cmds)
-    assert gaps.max() == pytest.approx(2.0)  # 3.5, 4.0, 4.5 missed: 3.0 -> 5.0
+    # 3.5, 4.0, 4.5 missed; at 5.0 the latest plan (for 3.0) is past the fallback
+    # horizon, so the first command after the stall is the fresh plan's, at 5.5.
+    assert gaps.max() == pytest.approx(2.5)
     assert h.service.core.counters.missed_ticks == 3
     assert h.service.core.counters.commands_sent == len(cmds)
 
