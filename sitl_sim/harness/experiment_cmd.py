@@ -1,0 +1,109 @@
+"""`relay-sim experiment NAME [--runs R] [--out DIR] [--seed S] [--reduced] [--jobs J]`.
+
+Reproduces the paper's results (Sec. 5; PAPER-NOTES IDs S1, S2, D1-D5, T1) and goes
+past them. NAME is one of the experiments below, or ``all`` for every one of them in
+order. Each writes into DIR/<name>/ its raw per-run data (runs.csv, and series.csv for
+the time plots), its figures in the paper's form (PNG) and claim.md: the paper's
+claims, our figures with their spread (mean ± std [95 % CI] over runs) and whether
+each claim holds, by the criterion stated beside it. ``all`` also writes
+DIR/RESULTS.md gathering every table and figure, and --results-md FILE a copy of it
+with its links relative to FILE (e.g. docs/RESULTS.md).
+
+Runs: run i of an experiment uses seed S + i (scene, traffic and planner streams all
+follow from it), so every figure can be rerun alone. --runs overrides the default
+sizes, which follow the paper (30 static scenes, 10 dynamic scenarios); --reduced
+(alias --quick) is the CI size: two runs, 5 s missions, small swarms. --jobs runs
+that many worker processes (default 2, the machine's cores); results do not depend
+on it. Missions shared by several experiments run once per invocation.
+
+Experiments:
+  static-sample      S1   sample scene, 2 UAVs, PSO per metric (Fig. 9)
+  static-mc          S2   30 scenes, 1..N UAVs (--max-uavs, default 4) (Fig. 10)
+  horizon            D1   mean mGMC vs horizon 5..25 s (Fig. 12, Table 3)
+  baselines          D2   GA-NMPC vs random vs loiter over time (Fig. 13)
+  num-uavs           D3   1..N UAVs (--max-uavs, default 4) (Fig. 14)
+  dynamics           D4   turn-rate limit 0.1-0.3 rad/s, speed 15-25 m/s (Figs. 15-16)
+  with-without       D5   mGMC and weak links with and without UAVs (Fig. 17)
+  compute-time       T1   time per iteration, Table 4 and Fig. 18
+  beyond-search           exhaustive search, horizons of N = 7, 8 (10 timed) vs the GA
+  beyond-robustness       30 % message loss, GPS outliers, wind, a UAV lost
+  beyond-scale            time per iteration up to 200 vehicles and 3,000 buildings
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import shlex
+import sys
+from pathlib import Path
+
+from protocol.errors import ProtocolError
+
+__all__ = ["add_parser", "run", "NAMES"]
+
+log = logging.getLogger(__name__)
+
+NAMES = ("all", "static-sample", "static-mc", "horizon", "baselines", "num-uavs", "dynamics",
+         "with-without", "compute-time", "beyond-search", "beyond-robustness", "beyond-scale")
+
+
+def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    p = sub.add_parser(
+        "experiment",
+        help="reproduce the paper's results (Sec. 5) and go past them",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("name", metavar="NAME", help=f"one of: {', '.join(NAMES)}")
+    p.add_argument("--runs", type=int, default=None, metavar="R",
+                   help="runs (scenes / scenarios) per setting (default: the paper's)")
+    p.add_argument("--out", type=Path, default=Path("results"), metavar="DIR",
+                   help="output folder (default ./results)")
+    p.add_argument("--seed", type=int, default=0, metavar="S",
+                   help="base seed: run i uses S + i (default 0)")
+    p.add_argument("--reduced", "--quick", action="store_true", dest="reduced",
+                   help="the CI size: 2 runs, 5 s missions, small swarms")
+    p.add_argument("--jobs", type=int, default=2, metavar="J",
+                   help="worker processes (default 2)")
+    p.add_argument("--max-uavs", type=int, default=None, metavar="N",
+                   help="static-mc and num-uavs: 1..N UAVs (default 4)")
+    p.add_argument("--results-md", type=Path, default=None, metavar="FILE",
+                   help="also write the gathered results here, links relative to it")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    return p
+
+
+def _settings(args: argparse.Namespace):
+    from sitl_sim.harness.experiments.runner import Settings
+
+    if args.name not in NAMES:
+        raise ProtocolError("NAME", f"unknown experiment {args.name!r}; choose one of "
+                                    f"{list(NAMES)}")
+    checks = (("--runs", args.runs, 1, None), ("--seed", args.seed, 0, None),
+              ("--jobs", args.jobs, 1, 64), ("--max-uavs", args.max_uavs, 1, 8))
+    for flag, value, lo, hi in checks:
+        if value is None:
+            continue
+        if value < lo or (hi is not None and value > hi):
+            bound = f">= {lo}" if hi is None else f"in {lo}..{hi}"
+            raise ProtocolError(flag, f"must be {bound}, got {value}")
+    return Settings(out_dir=args.out, seed=args.seed, runs=args.runs, reduced=args.reduced,
+                    jobs=args.jobs, max_uavs=args.max_uavs, progress=not args.no_progress)
+
+
+def run(args: argparse.Namespace) -> int:
+    from sitl_sim.harness.experiments.registry import run_experiments
+    from sitl_sim.harness.experiments.runner import Context
+
+    settings = _settings(args)
+    argv = ["relay-sim", *sys.argv[1:]] if sys.argv and Path(sys.argv[0]).name == \
+        "relay-sim" else []
+    ctx = Context(settings, argv_command=shlex.join(argv) if argv else "")
+    reports = run_experiments([args.name], ctx, results_md=args.results_md)
+    for r in reports:
+        verdicts = ", ".join(f"{c.id} {c.holds}" for c in r.claims)
+        print(f"{r.name}: {r.wall_time_s:.0f} s; {verdicts}; {r.out_dir / 'claim.md'}")
+    if len(reports) > 1:
+        print(f"results: {Path(settings.out_dir) / 'RESULTS.md'}")
+    return 0
