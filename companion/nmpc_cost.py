@@ -12,7 +12,8 @@ predictions, other UAVs on their shared predicted trajectories. Its cost is (Eq.
 with J_z the metric in use (GMC, WCC or mGMC; PlannerParams.metric) and the square
 of the sum as printed (PAPER-NOTES). beta of J_mGMC is computed once, from the
 current network (this UAV at x_0, everyone else at t_0), and held fixed across the
-horizon (PAPER-NOTES, "When beta is computed"), unless the caller passes one.
+horizon (PAPER-NOTES, "When beta is computed"), unless the caller passes one; it is
+never below PlannerParams.min_beta (0 by default, as in the paper).
 
 Candidate tree. x_k depends only on u_0..u_{k-1}, and each command holds or moves by
 one grid step (Eq. 29), so the UAV's reachable positions form a tree: depth k holds
@@ -312,7 +313,10 @@ class PlanningProblem:
             if start == 0:
                 own_beta = int(tm.beta[0])  # the root: the current network
         self.current_beta = own_beta
-        self.beta = own_beta if beta is None else int(beta)
+        # PlannerParams.min_beta (ours; 0 = the paper) keeps the worst links in J_mGMC
+        # when the current network has none above W_d: with beta = 0 the cost is flat
+        # in position and the aircraft would fly straight out of the area.
+        self.beta = max(own_beta, self.planner.min_beta) if beta is None else int(beta)
         j_mgmc = np.asarray(mgmc(tree_w, self.beta), dtype=np.float64)  # Eq. 16
         j_z = {"gmc": gmc, "wcc": wcc, "mgmc": j_mgmc}[self.planner.metric]
         bounds = np.cumsum(self.depth_sizes)[:-1]

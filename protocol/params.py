@@ -133,6 +133,10 @@ class PlannerParams:
     final_mutation_prob: float = 0.17  # Sec. 4.2.5
     final_generations: int = 3  # "final few", PAPER-NOTES
     elitism: bool = True  # not in the paper; harmless (PAPER-NOTES)
+    # Lower bound on the beta of J_mGMC in the NMPC cost (ours; 0 = the paper). With 2,
+    # the worst tree link always counts, so a UAV keeps working on the network when no
+    # link is above W_d instead of flying straight on (the cost is flat at beta = 0).
+    min_beta: int = 0
 
     def __post_init__(self) -> None:
         _positive("control_period_s", self.control_period_s)
@@ -154,6 +158,7 @@ class PlannerParams:
             check(0.0 <= value <= 1.0, name, value, "must be a probability in [0, 1]")
         check(self.final_generations >= 0, "final_generations", self.final_generations,
               "must be >= 0")
+        check(self.min_beta >= 0, "min_beta", self.min_beta, "must be >= 0")
 
     @property
     def horizon_len(self) -> int:

@@ -27,6 +27,7 @@ Experiments:
   compute-time       T1   time per iteration, Table 4 and Fig. 18
   beyond-search           exhaustive search, horizons of N = 7, 8 (10 timed) vs the GA
   beyond-robustness       30 % message loss, GPS outliers, wind, a UAV lost
+  beyond-beta             a floor on beta in the NMPC cost (min_beta 0, 2, 4) vs loitering
   beyond-scale            time per iteration up to 200 vehicles and 3,000 buildings
 """
 
@@ -45,7 +46,7 @@ __all__ = ["add_parser", "run", "NAMES"]
 log = logging.getLogger(__name__)
 
 NAMES = ("all", "static-sample", "static-mc", "horizon", "baselines", "num-uavs", "dynamics",
-         "with-without", "compute-time", "beyond-search", "beyond-robustness", "beyond-scale")
+         "with-without", "compute-time", "beyond-search", "beyond-robustness", "beyond-beta", "beyond-scale")
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:

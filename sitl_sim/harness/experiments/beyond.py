@@ -19,6 +19,13 @@ built in full before any planner runs, so it would save nothing here. Whether a 
 fits the 0.5 s period is read from its measured iteration times (median and 95th
 percentile of every companion step in the missions).
 
+beyond-beta. With beta = 0 (no tree link above W_d in the current network) J_mGMC is 0
+for every candidate, the cost is flat in position and only the control term of Eq. 31
+is left: it is smallest for u = 0, so the GA flies straight on, often out of the area,
+and is far away when weak links appear again. `PlannerParams.min_beta` (ours) is a
+floor on the planner's beta: with 2 the worst tree link always counts. Variants: the
+paper (0), 2 and 4, with the loiter baseline for reference.
+
 beyond-robustness. The faults of `missions.MissionSpec`: 30 % loss of GPS fixes and
 peer plans per receiver, GPS outliers (5 % of fixes 100 m off), a steady 5 m/s wind
 the planner does not model, and UAV 1 lost halfway through. References: the nominal
@@ -51,8 +58,8 @@ from sitl_sim.harness.experiments.runner import Context
 from sitl_sim.harness.experiments.stats import paired_difference, summarize
 from sitl_sim.harness.experiments.timing import CONTROL_PERIOD_S
 
-__all__ = ["SEARCH_VARIANTS", "TIMED_ONLY_STEPS", "FAULTS", "beyond_search",
-           "beyond_robustness"]
+__all__ = ["SEARCH_VARIANTS", "TIMED_ONLY_STEPS", "FAULTS", "MIN_BETAS", "beyond_search",
+           "beyond_robustness", "beyond_beta"]
 
 log = logging.getLogger(__name__)
 
@@ -301,4 +308,77 @@ def beyond_robustness(ctx: Context) -> ExperimentReport:
                "planner's. Lost UAV: UAV 1 stops at half time; its peers drop it when its "
                "plans stop (2 s timeout)."],
         tables=[table], claims=claims, figures=[fig_path], csvs=[csv_path, series_path],
+        wall_time_s=time.perf_counter() - t0)
+
+
+MIN_BETAS = (0, 2, 4)  # PlannerParams.min_beta; 0 is the paper
+
+
+def beyond_beta(ctx: Context) -> ExperimentReport:
+    """A floor on beta in the NMPC cost against the paper's beta (and loitering)."""
+    from sitl_sim.harness.experiments.plotting import errorbar_panel, pyplot, save
+
+    name = "beyond-beta"
+    t0 = time.perf_counter()
+    out = ctx.exp_dir(name)
+    seeds, duration = dynamic_sizes(ctx)
+    labels = [f"GA, min_beta = {b}" + (" (paper)" if b == 0 else "") for b in MIN_BETAS]
+    specs = {label: [MissionSpec(s, duration, min_beta=b) for s in seeds]
+             for label, b in zip(labels, MIN_BETAS, strict=True)}
+    specs["loiter"] = [MissionSpec(s, duration, planner="loiter") for s in seeds]
+    flat = [sp for v in specs.values() for sp in v]
+    done = dict(zip(flat, ctx.cached_map(run_mission, flat, desc=name), strict=True))
+    res = {label: [done[sp] for sp in v] for label, v in specs.items()}
+    csv_path = write_runs_csv(out / "runs.csv", [(label, o) for label, v in res.items()
+                                                 for o in v])
+    m = {label: np.array([o.mean_mgmc for o in v]) for label, v in res.items()}
+    weak = {label: np.array([o.mean_weak for o in v]) for label, v in res.items()}
+    paper = m["GA, min_beta = 0 (paper)"]
+    rows, claims = [], []
+    for label in res:
+        d = paired_difference(m[label], paper)
+        rows.append((label, summarize(m[label]).fmt(".4g"), summarize(weak[label]).fmt(".3g"),
+                     "–" if label.endswith("(paper)") else d.fmt(".3g"),
+                     "–" if label.endswith("(paper)") else
+                     f"{100 * d.mean / paper.mean():+.1f} %"))
+    for label in list(res)[1:len(MIN_BETAS)]:
+        d = paired_difference(m[label], paper)
+        claims.append(Claim(
+            f"X-beta-{len(claims) + 1}", f"(beyond the paper) {label} lowers the closed-loop "
+                                         "J_mGMC below the paper's GA", "–",
+            f"{label} minus paper: {d.fmt('.3g')} ({100 * d.mean / paper.mean():+.1f} %), "
+            f"lower in {int(np.sum(m[label] < paper))}/{len(seeds)} scenarios",
+            directional_verdict(d, positive=False),
+            "paired difference of mission means < 0 (yes: CI below 0; partly: mean only)",
+            ""))
+        vs_loiter = paired_difference(m[label], m["loiter"])
+        claims.append(Claim(
+            f"X-beta-{len(claims) + 1}", f"(beyond the paper) {label} beats loitering", "–",
+            f"{label} minus loiter: {vs_loiter.fmt('.3g')}, lower in "
+            f"{int(np.sum(m[label] < m['loiter']))}/{len(seeds)} scenarios",
+            directional_verdict(vs_loiter, positive=False),
+            "paired difference of mission means < 0 (yes: CI below 0; partly: mean only)",
+            ""))
+    table = Table("Closed-loop mean J_mGMC and weak links (mean ± std [95 % CI] over "
+                  "scenarios)",
+                  ("planner", "mean J_mGMC", "mean weak links", "minus paper (paired)",
+                   "relative"), tuple(rows))
+
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    keys = list(res)
+    x = list(range(len(keys)))
+    errorbar_panel(ax, x, {"mean J_mGMC": [summarize(m[k]) for k in keys]}, xlabel="",
+                   ylabel="mission-mean J_mGMC", title="min_beta: mission means, 95 % CI",
+                   lines=False)
+    ax.set_xticks(x, [k.replace(", ", "\n") for k in keys], fontsize=7)
+    fig_path = save(fig, out / "min_beta.png")
+    return ExperimentReport(
+        name=name, title="a floor on beta in the NMPC cost", paper_ref="beyond Sec. 4.2.4",
+        command=ctx.command(name), out_dir=out,
+        setup=[f"{len(seeds)} scenarios, {duration:g} s, GA-NMPC (Table 2), 3 UAVs; the "
+               "planner's beta is max(current beta, min_beta); the scoring of the true "
+               "network is unchanged (its own beta each period).",
+               "Loiter: circling at omega_max from the start, as in Fig. 13."],
+        tables=[table], claims=claims, figures=[fig_path], csvs=[csv_path],
         wall_time_s=time.perf_counter() - t0)

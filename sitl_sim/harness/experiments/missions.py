@@ -89,6 +89,7 @@ class MissionSpec:
     gps_outlier_prob: float = 0.0
     wind_enu_m_s: tuple[float, float] = (0.0, 0.0)
     uav_lost_at_s: float | None = None
+    min_beta: int = 0  # PlannerParams.min_beta (ours; 0 = the paper)
 
     def __post_init__(self) -> None:
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
@@ -127,6 +128,9 @@ class MissionSpec:
                                  f"{self.uav_lost_at_s!r}")
             if self.n_uavs < 2:
                 raise ValueError("uav_lost_at_s: needs at least two UAVs (one is lost)")
+        if isinstance(self.min_beta, bool) or not isinstance(self.min_beta, int) \
+                or self.min_beta < 0:
+            raise ValueError(f"min_beta: must be an integer >= 0, got {self.min_beta!r}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -174,7 +178,8 @@ def generated_city(seed: int, n_uavs: int):
 def scenario_for(spec: MissionSpec):
     """The `Scenario` of ``spec``: the generated city with the spec's settings applied."""
     sc = generated_city(spec.seed, spec.n_uavs).scenario
-    planner = dataclasses.replace(sc.planner, horizon_steps_s=spec.horizon_steps_s)
+    planner = dataclasses.replace(sc.planner, horizon_steps_s=spec.horizon_steps_s,
+                                  min_beta=spec.min_beta)
     fleet = dataclasses.replace(sc.fleet, speed_m_s=spec.speed_m_s,
                                 max_turn_rate_rad_s=spec.max_turn_rate_rad_s)
     traffic = dataclasses.replace(sc.traffic, gps_outlier_prob=spec.gps_outlier_prob)

@@ -78,6 +78,8 @@ EXPERIMENTS: dict[str, Experiment] = {e.name: e for e in (
                beyond.beyond_search),
     Experiment("beyond-robustness", "beyond", "message loss, GPS outliers, wind, a lost UAV",
                beyond.beyond_robustness),
+    Experiment("beyond-beta", "beyond", "a floor on beta in the NMPC cost vs the paper's",
+               beyond.beyond_beta),
     Experiment("beyond-scale", "beyond", "iteration time up to 200 vehicles, 3,000 buildings",
                timing.beyond_scale),
 )}
