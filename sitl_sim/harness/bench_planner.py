@@ -64,10 +64,6 @@ class BenchScene:
 
 def make_scene(setting: str, seed: int = 0) -> BenchScene:
     """The frozen scene of ``setting`` (a key of SETTINGS), generated from ``seed``."""
-    from companion.fixed_wing import propagate
-    from companion.obstruction import Obstruction
-    from companion.planning import UavTrack, horizon_times_s
-    from protocol.buildings import load_city
     from sitl_sim.citygen import CityParams, generate_city
 
     if setting not in SETTINGS:
@@ -76,11 +72,21 @@ def make_scene(setting: str, seed: int = 0) -> BenchScene:
     rng = np.random.default_rng(seed)
     city = generate_city(CityParams(size_m=size_m, n_buildings=n_buildings, n_ground=n_ground,
                                     n_uavs=n_uavs), rng, seed=seed)
-    sc = city.scenario
+    return scene_from_scenario(city.scenario, rng, obstructs)
+
+
+def scene_from_scenario(sc, rng: np.random.Generator, obstructs: bool) -> BenchScene:
+    """UAV 1's frozen view of scenario ``sc``: the ground vehicles at constant velocity
+    along a street axis (a speed in the traffic model's range, drawn from ``rng``), the
+    other UAVs' shared plans a steady circle at +omega_max from their start states."""
+    from companion.fixed_wing import propagate
+    from companion.obstruction import Obstruction
+    from companion.planning import UavTrack, horizon_times_s
+    from protocol.buildings import load_city
+
     fleet, planner = sc.fleet, sc.planner
     times = horizon_times_s(planner, 0.0)
-
-    # Ground: constant velocity along the street each vehicle stands on (axis-aligned).
+    n_ground = len(sc.ground)
     start = np.array([g.position_m for g in sc.ground])
     axis = rng.integers(0, 2, size=n_ground)
     speed = rng.uniform(sc.traffic.speed_min_m_s, sc.traffic.speed_max_m_s, n_ground)
@@ -88,7 +94,6 @@ def make_scene(setting: str, seed: int = 0) -> BenchScene:
     vel[np.arange(n_ground), axis] = speed * rng.choice([-1.0, 1.0], size=n_ground)
     ground = start[None] + vel[None] * times[:, None, None]
 
-    # Other UAVs: their shared plans, a steady circle at +omega_max from the start state.
     tracks = []
     for u in sc.uavs[1:]:
         s0 = np.array([u.position_m[0], u.position_m[1], u.heading_rad,

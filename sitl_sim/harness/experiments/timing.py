@@ -50,43 +50,18 @@ _WARMUP = 2
 def frozen_scene(scenario, n_ground: int, obstructs: bool, seed: int):
     """A `bench_planner.BenchScene` of the first ``n_ground`` vehicles of ``scenario``.
 
-    Built as `bench_planner.make_scene` builds its scenes: ground vehicles at constant
-    velocity along a street axis (a speed in the traffic model's range), the other UAVs
-    on a steady circle at +omega_max from their start states; UAV 1 plans.
+    Built as `bench_planner.make_scene` builds its scenes
+    (`bench_planner.scene_from_scenario`); UAV 1 plans.
     """
     import dataclasses
 
-    from companion.fixed_wing import propagate
-    from companion.obstruction import Obstruction
-    from companion.planning import UavTrack, horizon_times_s
-    from protocol.buildings import load_city
-    from sitl_sim.harness.bench_planner import BenchScene
+    from sitl_sim.harness.bench_planner import scene_from_scenario
 
     if not 1 <= n_ground <= len(scenario.ground):
         raise ValueError(f"n_ground: must be in 1..{len(scenario.ground)}, got {n_ground!r}")
     sc = dataclasses.replace(scenario, ground=scenario.ground[:n_ground])
     rng = np.random.default_rng(np.random.SeedSequence([seed, n_ground, 0x7E]))
-    fleet, planner = sc.fleet, sc.planner
-    times = horizon_times_s(planner, 0.0)
-    start = np.array([g.position_m for g in sc.ground])
-    axis = rng.integers(0, 2, size=n_ground)
-    speed = rng.uniform(sc.traffic.speed_min_m_s, sc.traffic.speed_max_m_s, n_ground)
-    vel = np.zeros((n_ground, 3))
-    vel[np.arange(n_ground), axis] = speed * rng.choice([-1.0, 1.0], size=n_ground)
-    ground = start[None] + vel[None] * times[:, None, None]
-    tracks = []
-    for u in sc.uavs[1:]:
-        s0 = np.array([u.position_m[0], u.position_m[1], u.heading_rad,
-                       fleet.max_turn_rate_rad_s])
-        traj = propagate(s0, np.full(planner.horizon_len, fleet.max_turn_rate_rad_s),
-                         planner.horizon_steps_s, fleet)
-        pos = np.column_stack([traj[:, :2], np.full(len(traj), u.position_m[2])])
-        tracks.append(UavTrack(times, pos))
-    me = sc.uavs[0]
-    own = np.array([me.position_m[0], me.position_m[1], me.heading_rad, 0.0])
-    obstruction = Obstruction(load_city(sc)) if obstructs else None
-    return BenchScene(own, float(me.position_m[2]), ground, tuple(tracks), sc.desired_weight,
-                      sc.radio, fleet, planner, obstruction)
+    return scene_from_scenario(sc, rng, obstructs)
 
 
 def time_iterations(scene, iterations: int, seed: int, *, planner: str = "ga",
