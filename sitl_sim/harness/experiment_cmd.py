@@ -46,7 +46,8 @@ __all__ = ["add_parser", "run", "NAMES"]
 log = logging.getLogger(__name__)
 
 NAMES = ("all", "static-sample", "static-mc", "horizon", "baselines", "num-uavs", "dynamics",
-         "with-without", "compute-time", "beyond-search", "beyond-robustness", "beyond-beta", "beyond-scale")
+         "with-without", "compute-time", "beyond-search", "beyond-robustness", "beyond-beta",
+         "beyond-scale")
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
