@@ -70,7 +70,11 @@ POS_INDEX = (0, 3)
 
 
 class MotionModel(Protocol):
-    """A linear-Gaussian motion model on the 6-state of Eq. 22."""
+    """A linear-Gaussian motion model on the 6-state of Eq. 22.
+
+    Implementations are immutable and hashable (frozen dataclasses): the tracker keeps
+    the F and Q of recent intervals per model.
+    """
 
     def transition(self, dt_s: float) -> np.ndarray:
         """F(dt), shape (6, 6)."""

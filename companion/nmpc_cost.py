@@ -56,6 +56,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from companion.command_grid import MOVES, CommandGrid
 from companion.fixed_wing import advance
@@ -94,6 +95,25 @@ def _tree_bottlenecks(order: np.ndarray, parent: np.ndarray, edge_w: np.ndarray)
         b[v, earlier] = row
         b[earlier, v] = row
     return b
+
+
+@njit(cache=True)
+def _leaf_index_kernel(seq, previous_level, move_weights, leaf_of_code):
+    """Each sequence's leaf: the table entry of the base-3 code of its moves a (Eq. 29),
+    -1 if a move exceeds one grid step (the table holds -1 where one leaves the grid)."""
+    out = np.empty(seq.shape[0], dtype=np.int64)
+    for i in range(seq.shape[0]):
+        before = previous_level
+        code = 0
+        for k in range(seq.shape[1]):
+            a = seq[i, k] - before
+            if a < -1 or a > 1:
+                code = -1
+                break
+            code += (a + 1) * move_weights[k]
+            before = seq[i, k]
+        out[i] = leaf_of_code[code] if code >= 0 else -1
+    return out
 
 
 def horizon_offsets_s(planner: PlannerParams) -> np.ndarray:
@@ -425,13 +445,9 @@ class PlanningProblem:
 
     def leaf_index(self, sequences: np.ndarray) -> np.ndarray:
         """(K,) index into ``sequences`` / ``leaf_costs`` of each sequence, -1 if infeasible."""
-        seq = self._levels(sequences)
-        prev = np.full((len(seq), 1), self.previous_level, dtype=np.int64)
-        moves = np.diff(np.concatenate([prev, seq], axis=1), axis=1)  # a of Eq. 29
-        ok = np.all(np.abs(moves) <= 1, axis=1)
-        # Base-3 code of the moves; the table holds -1 where a move leaves the grid (Eq. 28).
-        code = np.where(ok[:, None], moves + 1, 0) @ self._move_weights
-        return np.where(ok, self._leaf_of_code[code], -1)
+        seq = np.ascontiguousarray(self._levels(sequences))
+        return _leaf_index_kernel(seq, self.previous_level, self._move_weights,
+                                  self._leaf_of_code)
 
     def feasible(self, sequences: np.ndarray) -> np.ndarray:
         return self.leaf_index(sequences) >= 0

@@ -9,6 +9,8 @@ times. A GPS fix, already in local ENU metres, is z = H x + v (Eq. 23) with H of
 and R = diag(sigma_x^2, sigma_y^2) (Eq. 25) built from the fix's stated 1-sigma
 accuracy, or from ``default_sigma_m`` when it states none. The filter steps are
 filterpy's ``predict`` (x = F x, P = F P F' + Q) and ``update`` (Joseph form).
+Predictions at the horizon times (`predict_positions`) apply the same x = F x,
+P = F P F' + Q to every (track, time) pair at once, as stacked matrix products.
 
 Around the filter:
 
@@ -46,7 +48,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, fields
 from enum import StrEnum
-from functools import cached_property
+from functools import cached_property, lru_cache
 
 import numpy as np
 from filterpy.kalman import predict as kf_predict
@@ -82,6 +84,7 @@ __all__ = [
     "validate_fix",
     "initial_state",
     "propagate",
+    "predict_positions",
     "innovation",
     "kalman_update",
     "filter_step",
@@ -414,7 +417,44 @@ def propagate(state: FilterState, model: MotionModel, t_s: float) -> tuple[np.nd
     dt = max(0.0, float(t_s) - state.stamp_s)
     if dt == 0.0:
         return np.array(state.x), np.array(state.P)
-    return kf_predict(state.x, state.P, model.transition(dt), model.process_noise(dt))
+    return kf_predict(state.x, state.P, *_transition_and_noise(model, dt))
+
+
+@lru_cache(maxsize=256)
+def _transition_and_noise(model: MotionModel, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """F(dt) and Q(dt), read-only: fixes at a steady GPS rate share them."""
+    F, Q = model.transition(dt_s), model.process_noise(dt_s)
+    F.flags.writeable = False
+    Q.flags.writeable = False
+    return F, Q
+
+
+def predict_positions(
+    states: Sequence[FilterState], model: MotionModel, times_s: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """H x and H P H' of each posterior's prior at each time: (V, T, 2) and (V, T, 2, 2).
+
+    The prior of posterior v at time t is `propagate`'s, x = F x and P = F P F' + Q with
+    dt = t - stamp_v clipped at 0 (Eq. 22), for all (v, t) pairs as stacked products;
+    each distinct dt takes its F(dt) and Q(dt) once (tracks last fixed at the same
+    stamp share them). At dt = 0, F = I and Q = 0 give back the posterior exactly.
+    """
+    times = np.asarray(times_s, dtype=float)
+    n_v, n_t = len(states), times.size
+    if n_v == 0 or n_t == 0:
+        return np.empty((n_v, n_t, 2)), np.empty((n_v, n_t, 2, 2))
+    stamps = np.array([state.stamp_s for state in states])
+    dt = np.maximum(0.0, times[None, :] - stamps[:, None])
+    dts, which = np.unique(dt.ravel(), return_inverse=True)
+    which = which.reshape(n_v, n_t)
+    F_Q = [_transition_and_noise(model, float(d)) for d in dts]
+    F = np.stack([f for f, _ in F_Q])[which]  # (V, T, 6, 6)
+    Q = np.stack([q for _, q in F_Q])[which]
+    x = np.stack([state.x for state in states])[:, None, :, None]  # (V, 1, 6, 1)
+    P = np.stack([state.P for state in states])[:, None]  # (V, 1, 6, 6)
+    x_prior = (F @ x)[..., 0]  # x = F x
+    P_prior = F @ P @ np.swapaxes(F, -1, -2) + Q  # P = F P F' + Q
+    return x_prior[..., _POS], P_prior[..., _POS[:, None], _POS]
 
 
 def innovation(x: np.ndarray, P: np.ndarray, fix: Fix) -> tuple[np.ndarray, np.ndarray, float]:
@@ -428,6 +468,12 @@ def innovation(x: np.ndarray, P: np.ndarray, fix: Fix) -> tuple[np.ndarray, np.n
 def kalman_update(state: FilterState, fix: Fix, model: MotionModel) -> FilterState:
     """Predict to the fix and update with it, ungated (filterpy, Joseph form)."""
     x_prior, P_prior = propagate(state, model, fix.stamp_s)
+    return _correct(state, x_prior, P_prior, fix)
+
+
+def _correct(state: FilterState, x_prior: np.ndarray, P_prior: np.ndarray,
+             fix: Fix) -> FilterState:
+    """The posterior at the fix from the prior there (filterpy's update, Joseph form)."""
     x, P = kf_update(x_prior, P_prior, fix.z_m, fix.R_m2, H)
     # Joseph form is symmetric in exact arithmetic; remove the rounding asymmetry.
     P = 0.5 * (P + P.T)
@@ -462,7 +508,7 @@ def filter_step(
         for later in run[1:]:
             restarted = kalman_update(restarted, later, model)
         return StepResult(restarted, FixStatus.REINITIALISED, nis, reason="rejections")
-    return StepResult(kalman_update(state, fix, model), FixStatus.ACCEPTED, nis)
+    return StepResult(_correct(state, x_prior, P_prior, fix), FixStatus.ACCEPTED, nis)
 
 
 @dataclass(frozen=True, eq=False)
@@ -590,14 +636,8 @@ class Track:
     def predict(self, times_s: Sequence[float] | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Positions (T, 2) and their covariances (T, 2, 2) at ``times_s``; no mutation."""
         state = self._require_state()
-        times = _check_times(times_s)
-        pos = np.empty((times.size, 2))
-        cov = np.empty((times.size, 2, 2))
-        for j, t in enumerate(times):
-            x, P = propagate(state, self.model, t)
-            pos[j] = x[_POS]
-            cov[j] = P[np.ix_(_POS, _POS)]
-        return pos, cov
+        pos, cov = predict_positions([state], self.model, _check_times(times_s))
+        return pos[0], cov[0]
 
     def track_state(self, now_s: float) -> TrackState:
         age_s = float(now_s) - self.last_fix_s
@@ -683,11 +723,8 @@ class Tracker:
         """
         times = _check_times(times_s)
         ids = self.vehicle_ids
-        pos = np.empty((len(ids), times.size, 2))
-        cov = np.empty((len(ids), times.size, 2, 2))
-        for i, vehicle_id in enumerate(ids):
-            pos[i], cov[i] = self._tracks[vehicle_id].predict(times)
         tracks = [self._tracks[v] for v in ids]
+        pos, cov = predict_positions([t.state for t in tracks], self.model, times)
         return Prediction(
             ids,
             times,

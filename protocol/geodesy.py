@@ -1,10 +1,36 @@
 """WGS84 geodetic <-> local ENU (x east, y north, z up, metres) about a scenario origin.
 
-Thin, vectorised wrappers over pymap3d's exact ellipsoidal transforms (no flat-earth
-approximation), so a GPS fix and the city model land in the same frame.
+Theory of operation. Both directions go through Earth-centred, Earth-fixed (ECEF)
+coordinates with the exact ellipsoidal transforms (no flat-earth approximation), so a
+GPS fix and the city model land in the same frame. With a, b the WGS84 semi-axes and
+N(lat) = a^2 / hypot(a cos(lat), b sin(lat)) the prime-vertical radius of curvature:
+
+    geodetic -> ECEF   x = (N + h) cos(lat) cos(lon),  y = (N + h) cos(lat) sin(lon),
+                       z = (N b^2 / a^2 + h) sin(lat)
+    ECEF -> ENU        the rotation R(lat0, lon0) of the offset from the origin's ECEF
+                       point: e = -sin(lon0) dx + cos(lon0) dy,
+                       n = -sin(lat0) t + cos(lat0) dz, u = cos(lat0) t + sin(lat0) dz,
+                       t = cos(lon0) dx + sin(lon0) dy; ENU -> ECEF is R' plus the origin
+    ECEF -> geodetic   You's closed form (You 2000, "Transformation of Cartesian to
+                       Geodetic Coordinates without Iterations", J. Surv. Eng. 126(1)):
+                       the reduced latitude beta of Eqs. 4a-4b with the one-step
+                       correction of Eq. 13, then lat = atan(a tan(beta) / b) (Eq. 4c) and
+                       the height of Eq. 7, negative inside the ellipsoid.
+
+Arrays go through pymap3d, which implements exactly these formulas. One finite point
+(three scalars) takes a scalar path with the same operations in the same order on
+Python floats: `math` where it rounds as numpy does (sqrt, sin, cos, unit conversions)
+and numpy's scalar ufuncs for atan, tan, atan2 and hypot, whose libm and numpy
+roundings can differ in the last bit. It thus reproduces pymap3d's results while
+skipping its per-call array handling, which for one point costs some twenty times the
+arithmetic; the origin's ECEF point and rotation are computed once per origin.
+Anything else (arrays, NaN, infinities) goes to pymap3d.
 """
 
 from __future__ import annotations
+
+import math
+from functools import lru_cache
 
 import numpy as np
 import pymap3d
@@ -13,9 +39,91 @@ from protocol.scenario import Origin
 
 __all__ = ["enu_from_geodetic", "geodetic_from_enu"]
 
+# WGS84 semi-major and semi-minor axes, metres (pymap3d's "wgs84" ellipsoid).
+_A = 6378137.0
+_B = 6356752.31424518
+_E = math.sqrt(_A**2 - _B**2)  # linear eccentricity, E of You (2000)
+_LIM_PI2 = math.pi / 2 - float(np.finfo(np.float64).eps)  # |beta| beyond this is a pole
+_ISCLOSE_ZERO = 1e-8  # numpy.isclose(x, 0)'s atol: You's singular cases
+
+
+def _finite_point(a, b, c) -> tuple[float, float, float] | None:
+    """(a, b, c) as floats if they are three finite scalars (the scalar path), else None."""
+    if np.ndim(a) or np.ndim(b) or np.ndim(c):
+        return None
+    try:
+        point = (float(a), float(b), float(c))
+    except (TypeError, ValueError):
+        return None
+    return point if all(math.isfinite(v) for v in point) else None
+
+
+def _geodetic2ecef(lat_rad: float, lon_rad: float, alt_m: float) -> tuple[float, float, float]:
+    """ECEF (x, y, z) of a geodetic point (radians, metres)."""
+    cos_lat, sin_lat = math.cos(lat_rad), math.sin(lat_rad)
+    n_m = _A**2 / float(np.hypot(_A * cos_lat, _B * sin_lat))  # N(lat)
+    return ((n_m + alt_m) * cos_lat * math.cos(lon_rad),
+            (n_m + alt_m) * cos_lat * math.sin(lon_rad),
+            (n_m * (_B / _A) ** 2 + alt_m) * sin_lat)
+
+
+def _ecef2geodetic(x: float, y: float, z: float) -> tuple[float, float, float]:
+    """(lat_deg, lon_deg, alt_m) of an ECEF point, You (2000) Eqs. 4a-4c, 7 and 13."""
+    # Squares as pymap3d rounds them: x * x for its array inputs, pow() for r.
+    r = math.sqrt(x * x + y * y + z * z)
+    q = r**2 - _E**2
+    u = math.sqrt(0.5 * q + 0.5 * float(np.hypot(q, 2 * _E * z)))  # Eq. 4a
+    hxy = float(np.hypot(x, y))
+    hu_e = float(np.hypot(u, _E))
+    if abs(u) <= _ISCLOSE_ZERO or abs(hxy) <= _ISCLOSE_ZERO:
+        # The centre or the polar axis: Eq. 4b divides by zero; beta is 0 or +-pi/2.
+        beta = 0.0 if abs(z) <= _ISCLOSE_ZERO else math.copysign(math.pi / 2, z)
+    else:
+        beta = float(np.arctan(hu_e / u * z / hxy))  # Eq. 4b
+        beta += ((_B * u - _A * hu_e + _E**2) * math.sin(beta)) / (
+            _A * hu_e * 1 / math.cos(beta) - _E**2 * math.cos(beta))  # Eq. 13
+    lat = float(np.arctan(_A / _B * float(np.tan(beta))))  # Eq. 4c
+    cos_beta = math.cos(beta)
+    if beta >= _LIM_PI2:
+        lat, cos_beta = math.pi / 2, 0.0
+    elif beta <= -_LIM_PI2:
+        lat, cos_beta = -math.pi / 2, 0.0
+    lon = float(np.arctan2(y, x))
+    alt = float(np.hypot(z - _B * math.sin(beta), hxy - _A * cos_beta))  # Eq. 7
+    if x * x / _A**2 + y * y / _A**2 + z * z / _B**2 < 1:
+        alt = -alt  # inside the ellipsoid
+    return math.degrees(lat), math.degrees(lon), alt
+
+
+@lru_cache(maxsize=16)
+def _frame(lat0_deg: float, lon0_deg: float, alt0_m: float):
+    """The origin's ECEF point and the sines and cosines of its latitude and longitude."""
+    lat0, lon0 = math.radians(lat0_deg), math.radians(lon0_deg)
+    return (_geodetic2ecef(lat0, lon0, alt0_m),
+            (math.sin(lat0), math.cos(lat0), math.sin(lon0), math.cos(lon0)))
+
+
+def _enu_from_geodetic_point(lat_deg: float, lon_deg: float, alt_m: float, origin: Origin):
+    (x0, y0, z0), (sl, cl, so, co) = _frame(origin.lat_deg, origin.lon_deg, origin.alt_m)
+    x1, y1, z1 = _geodetic2ecef(math.radians(lat_deg), math.radians(lon_deg), alt_m)
+    dx, dy, dz = x1 - x0, y1 - y0, z1 - z0
+    t = co * dx + so * dy
+    return -so * dx + co * dy, -sl * t + cl * dz, cl * t + sl * dz
+
+
+def _geodetic_from_enu_point(e_m: float, n_m: float, u_m: float, origin: Origin):
+    (x0, y0, z0), (sl, cl, so, co) = _frame(origin.lat_deg, origin.lon_deg, origin.alt_m)
+    t = cl * u_m - sl * n_m
+    w = sl * u_m + cl * n_m
+    return _ecef2geodetic(x0 + (co * t - so * e_m), y0 + (so * t + co * e_m), z0 + w)
+
 
 def enu_from_geodetic(lat_deg, lon_deg, alt_m, origin: Origin):
     """(e_m, n_m, u_m) of WGS84 points; scalars or arrays broadcast together."""
+    point = _finite_point(lat_deg, lon_deg, alt_m)
+    if point is not None:
+        e, n, u = _enu_from_geodetic_point(*point, origin)
+        return np.asarray(e), np.asarray(n), np.asarray(u)
     e, n, u = pymap3d.geodetic2enu(
         np.asarray(lat_deg, dtype=float),
         np.asarray(lon_deg, dtype=float),
@@ -29,6 +137,10 @@ def enu_from_geodetic(lat_deg, lon_deg, alt_m, origin: Origin):
 
 def geodetic_from_enu(e_m, n_m, u_m, origin: Origin):
     """(lat_deg, lon_deg, alt_m) of local ENU points; inverse of enu_from_geodetic."""
+    point = _finite_point(e_m, n_m, u_m)
+    if point is not None:
+        lat, lon, alt = _geodetic_from_enu_point(*point, origin)
+        return np.asarray(lat), np.asarray(lon), np.asarray(alt)
     lat, lon, alt = pymap3d.enu2geodetic(
         np.asarray(e_m, dtype=float),
         np.asarray(n_m, dtype=float),

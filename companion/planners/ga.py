@@ -30,6 +30,12 @@ Theory of operation (Sec. 4.2.5, Table 2 defaults from PlannerParams).
 
 All randomness comes from the one np.random.Generator passed in, in a fixed order,
 so one seed gives one result, bit for bit.
+
+`roulette`, `crossover` and `mutate` are the operators as numpy functions. The
+planner draws the same random numbers in the same order and hands them to `_breed`,
+one compiled loop doing the selection, crossover and mutation of a whole generation:
+on 15 x 5 arrays, numpy's per-call overhead would be most of a generation's cost. The
+tests check that it breeds exactly the children of the three operators.
 """
 
 from __future__ import annotations
@@ -38,13 +44,14 @@ import logging
 import time
 
 import numpy as np
+from numba import njit
 
 from companion.command_grid import MOVES
 from companion.nmpc_cost import PlanningProblem
 from companion.planners.base import Budget, Clock, Planner, PlanResult, make_result, require_rng
 from protocol.params import PlannerParams
 
-__all__ = ["GaPlanner", "selection_percentages", "roulette", "crossover", "mutate"]
+__all__ = ["GaPlanner", "selection_percentages", "wheel", "roulette", "crossover", "mutate"]
 
 log = logging.getLogger(__name__)
 
@@ -63,11 +70,38 @@ def selection_percentages(penalised_cost: np.ndarray, b: float) -> np.ndarray:
     return 100.0 * share
 
 
-def roulette(penalised_cost: np.ndarray, b: float, rng: np.random.Generator) -> np.ndarray:
-    """Indices of the breeding population, Eqs. 38-41 (one draw per chromosome)."""
+def wheel(penalised_cost: np.ndarray, b: float) -> np.ndarray:
+    """fc of Eq. 40: the cumulative percentage fitness, closed at 100 %."""
     fc = np.cumsum(selection_percentages(penalised_cost, b))  # Eq. 40
     fc[-1] = 100.0  # the wheel closes at 100 % (guards rounding)
-    mu = rng.uniform(0.0, 100.0, size=len(fc))  # mu ~ U(0, 100)
+    return fc
+
+
+def _roulette_draws(m: int, rng: np.random.Generator) -> np.ndarray:
+    return rng.uniform(0.0, 100.0, size=m)  # mu ~ U(0, 100)
+
+
+def _crossover_draws(m: int, n: int, rng: np.random.Generator
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Parent slots x != y and cuts c in {1..N-1} (c = N, a copy of x, when N = 1)."""
+    x = rng.integers(0, m, size=m)
+    y = (x + rng.integers(1, m, size=m)) % m  # a different slot
+    c = rng.integers(1, n, size=m) if n >= 2 else np.full(m, n, dtype=np.int64)
+    return x, y, c
+
+
+def _mutation_draws(m: int, n: int, prob: float, rng: np.random.Generator
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Which genes mutate, and their moves a in {-1, 0, +1} (Eq. 42)."""
+    hit = rng.random(size=(m, n)) < prob
+    a = MOVES[rng.integers(0, 3, size=(m, n))]
+    return hit, a
+
+
+def roulette(penalised_cost: np.ndarray, b: float, rng: np.random.Generator) -> np.ndarray:
+    """Indices of the breeding population, Eqs. 38-41 (one draw per chromosome)."""
+    fc = wheel(penalised_cost, b)
+    mu = _roulette_draws(len(fc), rng)
     # Eq. 41: the first j with fc_j - mu >= 0.
     return np.searchsorted(fc, mu, side="left")
 
@@ -75,11 +109,7 @@ def roulette(penalised_cost: np.ndarray, b: float, rng: np.random.Generator) -> 
 def crossover(breeding: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """Single-point crossover of random pairs of the breeding population."""
     m, n = breeding.shape
-    x = rng.integers(0, m, size=m)
-    y = (x + rng.integers(1, m, size=m)) % m  # a different slot
-    if n < 2:
-        return breeding[x].copy()
-    c = rng.integers(1, n, size=m)  # c in {1..N-1}
+    x, y, c = _crossover_draws(m, n, rng)
     head = np.arange(n)[None, :] < c[:, None]
     return np.where(head, breeding[x], breeding[y])
 
@@ -90,13 +120,36 @@ def mutate(
     """Eq. 42 gene by gene: u_k <- u_{k-1} + a du with probability ``prob``."""
     out = children.copy()
     m, n = out.shape
-    hit = rng.random(size=(m, n)) < prob
-    a = MOVES[rng.integers(0, 3, size=(m, n))]
+    hit, a = _mutation_draws(m, n, prob, rng)
     before = np.full(m, int(previous_level), dtype=np.int64)
     for k in range(n):
         out[:, k] = np.where(hit[:, k], before + a[:, k], out[:, k])
         before = out[:, k]
     return out
+
+
+@njit(cache=True)
+def _breed(pop, fc, mu, x, y, c, hit, a, previous_level):
+    """The next generation from the draws: `mutate` (`crossover` (pop[`roulette`]))."""
+    m, n = pop.shape
+    pick = np.empty(m, dtype=np.int64)
+    for i in range(m):  # Eq. 41: the first j with fc_j - mu_i >= 0 (fc closes at 100 > mu)
+        j = 0
+        while j < m - 1 and fc[j] < mu[i]:
+            j += 1
+        pick[i] = j
+    children = np.empty((m, n), dtype=np.int64)
+    for i in range(m):
+        head = pop[pick[x[i]]]
+        tail = pop[pick[y[i]]]
+        before = previous_level  # u_{-1}
+        for k in range(n):
+            gene = head[k] if k < c[i] else tail[k]  # single-point crossover at c
+            if hit[i, k]:
+                gene = before + a[i, k]  # Eq. 42, from the mutated previous gene
+            children[i, k] = gene
+            before = gene
+    return children
 
 
 class GaPlanner(Planner):
@@ -133,11 +186,15 @@ class GaPlanner(Planner):
             if budget.expired():
                 stop = "deadline"
                 break
-            breeding = pop[roulette(cost, b, rng)]  # Eqs. 34, 38-41
-            children = crossover(breeding, rng)
             final = g >= n_g - p.final_generations
-            children = mutate(children, prev, p.final_mutation_prob if final
-                              else p.mutation_prob, rng)  # Eq. 42
+            prob = p.final_mutation_prob if final else p.mutation_prob
+            # roulette (Eqs. 34, 38-41), crossover and mutate (Eq. 42): their draws in
+            # their order, then the generation they breed.
+            fc = wheel(cost, b)
+            mu = _roulette_draws(m, rng)
+            x, y, c = _crossover_draws(m, problem.n_steps, rng)
+            hit, a = _mutation_draws(m, problem.n_steps, prob, rng)
+            children = _breed(pop, fc, mu, x, y, c, hit, a, prev)
             if p.elitism:
                 children[-1] = best
             pop = children

@@ -32,7 +32,7 @@ NED heading rate -omega.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -198,8 +198,7 @@ def step(state: AircraftState, command: AircraftCommand, dt_s: float,
         z1 = state.z_m + climb * dt_s
     if z1 <= 0.0:
         return AircraftState(x1, y1, 0.0, wrap_pi(psi1), 0.0, 0.0, 0.0, on_ground=True)
-    return replace(state, x_m=x1, y_m=y1, z_m=z1, heading_rad=wrap_pi(psi1),
-                   turn_rate_rad_s=omega1, applied_turn_rate_rad_s=u, climb_rate_m_s=climb)
+    return AircraftState(x1, y1, z1, wrap_pi(psi1), omega1, u, climb)
 
 
 def attitude(state: AircraftState, params: AircraftParams) -> Attitude:

@@ -5,6 +5,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from companion.command_grid import CommandGrid
 from companion.fixed_wing import propagate, reference_propagate
@@ -315,6 +317,25 @@ def test_lookup_trajectory_and_infeasible_penalty():
     assert np.all(pen == prob.worst_cost + planner.constraint_penalty)
     with pytest.raises(ValueError, match="breaks Eq. 28 or 29"):
         prob.trajectory(bad[0])
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(1, 5), st.integers(-2, 2), st.integers(0, 2**32 - 1))
+def test_leaf_index_finds_each_sequence_in_the_tree_or_none(n_steps, prev, seed):
+    # Oracle: a sequence's leaf is its row in `sequences` (every feasible one, Eqs. 28-29).
+    rng = np.random.default_rng(seed)
+    planner = PlannerParams(horizon_steps_s=(0.5,) * n_steps)
+    own, start, vel, is_uav = random_scene(rng, n_steps, n_ground=3)
+    fixed = fixed_positions(start, vel, 0.5 * np.arange(n_steps + 1))
+    prob = make_problem(own, 0.1 * prev, fixed, is_uav, 10.0, planner)
+    row = {tuple(seq): i for i, seq in enumerate(prob.sequences.tolist())}
+    walks = prob.grid.random_walk(prev, n_steps, rng, size=20)
+    noise = rng.integers(-4, 5, size=(40, n_steps))
+    queries = np.concatenate([walks, walks + rng.integers(-1, 2, size=walks.shape), noise])
+    want = [row.get(tuple(seq), -1) for seq in queries.tolist()]
+    assert prob.leaf_index(queries).tolist() == want
+    assert prob.leaf_index(np.asfortranarray(queries)).tolist() == want  # any memory layout
+    assert prob.leaf_index(prob.sequences).tolist() == list(range(len(row)))
 
 
 def test_infeasible_stays_worse_even_when_costs_dwarf_the_penalty():

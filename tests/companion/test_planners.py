@@ -15,7 +15,18 @@ from companion.nmpc_cost import PlanningProblem
 from companion.obstruction import Obstruction
 from companion.planners import PLANNERS, STOP_REASONS, make_planner
 from companion.planners.base import Budget
-from companion.planners.ga import GaPlanner, crossover, mutate, roulette, selection_percentages
+from companion.planners.ga import (
+    GaPlanner,
+    _breed,
+    _crossover_draws,
+    _mutation_draws,
+    _roulette_draws,
+    crossover,
+    mutate,
+    roulette,
+    selection_percentages,
+    wheel,
+)
 from companion.planning import (
     UavTrack,
     build_problem,
@@ -134,6 +145,57 @@ def test_ga_repeats_bitwise_for_a_seed():
         rng = np.random.default_rng(seed)
         pops.append(GRID.random_walk(prob.previous_level, 5, rng, size=15))
     assert not np.array_equal(*pops)
+
+
+def reference_ga(problem, rng, p):
+    """The GA of Sec. 4.2.5 written with the numpy operators, for `GaPlanner` to match."""
+    m, prev = p.population, problem.previous_level
+    pop = problem.grid.random_walk(prev, problem.n_steps, rng, size=m)
+    cost = problem.penalised_cost(pop)
+    i = int(np.argmin(cost))
+    best, best_cost = pop[i].copy(), float(cost[i])
+    for g in range(1, p.generations):
+        children = crossover(pop[roulette(cost, p.fitness_exponent, rng)], rng)
+        final = g >= p.generations - p.final_generations
+        children = mutate(children, prev, p.final_mutation_prob if final else p.mutation_prob,
+                          rng)
+        if p.elitism:
+            children[-1] = best
+        pop, cost = children, problem.penalised_cost(children)
+        i = int(np.argmin(cost))
+        if cost[i] < best_cost:
+            best, best_cost = pop[i].copy(), float(cost[i])
+    return best, best_cost
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(2, 20), st.integers(1, 8), st.sampled_from([0.0, 0.17, 0.5, 1.0]),
+       st.sampled_from([0.5, 1.0, 2.0]), st.integers(-2, 2), st.integers(0, 2**32 - 1))
+def test_breed_is_roulette_crossover_and_mutation(m, n, prob, b, prev, seed):
+    rng = np.random.default_rng(seed)
+    pop = rng.integers(-3, 4, size=(m, n))
+    cost = rng.choice([0.0, 1e-3, 1.0, 7.5, 1e9], size=m) * rng.uniform(0.5, 2.0, size=m)
+    ref_rng, rng = np.random.default_rng(seed + 1), np.random.default_rng(seed + 1)
+    want = mutate(crossover(pop[roulette(cost, b, ref_rng)], ref_rng), prev, prob, ref_rng)
+    mu = _roulette_draws(m, rng)
+    x, y, c = _crossover_draws(m, n, rng)
+    hit, a = _mutation_draws(m, n, prob, rng)
+    got = _breed(pop, wheel(cost, b), mu, x, y, c, hit, a, prev)
+    assert np.array_equal(got, want)
+    assert rng.bit_generator.state == ref_rng.bit_generator.state  # the same draws
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_ga_planner_equals_the_ga_of_the_numpy_operators(seed):
+    params = [PlannerParams(), PlannerParams(elitism=False, population=9, generations=7),
+              PlannerParams(horizon_steps_s=(0.5, 4.5, 5.0))][seed % 3]
+    prob, _ = scene_problem(300 + seed, params, prev_level=seed % 5 - 2)
+    rng, ref_rng = np.random.default_rng(seed), np.random.default_rng(seed)
+    res = GaPlanner().plan(prob, rng)
+    best, best_cost = reference_ga(prob, ref_rng, params)
+    assert np.array_equal(GRID.snap(res.commands_rad_s), best)
+    assert res.cost == best_cost
+    assert rng.bit_generator.state == ref_rng.bit_generator.state
 
 
 def test_ga_result_is_feasible_best_ever_and_counts_evaluations():

@@ -30,6 +30,7 @@ from companion.motion_models import (
     singer_axis_transition,
 )
 from companion.tracker import (
+    FilterState,
     FixStatus,
     H,
     InvalidFixError,
@@ -37,8 +38,11 @@ from companion.tracker import (
     Tracker,
     TrackerParams,
     TrackState,
+    _transition_and_noise,
     filter_step,
+    kalman_update,
     measurement_covariance,
+    predict_positions,
     propagate,
     validate_fix,
 )
@@ -609,6 +613,63 @@ def test_predictions_at_unequal_times_match_direct_propagation() -> None:
             x, P, t_prev = F @ x, F @ P @ F.T + Q, t
             np.testing.assert_allclose(pos[j], x[[0, 3]], rtol=1e-10, atol=1e-9)
             np.testing.assert_allclose(cov[j], P[np.ix_([0, 3], [0, 3])], rtol=1e-9)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.sampled_from(["ca", "singer"]), st.integers(0, 2**32 - 1), st.integers(1, 5),
+       st.integers(1, 7))
+def test_batched_predictions_equal_propagate_pair_by_pair(motion_model, seed, n_states,
+                                                          n_times) -> None:
+    # Posteriors at different stamps, some shared; times before a stamp, at it, after it.
+    rng = np.random.default_rng(seed)
+    model = TrackerParams(motion_model=motion_model).motion()
+    stamps = rng.choice([0.0, 0.5, 1.25, 3.0], size=n_states)
+    states = []
+    for stamp in stamps:
+        A = rng.normal(size=(6, 6)) * rng.uniform(0.1, 20.0)
+        states.append(FilterState(float(stamp), rng.normal(size=6) * 100.0,
+                                  A @ A.T + 1e-3 * np.eye(6)))
+    times = np.sort(rng.uniform(-1.0, 25.0, size=n_times))
+    times[0] = stamps[0]
+    pos, cov = predict_positions(states, model, times)
+    assert pos.shape == (n_states, n_times, 2) and cov.shape == (n_states, n_times, 2, 2)
+    for v, state in enumerate(states):
+        for j, t in enumerate(times):
+            x, P = propagate(state, model, t)
+            np.testing.assert_allclose(pos[v, j], x[[0, 3]], rtol=1e-12, atol=1e-9)
+            np.testing.assert_allclose(cov[v, j], P[np.ix_([0, 3], [0, 3])], rtol=1e-12,
+                                       atol=1e-12)
+            if t <= state.stamp_s:  # no retrodiction: the posterior itself, exactly
+                assert np.array_equal(pos[v, j], state.x[[0, 3]])
+                assert np.array_equal(cov[v, j], state.P[np.ix_([0, 3], [0, 3])])
+    empty = predict_positions([], model, times)
+    assert empty[0].shape == (0, n_times, 2) and empty[1].shape == (0, n_times, 2, 2)
+
+
+def test_shared_transition_and_noise_are_the_models_and_read_only() -> None:
+    for params in (TrackerParams(), TrackerParams(motion_model="singer")):
+        model = params.motion()
+        for dt in (0.5, 0.5, 4.5, 1e-3):
+            F, Q = _transition_and_noise(params.motion(), dt)  # an equal model shares them
+            assert np.array_equal(F, model.transition(dt))
+            assert np.array_equal(Q, model.process_noise(dt))
+            assert not F.flags.writeable and not Q.flags.writeable
+    with pytest.raises(ProtocolError, match="dt_s"):
+        _transition_and_noise(ConstantAcceleration(1.0), -1.0)
+
+
+def test_accepted_step_is_kalman_update_from_the_gated_prior() -> None:
+    params = TrackerParams()
+    model = params.motion()
+    state, rejected, accepted = None, (), 0
+    for stamp_s, z, acc in fix_stream(np.random.default_rng(31), 30):
+        fix = validate_fix(stamp_s, z, acc, params.default_sigma_m)
+        step = filter_step(state, fix, rejected, params, model)
+        if step.outcome is FixStatus.ACCEPTED:
+            assert_state_identical(step.state, kalman_update(state, fix, model))
+            accepted += 1
+        state, rejected = step.state, step.rejected
+    assert accepted >= 25
 
 
 def test_predict_does_not_change_the_filter() -> None:
