@@ -4,8 +4,11 @@
 
 The city is a street grid of box buildings (`sitl_sim.citygen`); ground vehicles start
 on its road graph, UAVs at the edge or the centre. The radio, fleet, planner, traffic
-and SITL parameters take the paper's defaults (Tables 1 and 2). The same arguments give
-the same file, byte for byte. A bad argument prints one error line and exits with 2.
+and SITL parameters take the paper's defaults (Tables 1 and 2), except the planner's
+floor on beta, `--min-beta` (ours, default 2; 0 is the paper): with 0 a network with no
+link above W_d leaves the NMPC cost flat, and the UAVs drift off until weak links
+return (`relay-sim experiment beyond-beta`). The same arguments give the same file,
+byte for byte. A bad argument prints one error line and exits with 2.
 """
 
 from __future__ import annotations
@@ -45,6 +48,9 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="UAVs start on the city's edge heading in, or circling its centre")
     p.add_argument("--desired-weight", type=float, default=20.0,
                    help="W_d = -ln(P_d), Eq. 12 (default 20, Sec. 5.1.1)")
+    p.add_argument("--min-beta", type=int, default=2,
+                   help="floor on the planner's beta in J_mGMC (ours; default 2, "
+                        "0 = the paper's Eq. 16 as printed)")
     p.add_argument("--origin-lat-deg", type=float, default=None,
                    help="WGS84 latitude of the ENU origin (default: Delft)")
     p.add_argument("--origin-lon-deg", type=float, default=None,
@@ -56,6 +62,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 def params_from_args(args: argparse.Namespace):
     """The `CityParams` of parsed arguments; raises ProtocolError naming the bad flag."""
+    from protocol.params import PlannerParams
     from protocol.scenario import Origin
     from sitl_sim.citygen import DEFAULT_ORIGIN, CityParams
 
@@ -65,6 +72,8 @@ def params_from_args(args: argparse.Namespace):
         raise ProtocolError("--origin-lat-deg", f"must be in [-90, 90], got {lat:g}")
     if not -180.0 <= lon <= 180.0:
         raise ProtocolError("--origin-lon-deg", f"must be in [-180, 180], got {lon:g}")
+    if isinstance(args.min_beta, bool) or args.min_beta < 0:
+        raise ProtocolError("--min-beta", f"must be an integer >= 0, got {args.min_beta}")
     flags = {"size_m": "--size-m", "n_buildings": "--buildings", "n_ground": "--ground",
              "n_uavs": "--uavs", "street_width_m": "--street-width-m",
              "height_range_m": "--height-min-m/--height-max-m",
@@ -82,6 +91,7 @@ def params_from_args(args: argparse.Namespace):
             desired_weight=args.desired_weight,
             origin=Origin(lat, lon, 0.0),
             name=args.name,
+            planner=PlannerParams(min_beta=args.min_beta),
         )
     except ProtocolError as exc:
         raise ProtocolError(flags.get(exc.path, exc.path), exc.message) from None

@@ -10,6 +10,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from protocol.errors import ProtocolError
+from protocol.params import PlannerParams
 from protocol.scenario import BoxSpec, load_scenario, parse_scenario
 from sitl_sim.citygen import CityParams, generate_city, generated_city_json, plan_layout
 from sitl_sim.harness import cli
@@ -153,9 +154,19 @@ def test_shipped_default_is_the_documented_command(tmp_path):
     assert (len(s.uavs), len(s.ground), len(s.buildings)) == (3, 12, 30)
     # Buildings and UAVs come from the seeded generator alone: bit for bit.
     assert s.buildings == fresh.buildings and s.uavs == fresh.uavs and s.name == fresh.name
+    assert s.planner == fresh.planner and s.planner.min_beta == 2
     # Vehicles sit on the road graph (Qhull / GEOS arithmetic): allow last-digit drift.
     for a, b in zip(s.ground, fresh.ground, strict=True):
         assert a.id == b.id and a.position_m == pytest.approx(b.position_m, abs=0.05)
+
+
+def test_min_beta_flag_lands_in_the_planner(tmp_path):
+    for value in (0, 4):
+        out = tmp_path / f"mb{value}.json"
+        assert cli.main(["scenario", "--min-beta", str(value), "-o", str(out)]) == 0
+        assert load_scenario(out).planner.min_beta == value
+    # Everything else about the planner stays at the paper's defaults (Table 2).
+    assert load_scenario(out).planner == PlannerParams(min_beta=4)
 
 
 @pytest.mark.parametrize(
@@ -169,6 +180,7 @@ def test_shipped_default_is_the_documented_command(tmp_path):
         (["--origin-lat-deg", "95"], "--origin-lat-deg"),
         (["--uavs", "300"], "--uavs"),
         (["--seed", "-3"], "--seed"),
+        (["--min-beta", "-1"], "--min-beta"),
     ],
 )
 def test_bad_arguments_give_one_line_and_exit_2(tmp_path, capsys, argv, flag):
