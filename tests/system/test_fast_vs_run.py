@@ -12,7 +12,8 @@ With the GA the two modes are two realisations of the same process: a different 
 phase or a millisecond of telemetry age changes a roulette draw, the paths part after a
 few seconds, and the mission mean of a thresholded metric (Eq. 16) follows. Replayed,
 the means of 32 s missions came within 10% in four runs out of five (24% in the fifth),
-so the GA figure is printed, not asserted.
+so the GA figure of one pair is printed, not asserted. Over 20 seeds (a slow test) the
+means and medians of the two modes are asserted to agree within 15%.
 """
 
 import numpy as np
@@ -78,3 +79,36 @@ def test_loiter_mission_mean_mgmc_within_15_percent(scenario):
         run_c = _csv_column(run.out / "timeseries.csv", f"uav1_{axis}_m")
         fast_c = np.array([r.uav_pos_m[0, "xy".index(axis)] for r in fast.records])
         assert np.abs(run_c - fast_c).max() < 30.0
+
+
+ENSEMBLE_SEEDS = range(20)
+ENSEMBLE_S = 60.0
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(3600)
+def test_ga_ensemble_fast_and_run_agree(scenario):
+    """The GA's two modes as two samples of one process: over 20 seeds (60 s missions
+    of the default scenario, each fast run replaying its run's aircraft start), the mean
+    over seeds of the mission-mean J_mGMC agrees within 15 %, and so does the median.
+    One pair alone does not: the closed loop is chaotic (a start 10 ms later changes a
+    fast mission's mean by tens of percent, with the exhaustive planner as with the GA).
+    Takes about 25 minutes: ``pytest -m slow -s tests/system/test_fast_vs_run.py``."""
+    runs, fasts = [], []
+    for seed in ENSEMBLE_SEEDS:
+        run = cli_mission("--duration", str(ENSEMBLE_S), "--seed", str(seed),
+                          "--planner", "ga")
+        assert run.returncode == 0, tail(run.stderr)
+        fast = run_fast(scenario, ENSEMBLE_S, seed=seed, planner="ga",
+                        aircraft_start_s=replay_aircraft_starts(run.summary))
+        runs.append(run.summary["mean_mgmc_with_uavs"])
+        fasts.append(fast.means()["mean_mgmc_with_uavs"])
+        print(f"seed {seed:2d}: run {runs[-1]:7.2f}  fast {fasts[-1]:7.2f}  "
+              f"ground only {run.summary['mean_mgmc_ground_only']:7.2f}", flush=True)
+    runs, fasts = np.array(runs), np.array(fasts)
+    rel = np.abs(runs - fasts) / fasts
+    print(f"mean over seeds: run {runs.mean():.2f}, fast {fasts.mean():.2f}; medians "
+          f"{np.median(runs):.2f}, {np.median(fasts):.2f}; pairs within 15 %: "
+          f"{int((rel <= 0.15).sum())}/{len(rel)}")
+    assert abs(runs.mean() - fasts.mean()) <= 0.15 * fasts.mean()
+    assert abs(np.median(runs) - np.median(fasts)) <= 0.15 * np.median(fasts)
