@@ -194,8 +194,11 @@ def baselines(ctx: Context) -> ExperimentReport:
               directional_verdict(d_loit, positive=True),
               "paired difference of mission means > 0 (yes: CI above 0)",
               "" if d_loit.mean > 0 else
-              "loitering from the spread start positions is not beaten here: the paper saw "
-              "it ahead for part of the run as well (30-40 s)"),
+              "with Eq. 16 as printed, beta is 0 whenever no link is above W_d, the cost "
+              "is flat and the UAVs fly straight on, away from where weak links come back, "
+              "while circling keeps them over the city (the paper saw loitering ahead for "
+              "part of the run as well, 30-40 s); a floor on beta beats loitering: see "
+              "beyond-beta"),
     ]
     return ExperimentReport(
         name=name, title="GA-NMPC against random motion and loitering",
