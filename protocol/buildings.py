@@ -383,6 +383,48 @@ def load_buildings(
     )
 
 
+# Cities already loaded in this process, by `_city_key`. A harness needs the city of one
+# scenario in several places (traffic roads, obstruction, plots); a real city model is
+# then parsed once and its warning logged once. A `City` is immutable, so sharing is safe.
+_CITIES: dict[tuple, City] = {}
+_CITIES_MAX = 8
+
+
+def _city_key(scenario: Scenario) -> tuple | None:
+    """The geometry's identity: the specs, the origin, and the version (size, mtime) of
+    every file they read; None when a file is missing (load_buildings names it)."""
+    base = Path(scenario.base_dir)
+    files = []
+    for spec in scenario.buildings:
+        name = getattr(spec, "path", None)
+        if name is None:
+            continue
+        path = Path(name) if Path(name).is_absolute() else base / name
+        try:
+            st = path.stat()
+        except OSError:
+            return None
+        files.append((str(path.resolve()), st.st_size, st.st_mtime_ns))
+    key = (tuple(scenario.buildings), str(base.resolve()), scenario.origin, tuple(files))
+    try:
+        hash(key)
+    except TypeError:
+        return None
+    return key
+
+
 def load_city(scenario: Scenario) -> City:
-    """The geometry of ``scenario.buildings``, files read relative to ``scenario.base_dir``."""
-    return load_buildings(scenario.buildings, scenario.base_dir, scenario.origin)
+    """The geometry of ``scenario.buildings``, files read relative to ``scenario.base_dir``.
+
+    Loaded once per process for the same specs, origin and file versions (`_CITIES`).
+    """
+    key = _city_key(scenario)
+    if key is None:
+        return load_buildings(scenario.buildings, scenario.base_dir, scenario.origin)
+    city = _CITIES.get(key)
+    if city is None:
+        city = load_buildings(scenario.buildings, scenario.base_dir, scenario.origin)
+        if len(_CITIES) >= _CITIES_MAX:
+            _CITIES.clear()
+        _CITIES[key] = city
+    return city

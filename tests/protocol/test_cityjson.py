@@ -3,6 +3,7 @@
 import copy
 import json
 import logging
+import os
 
 import numpy as np
 import pymap3d
@@ -11,10 +12,10 @@ from pyproj import Transformer
 from shapely.geometry import Polygon
 
 from companion.obstruction import Obstruction
-from protocol.buildings import City, load_buildings
+from protocol.buildings import City, load_buildings, load_city
 from protocol.cityjson import epsg_code, load_cityjson, read_cityjson
 from protocol.errors import ScenarioError
-from protocol.scenario import CityJsonSpec, Origin
+from protocol.scenario import CityJsonSpec, Origin, parse_scenario
 from sitl_sim.scenarios import SCENARIO_DIR
 
 DELFT = SCENARIO_DIR / "delft.city.json"
@@ -282,3 +283,29 @@ def test_polygon_with_hole_is_triangulated_in_its_plane():
     # Volume: (100 - 4) m^2 under a roof whose mean height over the area is 6 + 0.2 * 5.
     assert model.meshes[0].volume_m3 == pytest.approx(96 * 7.0, rel=1e-3)
     assert Polygon(model.meshes[0].footprint().exterior).area == pytest.approx(100, rel=1e-3)
+
+
+def test_load_city_parses_a_scenario_once_per_file_version(tmp_path, caplog):
+    """A harness asks for one scenario's city in several places: one parse, one warning;
+    a changed file is parsed again."""
+    b = Builder()
+    b.add("open", [{"type": "MultiSurface", "lod": "2",
+                    "boundaries": b.extruded([sq(0, 0, 10, 10)], 0, 4)[1:]}])
+    path = tmp_path / "c.city.json"
+    path.write_text(json.dumps(b.doc))
+    obj = {"version": 1, "origin": {"lat_deg": ORIGIN.lat_deg, "lon_deg": ORIGIN.lon_deg,
+                                    "alt_m": 0.0},
+           "buildings": [{"cityjson": "c.city.json"}], "ground": [], "uavs": []}
+    scenario = parse_scenario(obj, base_dir=tmp_path)
+    with caplog.at_level(logging.WARNING):
+        first, again = load_city(scenario), load_city(parse_scenario(obj, base_dir=tmp_path))
+    assert first is again and first.n_buildings == 1
+    assert sum("prism of its ground footprint" in r.getMessage() for r in caplog.records) == 1
+    b.add("cube", [solid(b.extruded([sq(20, 0, 30, 10)], 0, 10))])
+    path.write_text(json.dumps(b.doc))
+    os.utime(path, ns=(path.stat().st_atime_ns, path.stat().st_mtime_ns + 10**9))
+    changed = load_city(scenario)
+    assert changed is not first and changed.n_buildings == 2
+    path.unlink()
+    with pytest.raises(ScenarioError, match=r"buildings\[0\].cityjson: file not found"):
+        load_city(scenario)
