@@ -28,8 +28,8 @@ from companion.tracker import TrackerParams
 from protocol import keys
 from protocol.messages import MAX_PAYLOAD_BYTES
 from tests.hardening.fuzz_inputs import good_fix, good_plan
-from tests.hardening.processes import free_port
 from tests.hardening.rig import T0, CoreRig, request_inputs_finite
+from tests.processes import free_port
 
 CORE_LOG = "companion.daemon.core"
 

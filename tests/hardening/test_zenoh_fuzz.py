@@ -46,7 +46,8 @@ from tests.hardening.fuzz_inputs import (
     good_fix,
     good_plan,
 )
-from tests.hardening.processes import (
+from tests.hardening.rig import T0, CoreRig, request_inputs_finite
+from tests.processes import (
     ROOT,
     Recorder,
     companion_commands,
@@ -56,7 +57,6 @@ from tests.hardening.processes import (
     start,
     stop,
 )
-from tests.hardening.rig import T0, CoreRig, request_inputs_finite
 
 SCENARIO = ROOT / "sitl_sim" / "scenarios" / "default.json"
 CI_COUNT = 1_000

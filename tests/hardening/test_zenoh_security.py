@@ -33,7 +33,7 @@ from protocol.messages import Plan, decode_as
 from protocol.scenario import load_scenario
 from tests.hardening.fuzz_inputs import good_plan
 from tests.hardening.pki import make_pki
-from tests.hardening.processes import Recorder, counters_of, free_port, start, stop
+from tests.processes import Recorder, counters_of, free_port, start, stop
 
 pytestmark = pytest.mark.timeout(300)
 

@@ -11,12 +11,9 @@ companion is stopped with SIGINT: it must exit 0 within 2 s and withdraw its tok
 from __future__ import annotations
 
 import json
-import os
 import signal
 import socket
 import subprocess
-import sys
-import threading
 import time
 from pathlib import Path
 
@@ -28,6 +25,7 @@ from protocol.geodesy import geodetic_from_enu
 from protocol.mavlink_commands import PlaneMode
 from protocol.messages import GroundFix, Plan, UavState, decode_as, encode
 from protocol.scenario import load_scenario
+from tests.processes import Recorder, free_port, mavutil, start, stop
 
 pytestmark = [pytest.mark.system, pytest.mark.timeout(420)]
 
@@ -35,52 +33,6 @@ ROOT = Path(__file__).resolve().parents[2]
 SCENARIO = ROOT / "sitl_sim" / "scenarios" / "default.json"
 STARTUP_TIMEOUT_S = 240.0  # the first start may compile the numba kernels
 OBSERVE_S = 12.0
-
-
-def free_port(kind: int) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def mavutil():
-    os.environ["MAVLINK20"] = "1"
-    from pymavlink import mavutil as mu
-
-    mu.set_dialect("ardupilotmega")
-    return mu
-
-
-class Recorder:
-    def __init__(self) -> None:
-        self.items: list = []
-        self.lock = threading.Lock()
-
-    def __call__(self, sample) -> None:  # a Zenoh callback: record and return
-        with self.lock:
-            self.items.append((time.time(), str(sample.key_expr), sample.kind,
-                               sample.payload.to_bytes()))
-
-    def snapshot(self) -> list:
-        with self.lock:
-            return list(self.items)
-
-
-def start(args: list[str], log_path: Path) -> subprocess.Popen:
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    with open(log_path, "wb") as log_file:
-        return subprocess.Popen([sys.executable, "-m", *args], cwd=ROOT, env=env,
-                                stdout=log_file, stderr=subprocess.STDOUT)
-
-
-def stop(proc: subprocess.Popen) -> None:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=5)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
 
 
 def test_companion_flies_the_sitl_over_zenoh(tmp_path):

@@ -1,4 +1,4 @@
-"""Process and log helpers of the hardening system tests (real relay-sitl, relay-companion)."""
+"""Process and log helpers of the tests that start real programs (relay-sitl, relay-companion)."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ from pathlib import Path
 __all__ = ["ROOT", "free_port", "start", "stop", "Recorder", "mavutil", "log_lines",
            "counters_of", "companion_commands"]
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[1]
 
 _LINE = re.compile(r"^(\d{4}-\d\d-\d\d \d\d:\d\d:\d\d,\d{3}) (\w+) ")
 
