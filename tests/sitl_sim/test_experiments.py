@@ -249,6 +249,15 @@ def test_cached_map_runs_each_item_once(tmp_path):
     assert len(ctx.cache) == 1
 
 
+def test_cached_groups_regroups_in_order_and_shares_the_cache(tmp_path):
+    ctx = Context(Settings(out_dir=tmp_path, jobs=1, progress=False))
+    a, b = MissionSpec(6, 1.0, planner="none"), MissionSpec(7, 1.0, planner="none")
+    res = ctx.cached_groups(run_mission, {"x": [a, b], ("y", 1): [b], "z": []}, "g")
+    assert list(res) == ["x", ("y", 1), "z"] and res["z"] == []
+    assert [o.spec for o in res["x"]] == [a, b] and res[("y", 1)][0] is res["x"][1]
+    assert len(ctx.cache) == 2
+
+
 # -- every experiment at the reduced size ----------------------------------------------
 @pytest.fixture(scope="module")
 def reduced_run(tmp_path_factory):

@@ -124,9 +124,7 @@ def beyond_search(ctx: Context) -> ExperimentReport:
     timed_n = REDUCED_TIMED_ONLY_STEPS if reduced else TIMED_ONLY_STEPS
     specs = {label: [MissionSpec(s, duration, planner=p, horizon_steps_s=h) for s in seeds]
              for label, (p, h) in variants.items()}
-    flat = [sp for v in specs.values() for sp in v]
-    done = dict(zip(flat, ctx.cached_map(run_mission, flat, desc=name), strict=True))
-    res = {label: [done[sp] for sp in v] for label, v in specs.items()}
+    res = ctx.cached_groups(run_mission, specs, desc=name)
     csv_path = write_runs_csv(out / "runs.csv", [(label, o) for label, v in res.items()
                                                  for o in v])
     m = {label: np.array([o.mean_mgmc for o in v]) for label, v in res.items()}
@@ -234,9 +232,7 @@ def beyond_robustness(ctx: Context) -> ExperimentReport:
     seeds, duration = dynamic_sizes(ctx)
     labels = ("nominal", *FAULTS, "2 UAVs from the start")
     specs = {label: [_fault_spec(label, s, duration) for s in seeds] for label in labels}
-    flat = [sp for v in specs.values() for sp in v]
-    done = dict(zip(flat, ctx.cached_map(run_mission, flat, desc=name), strict=True))
-    res = {label: [done[sp] for sp in v] for label, v in specs.items()}
+    res = ctx.cached_groups(run_mission, specs, desc=name)
     csv_path = write_runs_csv(out / "runs.csv", [(label, o) for label, v in res.items()
                                                  for o in v])
     t_s = res["nominal"][0].t_s
@@ -326,9 +322,7 @@ def beyond_beta(ctx: Context) -> ExperimentReport:
     specs = {label: [MissionSpec(s, duration, min_beta=b) for s in seeds]
              for label, b in zip(labels, MIN_BETAS, strict=True)}
     specs["loiter"] = [MissionSpec(s, duration, planner="loiter") for s in seeds]
-    flat = [sp for v in specs.values() for sp in v]
-    done = dict(zip(flat, ctx.cached_map(run_mission, flat, desc=name), strict=True))
-    res = {label: [done[sp] for sp in v] for label, v in specs.items()}
+    res = ctx.cached_groups(run_mission, specs, desc=name)
     csv_path = write_runs_csv(out / "runs.csv", [(label, o) for label, v in res.items()
                                                  for o in v])
     m = {label: np.array([o.mean_mgmc for o in v]) for label, v in res.items()}

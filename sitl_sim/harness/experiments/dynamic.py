@@ -77,9 +77,7 @@ def horizon(ctx: Context) -> ExperimentReport:
     seeds, duration = dynamic_sizes(ctx)
     specs = {h: [MissionSpec(s, duration, horizon_steps_s=HORIZON_PRESETS_S[h]) for s in seeds]
              for h in HORIZONS_S}
-    flat = [sp for h in HORIZONS_S for sp in specs[h]]
-    done = dict(zip(flat, ctx.cached_map(run_mission, flat, desc=name), strict=True))
-    res = {h: [done[sp] for sp in specs[h]] for h in HORIZONS_S}
+    res = ctx.cached_groups(run_mission, specs, desc=name)
     means = {h: _means(res[h]) for h in HORIZONS_S}
     summ = {h: summarize(means[h]) for h in HORIZONS_S}
     ratio = {h: summarize(means[h] / means[20]) for h in HORIZONS_S}
@@ -144,9 +142,7 @@ def baselines(ctx: Context) -> ExperimentReport:
     out = ctx.exp_dir(name)
     seeds, duration = dynamic_sizes(ctx)
     specs = {p: [MissionSpec(s, duration, planner=p) for s in seeds] for p in BASELINE_PLANNERS}
-    flat = [sp for p in BASELINE_PLANNERS for sp in specs[p]]
-    done = dict(zip(flat, ctx.cached_map(run_mission, flat, desc=name), strict=True))
-    res = {p: [done[sp] for sp in specs[p]] for p in BASELINE_PLANNERS}
+    res = ctx.cached_groups(run_mission, specs, desc=name)
     t_s = res["ga"][0].t_s
     curves = {PLANNER_LABELS[p]: stack(res[p], "mgmc_with") for p in BASELINE_PLANNERS}
     csv_path = write_runs_csv(out / "runs.csv", [(p, o) for p in BASELINE_PLANNERS
@@ -227,9 +223,7 @@ def num_uavs(ctx: Context) -> ExperimentReport:
     seeds, duration = dynamic_sizes(ctx)
     counts = list(range(1, (ctx.settings.max_uavs or (3 if ctx.settings.reduced else 4)) + 1))
     specs = {k: [MissionSpec(s, duration, n_uavs=k) for s in seeds] for k in counts}
-    flat = [sp for k in counts for sp in specs[k]]
-    done = dict(zip(flat, ctx.cached_map(run_mission, flat, desc=name), strict=True))
-    res = {k: [done[sp] for sp in specs[k]] for k in counts}
+    res = ctx.cached_groups(run_mission, specs, desc=name)
     t_s = res[counts[0]][0].t_s
     curves = {f"{k} UAV{'s' if k > 1 else ''}": stack(res[k], "mgmc_with") for k in counts}
     curves["no UAVs (ground only)"] = stack(res[counts[0]], "mgmc_ground")
@@ -293,13 +287,13 @@ def dynamics(ctx: Context) -> ExperimentReport:
     t0 = time.perf_counter()
     out = ctx.exp_dir(name)
     seeds, duration = dynamic_sizes(ctx)
-    turn = {w: [MissionSpec(s, duration, max_turn_rate_rad_s=w) for s in seeds]
-            for w in TURN_RATES_RAD_S}
-    speed = {v: [MissionSpec(s, duration, speed_m_s=v) for s in seeds] for v in SPEEDS_M_S}
-    flat = [sp for group in (turn, speed) for specs in group.values() for sp in specs]
-    done = dict(zip(flat, ctx.cached_map(run_mission, flat, desc=name), strict=True))
-    res_t = {w: [done[sp] for sp in turn[w]] for w in TURN_RATES_RAD_S}
-    res_v = {v: [done[sp] for sp in speed[v]] for v in SPEEDS_M_S}
+    specs = {("turn", w): [MissionSpec(s, duration, max_turn_rate_rad_s=w) for s in seeds]
+             for w in TURN_RATES_RAD_S}
+    specs |= {("speed", v): [MissionSpec(s, duration, speed_m_s=v) for s in seeds]
+              for v in SPEEDS_M_S}
+    res = ctx.cached_groups(run_mission, specs, desc=name)
+    res_t = {w: res[("turn", w)] for w in TURN_RATES_RAD_S}
+    res_v = {v: res[("speed", v)] for v in SPEEDS_M_S}
     t_s = res_t[TURN_RATES_RAD_S[0]][0].t_s
     labelled = [(f"turn_{w:g}_rad_s", o) for w in TURN_RATES_RAD_S for o in res_t[w]]
     labelled += [(f"speed_{v:g}_m_s", o) for v in SPEEDS_M_S for o in res_v[v]]

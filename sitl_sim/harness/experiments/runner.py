@@ -22,7 +22,7 @@ from __future__ import annotations
 import logging
 import multiprocessing
 import sys
-from collections.abc import Callable, Hashable, Sequence
+from collections.abc import Callable, Hashable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -135,4 +135,13 @@ class Context:
         for x, result in zip(todo, self.map(fn, todo, desc), strict=True):
             self.cache[(key, x)] = result
         return [self.cache[(key, x)] for x in items]
+
+    def cached_groups(self, fn: Callable[[Any], Any],
+                      groups: Mapping[Hashable, Sequence[Hashable]], desc: str
+                      ) -> dict[Hashable, list[Any]]:
+        """`cached_map` over every group's items in one batch (one progress bar, one
+        worker pool), the results regrouped: {group: [fn(item) for item in group]}."""
+        flat = [x for items in groups.values() for x in items]
+        results = iter(self.cached_map(fn, flat, desc))
+        return {g: [next(results) for _ in items] for g, items in groups.items()}
 
