@@ -18,7 +18,8 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from protocol.errors import ScenarioError, fmt_value
+from protocol.airspace import Airspace, Separation
+from protocol.errors import ProtocolError, ScenarioError, fmt_value
 from protocol.fields import Fields, join_path, params_from_mapping
 from protocol.params import FleetParams, PlannerParams, RadioParams, SitlParams, TrafficParams
 
@@ -37,6 +38,7 @@ __all__ = [
     "parse_scenario",
     "load_scenario",
     "scenario_to_json",
+    "airspace_to_json",
 ]
 
 FORMAT_VERSION = 1
@@ -124,6 +126,9 @@ class Scenario:
     name: str = ""
     # Horizontal area of interest [xmin, ymin, xmax, ymax]; None = derived from content.
     area_m: tuple[float, float, float, float] | None = None
+    # Keep-in, altitude band, no-fly zones and separation (protocol.airspace); None = the
+    # paper's unconstrained setting.
+    airspace: Airspace | None = None
     base_dir: Path = Path(".")  # where relative building paths are resolved
     source: str = "<memory>"  # file name, for messages
 
@@ -166,6 +171,64 @@ def _footprint(f: Fields) -> FootprintSpec:
         f.fail("height_m", f"must be > 0, got {fmt_value(height)}")
     base = f.number("base_m", 0.0)
     return FootprintSpec(ring, height, base)  # type: ignore[arg-type]
+
+
+def _ring(raw: object, path: str) -> tuple[tuple[float, float], ...]:
+    if not isinstance(raw, list) or len(raw) < 3:
+        raise ScenarioError(path, f"expected a polygon: a list of at least 3 [x, y] "
+                                  f"vertices, got {fmt_value(raw)}")
+    sub = Fields({}, path, ScenarioError)
+    ring = tuple(tuple(sub.check_vector(p, k, 2)) for k, p in enumerate(raw))
+    if len(ring) > 3 and ring[0] == ring[-1]:
+        ring = ring[:-1]  # accept an explicitly closed ring
+    return ring  # type: ignore[return-value]
+
+
+def _airspace(f: Fields) -> Airspace:
+    keep_in = _ring(f.raw("keep_in_m"), join_path(f.path, "keep_in_m")) \
+        if f.has("keep_in_m") else None
+    band = None
+    if f.has("altitude_band_m"):
+        band = f.vector("altitude_band_m", 2)
+        if not band[0] < band[1]:
+            f.fail("altitude_band_m", f"expected [min, max] with min < max, got "
+                                      f"[{band[0]:g}, {band[1]:g}]")
+    zones = tuple(_ring(z, f"{join_path(f.path, 'no_fly_m')}[{i}]")
+                  for i, z in enumerate(f.array("no_fly_m", [])))
+    sep = Separation()
+    s = f.obj_at("separation", None)
+    if s is not None:
+        try:
+            sep = Separation(s.number("horizontal_m", sep.horizontal_m),
+                             s.number("vertical_m", sep.vertical_m))
+        except ProtocolError as exc:
+            s.fail(exc.path, exc.message)
+        s.done()
+    f.done()
+    try:
+        return Airspace(keep_in, band, zones, sep)  # type: ignore[arg-type]
+    except ProtocolError as exc:
+        f.fail(exc.path, exc.message)
+
+
+def _check_uavs_in_airspace(airspace: Airspace, uavs: list[UavSpec]) -> None:
+    """A UAV must start inside the area, and separated from every other UAV."""
+    for i, u in enumerate(uavs):
+        why = airspace.area_violation(u.position_m)
+        if why:
+            raise ScenarioError(f"uavs[{i}].position_m",
+                                f"UAV {u.id} starts at {list(u.position_m)}: {why}")
+    sep = airspace.separation
+    for i, a in enumerate(uavs):
+        for b in uavs[:i]:
+            dh = math.hypot(a.position_m[0] - b.position_m[0], a.position_m[1] - b.position_m[1])
+            dv = abs(a.position_m[2] - b.position_m[2])
+            if dh < sep.horizontal_m and dv < sep.vertical_m:
+                raise ScenarioError(
+                    f"uavs[{i}].position_m",
+                    f"UAV {a.id} starts {dh:.1f} m from UAV {b.id} horizontally and {dv:.1f} m "
+                    f"vertically: closer than airspace.separation ({sep.horizontal_m:g} m / "
+                    f"{sep.vertical_m:g} m)")
 
 
 def _path(f: Fields, key: str) -> str:
@@ -283,6 +346,11 @@ def parse_scenario(
         area = f.vector("area_m", 4)
         if not (area[2] > area[0] and area[3] > area[1]):
             f.fail("area_m", f"expected [xmin, ymin, xmax, ymax] with max > min, got {area}")
+    airspace = None
+    a = f.obj_at("airspace", None)
+    if a is not None:
+        airspace = _airspace(a)
+        _check_uavs_in_airspace(airspace, uavs)
     name = f.string("name", "")
     f.raw("description", None)  # free text, ignored
     f.done()
@@ -299,6 +367,7 @@ def parse_scenario(
         sitl=sitl,
         name=name,
         area_m=area,  # type: ignore[arg-type]
+        airspace=airspace,
         base_dir=Path(base_dir),
         source=source,
     )
@@ -373,4 +442,19 @@ def scenario_to_json(s: Scenario) -> dict:
     }
     if s.area_m is not None:
         out["area_m"] = list(s.area_m)
+    if s.airspace is not None:
+        out["airspace"] = airspace_to_json(s.airspace)
+    return out
+
+
+def airspace_to_json(a: Airspace) -> dict:
+    """The scenario's ``airspace`` object for ``a``; `_airspace` inverts it."""
+    out: dict = {}
+    if a.keep_in_m is not None:
+        out["keep_in_m"] = [list(p) for p in a.keep_in_m]
+    if a.altitude_band_m is not None:
+        out["altitude_band_m"] = list(a.altitude_band_m)
+    out["no_fly_m"] = [[list(p) for p in ring] for ring in a.no_fly_m]
+    out["separation"] = {"horizontal_m": a.separation.horizontal_m,
+                         "vertical_m": a.separation.vertical_m}
     return out
