@@ -23,6 +23,14 @@ per sub-step is h^5 / 2880 * max |d^4/ds^4 (v cos psi)|: at h = 0.1 s, v = 20 m/
 tau = 1/3 s about 5e-7 m in the sharpest lag transient (omega jumping by 0.4 rad/s),
 and below 1e-10 m in a steady turn.
 
+Wind. psi is the heading through the air mass, v the airspeed; a steady wind w (ENU,
+m/s) adds its drift, so the ground track is
+
+    x' = v cos psi + w_x,   y' = v sin psi + w_y,
+
+exactly w h more per sub-step (issue 11: the plans are ground tracks, the positions
+that will actually be flown). With w = 0 the results are bit-identical to no wind.
+
 Heading is kept unwrapped (continuous), which is what the integration needs;
 `wrap_heading_rad` maps it to [-pi, pi) for display or for messages.
 
@@ -46,6 +54,7 @@ __all__ = [
     "STATE_FIELDS",
     "substep_counts",
     "advance",
+    "advance_path",
     "propagate",
     "reference_propagate",
     "wrap_heading_rad",
@@ -64,9 +73,15 @@ def substep_counts(steps_s: np.ndarray, substep_s: float) -> np.ndarray:
     return np.maximum(1, np.ceil(steps / substep_s - 1e-9)).astype(np.int64)
 
 
+_NO_WIND = (0.0, 0.0)
+
+
 @njit(cache=True)
-def _advance_kernel(state, u, dt_s, n_sub, speed_m_s, tau_s, out):
-    """Hold command u[k] for dt_s on start state[k]; write the end state to out[k]."""
+def _advance_kernel(state, u, dt_s, n_sub, speed_m_s, tau_s, wind_x, wind_y, out, path):
+    """Hold command u[k] for dt_s on start state[k]; write the end state to out[k] and,
+    when ``path`` has K rows, the (x, y) ground position after each sub-step to
+    path[k, :n_sub]."""
+    record = path.shape[0] == state.shape[0]
     h = dt_s / n_sub
     decay = math.exp(-h / tau_s)
     half_decay = math.exp(-0.5 * h / tau_s)
@@ -78,7 +93,7 @@ def _advance_kernel(state, u, dt_s, n_sub, speed_m_s, tau_s, out):
         uk = u[k]
         cos0 = math.cos(psi)
         sin0 = math.sin(psi)
-        for _ in range(n_sub):
+        for j in range(n_sub):
             lag = omega - uk
             # Exact heading at the sub-step's middle and end (solution of Eq. 18).
             psi_mid = psi + uk * 0.5 * h + lag * tau_s * (1.0 - half_decay)
@@ -88,8 +103,11 @@ def _advance_kernel(state, u, dt_s, n_sub, speed_m_s, tau_s, out):
             cos1 = math.cos(psi_end)
             sin1 = math.sin(psi_end)
             # Simpson's rule (= RK4 for a right-hand side in time only).
-            x += speed_m_s * h / 6.0 * (cos0 + 4.0 * cos_mid + cos1)
-            y += speed_m_s * h / 6.0 * (sin0 + 4.0 * sin_mid + sin1)
+            x += speed_m_s * h / 6.0 * (cos0 + 4.0 * cos_mid + cos1) + wind_x * h
+            y += speed_m_s * h / 6.0 * (sin0 + 4.0 * sin_mid + sin1) + wind_y * h
+            if record:
+                path[k, j, 0] = x
+                path[k, j, 1] = y
             psi = psi_end
             omega = uk + lag * decay
             cos0 = cos1
@@ -120,15 +138,44 @@ def _check_steps(steps_s: object) -> np.ndarray:
     return steps
 
 
+def _check_wind(wind_enu_m_s: object) -> tuple[float, float]:
+    w = np.asarray(wind_enu_m_s, dtype=np.float64)
+    if w.shape != (2,) or not np.all(np.isfinite(w)):
+        raise ValueError(f"wind_enu_m_s: expected a finite (east, north) pair, got "
+                         f"{np.asarray(wind_enu_m_s).tolist()}")
+    return float(w[0]), float(w[1])
+
+
+_NO_PATH = np.empty((0, 0, 2))
+
+
 def advance(
-    state: np.ndarray, command_rad_s: np.ndarray | float, dt_s: float, params: FleetParams
+    state: np.ndarray, command_rad_s: np.ndarray | float, dt_s: float, params: FleetParams,
+    wind_enu_m_s: tuple[float, float] = _NO_WIND,
 ) -> np.ndarray:
-    """States after holding ``command_rad_s`` for ``dt_s`` seconds, Eq. 18.
+    """States after holding ``command_rad_s`` for ``dt_s`` seconds, Eq. 18 (with the
+    drift of a steady ``wind_enu_m_s``).
 
     ``state`` is (4,) or (K, 4); ``command_rad_s`` a scalar or (K,). Returns the same
     shape as ``state`` (K, 4 when either is batched).
     """
+    out, _ = _advance(state, command_rad_s, dt_s, params, wind_enu_m_s, record=False)
+    return out
+
+
+def advance_path(
+    state: np.ndarray, command_rad_s: np.ndarray | float, dt_s: float, params: FleetParams,
+    wind_enu_m_s: tuple[float, float] = _NO_WIND,
+) -> tuple[np.ndarray, np.ndarray]:
+    """`advance` of (K, 4) states, plus the (K, n, 2) ground positions after each of its n
+    sub-steps (`substep_counts`), at times (j + 1) dt_s / n."""
+    out, path = _advance(state, command_rad_s, dt_s, params, wind_enu_m_s, record=True)
+    return np.atleast_2d(out), path
+
+
+def _advance(state, command_rad_s, dt_s, params, wind_enu_m_s, *, record: bool):
     s = _check_state(state)
+    wind_x, wind_y = _check_wind(wind_enu_m_s)
     if not (math.isfinite(dt_s) and dt_s > 0):
         raise ValueError(f"dt_s: must be finite and > 0, got {dt_s!r}")
     u = np.asarray(command_rad_s, dtype=np.float64)
@@ -144,12 +191,15 @@ def advance(
                          f"{s.shape}") from None
     out = np.empty((k, 4))
     n_sub = int(substep_counts(np.array([dt_s]), params.substep_s)[0])
-    _advance_kernel(s2, u2, float(dt_s), n_sub, params.speed_m_s, params.tau_s, out)
-    return out if batched else out[0]
+    path = np.empty((k, n_sub, 2)) if record else _NO_PATH
+    _advance_kernel(s2, u2, float(dt_s), n_sub, params.speed_m_s, params.tau_s, wind_x,
+                    wind_y, out, path)
+    return (out if batched else out[0]), path
 
 
 def propagate(
-    state: np.ndarray, commands_rad_s: np.ndarray, steps_s: np.ndarray, params: FleetParams
+    state: np.ndarray, commands_rad_s: np.ndarray, steps_s: np.ndarray, params: FleetParams,
+    wind_enu_m_s: tuple[float, float] = _NO_WIND,
 ) -> np.ndarray:
     """The states at the horizon points t_0 = 0, t_1, ..., t_N of command sequences.
 
@@ -159,6 +209,7 @@ def propagate(
     """
     s = _check_state(state)
     steps = _check_steps(steps_s)
+    wind_x, wind_y = _check_wind(wind_enu_m_s)
     u = np.asarray(commands_rad_s, dtype=np.float64)
     if u.ndim not in (1, 2) or u.shape[-1] != len(steps):
         raise ValueError(f"commands_rad_s: expected shape ({len(steps)},) or (K, "
@@ -179,19 +230,21 @@ def propagate(
     for i, dt in enumerate(steps):
         nxt = np.empty((k, 4))
         _advance_kernel(cur, np.ascontiguousarray(u2[:, i]), float(dt), int(n_sub[i]),
-                        params.speed_m_s, params.tau_s, nxt)
+                        params.speed_m_s, params.tau_s, wind_x, wind_y, nxt, _NO_PATH)
         out[:, i + 1] = nxt
         cur = nxt
     return out if batched else out[0]
 
 
-def _rhs(x: list[float], u: float, v: float, tau: float) -> list[float]:
-    # Eq. 18.
-    return [v * math.cos(x[2]), v * math.sin(x[2]), x[3], (u - x[3]) / tau]
+def _rhs(x: list[float], u: float, v: float, tau: float, w: tuple[float, float]
+         ) -> list[float]:
+    # Eq. 18, plus the wind's drift.
+    return [v * math.cos(x[2]) + w[0], v * math.sin(x[2]) + w[1], x[3], (u - x[3]) / tau]
 
 
 def reference_propagate(
-    state: np.ndarray, commands_rad_s: np.ndarray, steps_s: np.ndarray, params: FleetParams
+    state: np.ndarray, commands_rad_s: np.ndarray, steps_s: np.ndarray, params: FleetParams,
+    wind_enu_m_s: tuple[float, float] = _NO_WIND,
 ) -> np.ndarray:
     """Classic RK4 on all four states of Eq. 18, same sub-steps, one sequence, plain Python.
 
@@ -200,15 +253,16 @@ def reference_propagate(
     x = [float(c) for c in _check_state(state).reshape(4)]
     steps = _check_steps(steps_s)
     v, tau = params.speed_m_s, params.tau_s
+    w = _check_wind(wind_enu_m_s)
     n_sub = substep_counts(steps, params.substep_s)
     out = [list(x)]
     for dt, n, u in zip(steps, n_sub, np.asarray(commands_rad_s, dtype=float), strict=True):
         h = float(dt) / int(n)
         for _ in range(int(n)):
-            k1 = _rhs(x, u, v, tau)
-            k2 = _rhs([a + 0.5 * h * b for a, b in zip(x, k1, strict=True)], u, v, tau)
-            k3 = _rhs([a + 0.5 * h * b for a, b in zip(x, k2, strict=True)], u, v, tau)
-            k4 = _rhs([a + h * b for a, b in zip(x, k3, strict=True)], u, v, tau)
+            k1 = _rhs(x, u, v, tau, w)
+            k2 = _rhs([a + 0.5 * h * b for a, b in zip(x, k1, strict=True)], u, v, tau, w)
+            k3 = _rhs([a + 0.5 * h * b for a, b in zip(x, k2, strict=True)], u, v, tau, w)
+            k4 = _rhs([a + h * b for a, b in zip(x, k3, strict=True)], u, v, tau, w)
             x = [a + h / 6.0 * (p + 2.0 * q + 2.0 * r + s)
                  for a, p, q, r, s in zip(x, k1, k2, k3, k4, strict=True)]
         out.append(list(x))

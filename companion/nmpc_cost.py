@@ -47,6 +47,16 @@ the largest J_d of any feasible sequence (the worst plan this UAV could fly), an
 the penalised cost J_d + J_e adds J_e = A (Eq. 35, PlannerParams.constraint_penalty).
 Every infeasible sequence is therefore strictly worse than every feasible one,
 whatever the scale of J_d.
+
+Airspace (issue 11, `companion.safety`). With ``constraints`` the tree is built on the
+ground track (the wind's drift included) and every edge is checked at every model
+sub-step against the keep-in, the no-fly zones and the peers' shared tracks; a leaf
+whose path breaks any of them is unsafe, and is penalised exactly as an infeasible
+sequence is (A of Eq. 35): it ranks below every safe one, and ``worst_cost`` is taken
+over the safe leaves. `enforce` is what every planner's answer goes through: a safe
+sequence passes, an unsafe one is replaced by the nearest safe one (fewest grid steps
+away, then the lowest J_d), and when no leaf is safe the least unsafe one is flown
+(largest separation slack, then smallest integrated area violation, then J_d).
 """
 
 from __future__ import annotations
@@ -59,13 +69,18 @@ import numpy as np
 from numba import njit
 
 from companion.command_grid import MOVES, CommandGrid
-from companion.fixed_wing import advance
+from companion.fixed_wing import advance, advance_path
 from companion.metrics import mgmc, tree_metrics
 from companion.network import Obstructing
 from companion.radio import NodeRadios, pair_weights, undirected_weights, weight_matrix
+from companion.safety import Constraints
 from protocol.params import FleetParams, PlannerParams, RadioParams
 
-__all__ = ["MAX_TREE_NODES", "CostTerms", "PlanningProblem", "horizon_offsets_s"]
+__all__ = ["MAX_TREE_NODES", "SAFETY_STATES", "CostTerms", "PlanningProblem",
+           "horizon_offsets_s"]
+
+# What `PlanningProblem.enforce` made of a planner's sequence.
+SAFETY_STATES = ("unconstrained", "ok", "substituted", "conflict")
 
 log = logging.getLogger(__name__)
 
@@ -158,7 +173,8 @@ class PlanningProblem:
     [this UAV, fixed...]. ``beta`` None takes it from the current network.
     ``prune_fixed_links`` None prunes fixed-fixed obstruction queries from
     24 fixed nodes on (`_prune_fixed`); True or False forces it. The costs are the same
-    either way.
+    either way. ``constraints`` (optional) are the airspace's hard constraints, and
+    ``wind_enu_m_s`` the steady wind whose drift the own tree is propagated with.
     """
 
     def __init__(
@@ -178,8 +194,12 @@ class PlanningProblem:
         beta: int | None = None,
         now_s: float = 0.0,
         prune_fixed_links: bool | None = None,
+        constraints: Constraints | None = None,
+        wind_enu_m_s: tuple[float, float] = (0.0, 0.0),
     ) -> None:
         self.radio, self.fleet, self.planner = radio, fleet, planner
+        self.constraints = constraints
+        self.wind_enu_m_s = (float(wind_enu_m_s[0]), float(wind_enu_m_s[1]))
         if prune_fixed_links is not None and not isinstance(prune_fixed_links, bool):
             raise ValueError(f"prune_fixed_links: expected None or a bool, got "
                              f"{prune_fixed_links!r}")
@@ -219,6 +239,7 @@ class PlanningProblem:
         self._build_tree()
         self._score(obstruction, beta)
         self._sum_costs()
+        self._classify_safety()
         log.debug("planning problem: %d tree nodes, %d sequences, beta=%d, best=%.6g",
                   self.n_tree_nodes, len(self.sequences), self.beta, self.leaf_costs.min())
 
@@ -235,6 +256,11 @@ class PlanningProblem:
         self.node_level = [np.array([self.previous_level], dtype=np.int64)]
         self.node_parent = [np.array([-1], dtype=np.int64)]
         self.node_state = [self.own_state[None, :].copy()]
+        # Safety along the path from the root (companion.safety): smallest area margin,
+        # integrated area violation, smallest separation slack.
+        self.node_area_m = [np.array([np.inf])]
+        self.node_violation_m_s = [np.zeros(1)]
+        self.node_slack_m = [np.array([np.inf])]
         for d in range(n):
             lev = self.node_level[d]
             nxt = lev[:, None] + MOVES[None, :]
@@ -243,9 +269,19 @@ class PlanningProblem:
             child_level = nxt[keep]
             self.node_parent.append(parent)
             self.node_level.append(child_level)
-            self.node_state.append(advance(self.node_state[d][parent],
-                                           g.to_rad_s(child_level), float(self.steps_s[d]),
-                                           self.fleet))
+            start, u, dt = self.node_state[d][parent], g.to_rad_s(child_level), \
+                float(self.steps_s[d])
+            if self.constraints is None:
+                self.node_state.append(advance(start, u, dt, self.fleet, self.wind_enu_m_s))
+                continue
+            end, path = advance_path(start, u, dt, self.fleet, self.wind_enu_m_s)
+            self.node_state.append(end)
+            chk = self.constraints.check_edges(path, float(self.times_s[d]), dt)
+            self.node_area_m.append(np.minimum(self.node_area_m[d][parent], chk.area_min_m))
+            self.node_violation_m_s.append(self.node_violation_m_s[d][parent]
+                                           + chk.area_violation_m_s)
+            self.node_slack_m.append(np.minimum(self.node_slack_m[d][parent],
+                                                chk.separation_slack_m))
         self.depth_sizes = np.array([len(lv) for lv in self.node_level])
         self.n_tree_nodes = int(self.depth_sizes.sum())
         # Every leaf's full sequence, lexicographic (parents first, moves ascending).
@@ -426,10 +462,27 @@ class PlanningProblem:
             cum = cum[parent] + l_d
             self.node_cum_cost.append(cum)
         self.leaf_costs = cum + p_c * self.leaf_metric  # Eq. 30 at the leaves
-        self.worst_cost = float(self.leaf_costs.max())
-        penalised = self.worst_cost + p.constraint_penalty  # Eq. 35
+
+    def _classify_safety(self) -> None:
+        """Safe leaves; ``worst_cost`` over them, and the penalised cost of the others."""
+        n_leaves = len(self.leaf_costs)
+        if self.constraints is None:
+            self.leaf_safe = np.ones(n_leaves, dtype=np.bool_)
+            self.leaf_area_m = np.full(n_leaves, np.inf)
+            self.leaf_violation_m_s = np.zeros(n_leaves)
+            self.leaf_slack_m = np.full(n_leaves, np.inf)
+        else:
+            self.leaf_area_m = self.node_area_m[-1]
+            self.leaf_violation_m_s = self.node_violation_m_s[-1]
+            self.leaf_slack_m = self.node_slack_m[-1]
+            self.leaf_safe = (self.leaf_area_m >= 0.0) & (self.leaf_slack_m >= 0.0)
+        safe_costs = self.leaf_costs[self.leaf_safe]
+        self.worst_cost = float((safe_costs if safe_costs.size else self.leaf_costs).max())
+        penalised = self.worst_cost + self.planner.constraint_penalty  # Eq. 35
         self.infeasible_penalised_cost = max(penalised, math.nextafter(self.worst_cost,
                                                                        math.inf))
+        self._penalised_leaf = np.where(self.leaf_safe, self.leaf_costs,
+                                        self.infeasible_penalised_cost)
 
     # -- queries ------------------------------------------------------------------
     def _levels(self, sequences: np.ndarray) -> np.ndarray:
@@ -458,10 +511,63 @@ class PlanningProblem:
         return np.where(leaf >= 0, self.leaf_costs[np.maximum(leaf, 0)], self.worst_cost)
 
     def penalised_cost(self, sequences: np.ndarray) -> np.ndarray:
-        """J_d + J_e (Eqs. 26, 35): what the GA's fitness (Eq. 34) is built on."""
+        """J_d + J_e (Eqs. 26, 35): what the GA's fitness (Eq. 34) is built on; an unsafe
+        sequence is penalised as an infeasible one is."""
         leaf = self.leaf_index(sequences)
-        return np.where(leaf >= 0, self.leaf_costs[np.maximum(leaf, 0)],
+        return np.where(leaf >= 0, self._penalised_leaf[np.maximum(leaf, 0)],
                         self.infeasible_penalised_cost)
+
+    @property
+    def any_safe(self) -> bool:
+        return bool(self.leaf_safe.any())
+
+    def enforce(self, sequence: np.ndarray) -> tuple[np.ndarray, str]:
+        """The sequence to fly for a planner's feasible ``sequence``, and what was made of
+        it: one of `SAFETY_STATES` (module docstring)."""
+        seq = self._levels(sequence)[0]
+        if self.constraints is None:
+            return seq, "unconstrained"
+        leaf = int(self.leaf_index(seq)[0])
+        if leaf >= 0 and self.leaf_safe[leaf]:
+            return seq, "ok"
+        if self.any_safe:
+            safe = np.nonzero(self.leaf_safe)[0]
+            steps = np.abs(self.sequences[safe] - seq[None]).sum(axis=1)
+            pick = safe[np.lexsort((self.leaf_costs[safe], steps))[0]]
+            return self.sequences[pick].copy(), "substituted"
+        order = np.lexsort((self.leaf_costs, self.leaf_violation_m_s,
+                            -np.minimum(self.leaf_slack_m, 0.0)))
+        return self.sequences[order[0]].copy(), "conflict"
+
+    def leaf_safety(self, sequence: np.ndarray) -> tuple[float, float]:
+        """(smallest area margin m, smallest separation slack m) of a feasible sequence;
+        +inf where nothing constrains it."""
+        leaf = int(self.leaf_index(sequence)[0])
+        if leaf < 0:
+            raise ValueError(f"sequence: {np.asarray(sequence).tolist()} breaks Eq. 28 or 29")
+        return float(self.leaf_area_m[leaf]), float(self.leaf_slack_m[leaf])
+
+    def ground_track_m(self, sequence: np.ndarray, spacing_s: float = 1.0
+                       ) -> tuple[np.ndarray, np.ndarray]:
+        """(T,) times and (T, 3) positions of a feasible sequence's ground track: the
+        horizon points and every sub-step about ``spacing_s`` apart, for sharing (a peer
+        interpolates between them linearly, so that a turn is not cut into chords)."""
+        states = self.trajectory(sequence)
+        seq = self._levels(sequence)[0]
+        times, points = [self.times_s[:1]], [states[:1, :2]]
+        for d in range(self.n_steps):
+            dt = float(self.steps_s[d])
+            _, path = advance_path(states[d][None], self.grid.to_rad_s(seq[d:d + 1]), dt,
+                                   self.fleet, self.wind_enu_m_s)
+            n = path.shape[1]
+            every = max(1, int(round(spacing_s / (dt / n))))
+            pick = np.arange(every - 1, n, every)
+            if pick.size == 0 or pick[-1] != n - 1:
+                pick = np.append(pick, n - 1)
+            times.append(self.times_s[d] + dt * (pick + 1) / n)
+            points.append(path[0, pick])
+        xy = np.concatenate(points)
+        return np.concatenate(times), np.column_stack([xy, np.full(len(xy), self.altitude_m)])
 
     def _path(self, sequence: np.ndarray) -> list[int]:
         leaf = int(self.leaf_index(sequence)[0])

@@ -14,7 +14,10 @@ each UAV plans only its own commands. At a control step at time ``now_s`` it nee
 
 `build_problem` assembles the node arrays in the order [other UAVs..., ground...]
 behind this UAV and builds the `PlanningProblem`; `plan_step` adds the planner call,
-so a daemon or a fast-time simulator makes one call per UAV per control step.
+so a daemon or a fast-time simulator makes one call per UAV per control step. With an
+``airspace`` it also builds the hard constraints (`companion.safety`): the other UAVs'
+tracks, at the separation each is owed (right of way by id), and the turn-back margin
+for the current wind.
 """
 
 from __future__ import annotations
@@ -30,9 +33,12 @@ from companion.network import Obstructing
 from companion.nmpc_cost import PlanningProblem, horizon_offsets_s
 from companion.planners.base import Clock, Planner, PlanResult
 from companion.radio import NodeRadios
+from companion.safety import Constraints, PeerTrack, required_separation_m, turn_back_margin_m
+from protocol.airspace import Airspace
 from protocol.params import FleetParams, PlannerParams, RadioParams
 
-__all__ = ["UavTrack", "horizon_times_s", "track_positions_m", "build_problem", "plan_step"]
+__all__ = ["UavTrack", "horizon_times_s", "track_positions_m", "build_constraints",
+           "build_problem", "plan_step"]
 
 log = logging.getLogger(__name__)
 
@@ -86,6 +92,29 @@ def _ground(ground_pos_m: object, n_points: int, ground_height_m: float | None) 
     return g
 
 
+def build_constraints(
+    airspace: Airspace,
+    *,
+    own_id: int,
+    altitude_m: float,
+    other_ids: Sequence[int],
+    other_tracks: Sequence[UavTrack],
+    fleet: FleetParams,
+    planner: PlannerParams,
+    wind_enu_m_s: Sequence[float] = (0.0, 0.0),
+) -> Constraints:
+    """The airspace constraints of one UAV's problem (`companion.safety`)."""
+    if len(other_ids) != len(other_tracks):
+        raise ValueError(f"other_ids: expected {len(other_tracks)} ids (one per track), got "
+                         f"{len(other_ids)}")
+    peers = [PeerTrack(tr.times_s, tr.positions_m,
+                       required_separation_m(airspace, planner, own_id, int(i)))
+             for i, tr in zip(other_ids, other_tracks, strict=True)]
+    return Constraints(airspace, altitude_m=altitude_m, peers=peers,
+                       margin_m=turn_back_margin_m(fleet, planner.control_period_s,
+                                                   wind_enu_m_s))
+
+
 def build_problem(
     *,
     own_state: np.ndarray,
@@ -102,12 +131,18 @@ def build_problem(
     ground_height_m: float | None = None,
     radios: NodeRadios | None = None,
     beta: int | None = None,
+    airspace: Airspace | None = None,
+    own_id: int = 0,
+    other_ids: Sequence[int] | None = None,
+    wind_enu_m_s: Sequence[float] = (0.0, 0.0),
 ) -> PlanningProblem:
     """The `PlanningProblem` of one UAV at ``now_s``.
 
     ``ground_pos_m`` is (N + 1, m, 3), or (N + 1, m, 2) with ``ground_height_m``, at
     `horizon_times_s` (planner, now_s). ``radios`` (optional) lists the radios in node
-    order [this UAV, other UAVs in ``other_tracks`` order, ground vehicles].
+    order [this UAV, other UAVs in ``other_tracks`` order, ground vehicles]. With an
+    ``airspace``, ``own_id`` and ``other_ids`` (one per track; default: all with the
+    right of way over us) set who gives way. ``wind_enu_m_s`` is the wind estimate.
     """
     times = horizon_times_s(planner, now_s)
     ground = _ground(ground_pos_m, len(times), ground_height_m)
@@ -119,10 +154,19 @@ def build_problem(
     fixed = np.concatenate([others, ground], axis=1)
     is_uav = np.concatenate([np.ones(len(other_tracks), dtype=np.bool_),
                              np.zeros(ground.shape[1], dtype=np.bool_)])
+    constraints = None
+    if airspace is not None:
+        ids = other_ids if other_ids is not None else [-1] * len(other_tracks)
+        constraints = build_constraints(
+            airspace, own_id=own_id, altitude_m=altitude_m, other_ids=ids,
+            other_tracks=other_tracks, fleet=fleet, planner=planner,
+            wind_enu_m_s=wind_enu_m_s)
+    wind = (float(wind_enu_m_s[0]), float(wind_enu_m_s[1]))
     return PlanningProblem(
         own_state, previous_command_rad_s, fixed, is_uav, desired_weight,
         altitude_m=altitude_m, radio=radio, fleet=fleet, planner=planner,
         obstruction=obstruction, radios=radios, beta=beta, now_s=now_s,
+        constraints=constraints, wind_enu_m_s=wind,
     )
 
 

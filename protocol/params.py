@@ -137,6 +137,12 @@ class PlannerParams:
     # the worst tree link always counts, so a UAV keeps working on the network when no
     # link is above W_d instead of flying straight on (the cost is flat at beta = 0).
     min_beta: int = 0
+    # Airspace (issue 11, ours; used only when the scenario has an airspace): the planned
+    # separation is the scenario's horizontal_m plus this buffer (interpolation, model and
+    # telemetry errors, a peer's next plan), plus give_way_m towards a lower-id peer,
+    # which has the right of way (companion/safety.py).
+    separation_buffer_m: float = 20.0
+    give_way_m: float = 15.0
 
     def __post_init__(self) -> None:
         _positive("control_period_s", self.control_period_s)
@@ -159,6 +165,8 @@ class PlannerParams:
         check(self.final_generations >= 0, "final_generations", self.final_generations,
               "must be >= 0")
         check(self.min_beta >= 0, "min_beta", self.min_beta, "must be >= 0")
+        _non_negative("separation_buffer_m", self.separation_buffer_m)
+        _non_negative("give_way_m", self.give_way_m)
 
     @property
     def horizon_len(self) -> int:

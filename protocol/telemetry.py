@@ -23,6 +23,10 @@ Sources:
   psi_dot cos(phi)) and needs one message, while differentiating the heading needs two
   and amplifies the quantisation of ``hdg``. omega = -psi_dot_ned.
 - VFR_HUD: airspeed, ground speed, climb rate.
+- WIND (ardupilotmega, which ArduPilot streams): ``direction`` is where the wind comes
+  FROM (compass degrees) and ``speed`` its horizontal speed, so the air mass moves
+  towards ENU (-speed sin(direction), -speed cos(direction)) (ArduPilot's
+  GCS_MAVLINK::send_wind sends direction = atan2(-wind_E, -wind_N) of the NED wind).
 
 A malformed value (a latitude out of range, a NaN angle) raises `MessageError` naming
 the field; the snapshot it was applied to stays valid, so a daemon logs, counts and
@@ -139,6 +143,9 @@ class AircraftTelemetry:
     airspeed_m_s: float | None = None
     ground_speed_m_s: float | None = None
     climb_m_s: float | None = None
+    # WIND: the velocity of the air mass, ENU
+    wind_enu_m_s: tuple[float, float] | None = None
+    wind_stamp_s: float | None = None
 
     # -- derived -------------------------------------------------------------------
     @property
@@ -242,9 +249,19 @@ def _vfr_hud(t: AircraftTelemetry, msg, now_s: float) -> AircraftTelemetry:
                    climb_m_s=float(msg.climb))
 
 
+def _wind(t: AircraftTelemetry, msg, now_s: float) -> AircraftTelemetry:
+    _finite_fields(msg, ("direction", "speed", "speed_z"))
+    if not 0.0 <= msg.speed <= 100.0:
+        raise MessageError("WIND.speed", f"out of range: {fmt_value(msg.speed)} m/s")
+    from_rad = math.radians(msg.direction)
+    wind = (-msg.speed * math.sin(from_rad), -msg.speed * math.cos(from_rad))
+    return replace(t, wind_enu_m_s=(float(wind[0]), float(wind[1])), wind_stamp_s=now_s)
+
+
 _HANDLERS = {
     "HEARTBEAT": _heartbeat,
     "GLOBAL_POSITION_INT": _global_position_int,
     "ATTITUDE": _attitude,
     "VFR_HUD": _vfr_hud,
+    "WIND": _wind,
 }

@@ -36,7 +36,17 @@ predicted forward to t_k; planning for t_{k+1} starts right after the send:
   `companion.planning`; a plan that ends before the horizon does is first extended
   along its last segment (constant velocity, `extend_track`): a plan is at most
   ``peer_timeout_s`` old, so the extension is short, and it keeps the peer moving
-  instead of parking it. A one-point plan is held.
+  instead of parking it. A one-point plan is held. A peer whose plan has gone stale
+  but whose token is alive and whose UavState (its telemetry) is fresh is flown on
+  from that state along its current circle (`circle_track`): still an obstacle to
+  keep separated from, and still a relay;
+* the wind is the autopilot's WIND, or the wind triangle of the telemetry
+  (`companion.wind`); the own state and the whole tree are propagated with its drift;
+* with an ``airspace`` in the scenario the plan keeps its hard constraints
+  (`companion.safety`); a plan for which no sequence was safe is a conflict, logged
+  and counted (``plan_conflicts``), and one the safety filter had to replace is
+  counted ``plans_substituted``. The plan shared is the ground track, about every
+  second, so that a peer interpolating it does not cut the turns into chords.
 
 At t_{k+1} `begin_tick` sends the pending command if it was planned for this tick.
 Otherwise (the plan overran, or the tick before was missed) the latest plan's own
@@ -121,6 +131,7 @@ from companion.network import Obstructing
 from companion.planners import Planner, PlanResult, make_planner
 from companion.planning import UavTrack, horizon_times_s, plan_step
 from companion.tracker import FixStatus, Tracker
+from companion.wind import WindEstimator
 from protocol import keys
 from protocol.errors import MessageError, fmt_value
 from protocol.geodesy import enu_from_geodetic
@@ -144,6 +155,7 @@ __all__ = [
     "LinkSupervisor",
     "predict_own_state",
     "extend_track",
+    "circle_track",
     "command_at",
     "PlanRequest",
     "PlanOutcome",
@@ -182,6 +194,9 @@ class Counters:
     plans_replayed: int = 0
     plans_misdated: int = 0  # stamp or trajectory outside peer_timeout_s of the arrival
     plans_foreign: int = 0  # from a UAV id that is not in the scenario
+    states_received: int = 0  # peers' UavState (their telemetry)
+    states_invalid: int = 0
+    peers_extrapolated: int = 0  # plans made with a stale peer flown on from its state
     peers_dropped: int = 0  # on token withdrawal or plan timeout
     liveliness_invalid: int = 0
     telemetry_invalid: int = 0
@@ -196,6 +211,8 @@ class Counters:
     plans_late: int = 0  # finished after their tick had passed: discarded
     plans_deadline: int = 0  # the planner stopped at its deadline
     plan_errors: int = 0
+    plan_conflicts: int = 0  # no safe sequence: the least unsafe one was flown
+    plans_substituted: int = 0  # the planner's answer was unsafe: the nearest safe one
     mode_requests: int = 0
     stream_requests: int = 0
 
@@ -412,8 +429,10 @@ def predict_own_state(
     fleet: FleetParams,
     *,
     obeyed: bool,
+    wind_enu_m_s: tuple[float, float] = (0.0, 0.0),
 ) -> np.ndarray:
-    """The state (x, y, psi, omega) at ``to_s`` from the latest telemetry, Eq. 18.
+    """The state (x, y, psi, omega) at ``to_s`` from the latest telemetry, Eq. 18 with
+    the wind's drift.
 
     ``commands`` are (start_s, u) of the turn commands sent, oldest first; with
     ``obeyed`` False (the autopilot is not in GUIDED) the measured turn rate is held.
@@ -439,7 +458,7 @@ def predict_own_state(
         end_s = segments[i + 1][0] if i + 1 < len(segments) else to_s
         dt = end_s - max(start_s, t_pos)
         if dt > 1e-9:
-            state = advance(state, float(u), dt, fleet)
+            state = advance(state, float(u), dt, fleet, wind_enu_m_s)
     return state
 
 
@@ -458,6 +477,28 @@ def extend_track(track: UavTrack, until_s: float) -> UavTrack:
     if not np.all(np.isfinite(end)):
         return track
     return UavTrack(np.append(t, until_s), np.vstack([p, end]))
+
+
+def circle_track(state: UavState, from_s: float, until_s: float, step_s: float = 1.0
+                 ) -> UavTrack:
+    """A peer flown on from its UavState along its current circle (a straight line at
+    zero turn rate), at its ground speed, from ``from_s`` to ``until_s``:
+
+        psi(t) = psi_0 + omega t,
+        p(t) = p_0 + v (sin psi(t) - sin psi_0, cos psi_0 - cos psi(t)) / omega.
+    """
+    t = np.arange(from_s, until_s + step_s, step_s)
+    dt = t - state.stamp_s
+    psi0, omega, v = state.heading_rad, state.turn_rate_rad_s, state.speed_m_s
+    if abs(omega) < 1e-6:
+        dx, dy = v * dt * math.cos(psi0), v * dt * math.sin(psi0)
+    else:
+        psi = psi0 + omega * dt
+        dx = v * (np.sin(psi) - math.sin(psi0)) / omega
+        dy = v * (math.cos(psi0) - np.cos(psi)) / omega
+    p0 = state.position_m
+    pos = np.column_stack([p0[0] + dx, p0[1] + dy, np.full(len(t), p0[2])])
+    return UavTrack(t, pos)
 
 
 def command_at(times_s: np.ndarray, commands_rad_s: np.ndarray, at_s: float) -> float | None:
@@ -484,6 +525,8 @@ class PlanRequest:
     peer_tracks: tuple[UavTrack, ...]
     scenario: Scenario
     obstruction: Obstructing | None
+    uav_id: int = 0
+    wind_enu_m_s: tuple[float, float] = (0.0, 0.0)
 
 
 def warm_up_request(scenario: Scenario, uav_id: int, planner: Planner,
@@ -504,7 +547,7 @@ def warm_up_request(scenario: Scenario, uav_id: int, planner: Planner,
         previous_command_rad_s=0.0, altitude_m=float(uav.position_m[2]),
         ground_ids=tuple(gs.id for gs in scenario.ground),
         ground_pos_m=np.repeat(g[None], len(times), axis=0), peer_ids=tuple(u.id for u in others),
-        peer_tracks=tracks, scenario=scenario, obstruction=obstruction)
+        peer_tracks=tracks, scenario=scenario, obstruction=obstruction, uav_id=uav_id)
 
 
 @dataclass(frozen=True, eq=False)
@@ -523,7 +566,8 @@ def solve(request: PlanRequest, rng: np.random.Generator, *, budget_s: float | N
         altitude_m=request.altitude_m, ground_pos_m=request.ground_pos_m,
         other_tracks=request.peer_tracks, now_s=request.plan_for_s,
         desired_weight=s.desired_weight, radio=s.radio, fleet=s.fleet, planner=s.planner,
-        obstruction=request.obstruction,
+        obstruction=request.obstruction, airspace=s.airspace, own_id=request.uav_id,
+        other_ids=request.peer_ids, wind_enu_m_s=request.wind_enu_m_s,
     )
     return PlanOutcome(result, int(problem.beta))
 
@@ -566,6 +610,7 @@ class PlanOutput:
             "evaluations": None if r is None else r.evaluations,
             "tracks": len(self.request.ground_ids),
             "peers": len(self.request.peer_ids),
+            "safety": None if r is None else r.safety,
         }
 
 
@@ -585,6 +630,8 @@ class _Peer:
     track: UavTrack | None = None
     received_s: float = -math.inf
     dropped: bool = False  # dropped (and logged) since its last plan
+    state: UavState | None = None  # its latest telemetry, shared
+    state_received_s: float = -math.inf
 
 
 @dataclass
@@ -628,6 +675,7 @@ class CompanionCore:
         self.tracker = Tracker(config.tracker)
         self.telemetry = AircraftTelemetry(scenario.origin, self.uav_id,
                                            config.target_component or 1)
+        self.wind = WindEstimator()
         self.supervisor = LinkSupervisor(
             guided_mode=config.guided_custom_mode,
             heartbeat_timeout_s=config.heartbeat_timeout_s,
@@ -637,6 +685,7 @@ class CompanionCore:
         self._warn = _Warnings(config.invalid_log_interval_s)
         self._fix_seq = SequenceGuard()
         self._plan_seq = SequenceGuard()
+        self._state_seq = SequenceGuard()
         self._peers: dict[int, _Peer] = {}
         self._sent = _Sent()
         self._pending: PlanOutput | None = None  # planned for the next tick
@@ -653,7 +702,7 @@ class CompanionCore:
     def subscriptions(self) -> dict[str, str]:
         f = self.fleet_name
         return {"fix": keys.ground_gps_all(f), "plan": keys.uav_plan_all(f),
-                "alive": keys.alive_uav_all(f)}
+                "state": keys.uav_state_all(f), "alive": keys.alive_uav_all(f)}
 
     @property
     def token_key(self) -> str:
@@ -804,6 +853,38 @@ class CompanionCore:
         c.plans_used += 1
         return "used"
 
+    def on_peer_state(self, key: str, payload: bytes | Oversized, now_s: float) -> str:
+        """Feed one peer's UavState; returns "used", "own", "foreign", "misdated",
+        "replayed" or "invalid"."""
+        c = self.counters
+        c.states_received += 1
+        try:
+            _, kind, key_id = keys.parse_key(key)
+            if kind != "state":
+                raise MessageError("key", f"not a state key: {key!r}")
+            st = decode_as(UavState, _payload_bytes(payload))
+            if str(st.uav_id) != key_id:
+                raise MessageError("uav_id", f"{st.uav_id} does not match the key {key!r}")
+        except MessageError as exc:
+            c.states_invalid += 1
+            self._warn.warn("state", now_s, "invalid peer state on %s dropped: %s",
+                            _short(key), _short(exc))
+            return "invalid"
+        if st.uav_id == self.uav_id:
+            return "own"
+        if st.uav_id not in self._fleet_ids:
+            c.states_invalid += 1
+            return "foreign"
+        if not abs(st.stamp_s - now_s) <= self.config.peer_timeout_s:
+            c.states_invalid += 1
+            return "misdated"
+        if self._state_seq.check(str(st.uav_id), st.seq, st.stamp_s) == SequenceGuard.REPLAY:
+            c.states_invalid += 1
+            return "replayed"
+        peer = self._peers.setdefault(st.uav_id, _Peer(st.uav_id))
+        peer.state, peer.state_received_s = st, now_s
+        return "used"
+
     @cached_property
     def _fleet_ids(self) -> frozenset[int]:
         return frozenset(u.id for u in self.scenario.uavs)
@@ -842,6 +923,7 @@ class CompanionCore:
         """Apply one MAVLink message from the autopilot (others are ignored)."""
         try:
             self.telemetry = self.telemetry.apply(msg, now_s)
+            self.wind.observe(self.telemetry)
         except MessageError as exc:
             self.counters.telemetry_invalid += 1
             self._warn.warn("telemetry", now_s, "bad autopilot telemetry dropped: %s", exc)
@@ -856,10 +938,21 @@ class CompanionCore:
                 self.counters.peers_dropped += 1
                 peer.plan, peer.track, peer.dropped = None, None, True
 
-    def active_peers(self, now_s: float) -> dict[int, UavTrack]:
-        """The peers planned around at ``now_s`` and their latest trajectories."""
+    def active_peers(self, now_s: float, until_s: float | None = None
+                     ) -> dict[int, UavTrack]:
+        """The peers planned around at ``now_s`` and their latest trajectories; a live
+        peer without a fresh plan but with a fresh state is flown on from that state
+        until ``until_s`` (`circle_track`)."""
         self._expire_peers(now_s)
-        return {i: p.track for i, p in sorted(self._peers.items()) if p.track is not None}
+        out = {}
+        for i, p in sorted(self._peers.items()):
+            if p.track is not None:
+                out[i] = p.track
+            elif until_s is not None and p.alive and not p.withdrawn and p.state is not None \
+                    and now_s - p.state_received_s <= self.config.peer_timeout_s:
+                out[i] = circle_track(p.state, p.state.stamp_s, until_s)
+                self.counters.peers_extrapolated += 1
+        return out
 
     def poll(self, now_s: float) -> list:
         """MAVLink requests due at ``now_s`` (GUIDED, stream intervals)."""
@@ -982,7 +1075,9 @@ class CompanionCore:
         t = self.telemetry
         obeyed = self.supervisor.state is LinkState.ENGAGED
         commands = self._sent.history if obeyed else []
-        own = predict_own_state(t, plan_for_s, commands, self.scenario.fleet, obeyed=obeyed)
+        wind = self.wind.wind_enu_m_s(t, now_s)
+        own = predict_own_state(t, plan_for_s, commands, self.scenario.fleet, obeyed=obeyed,
+                                wind_enu_m_s=wind)
         last = self._sent.last
         if obeyed and last is not None:
             previous = last[1]
@@ -992,7 +1087,7 @@ class CompanionCore:
         self.tracker.prune(now_s)
         prediction = self.tracker.predict(times)
         ground = prediction.positions_by_time_m()
-        peers = self.active_peers(now_s)
+        peers = self.active_peers(now_s, float(times[-1]))
         tracks = tuple(extend_track(tr, float(times[-1])) for tr in peers.values())
         planner = self.planner if self.supervisor.commanding else self._hold_planner
         return PlanRequest(
@@ -1000,7 +1095,8 @@ class CompanionCore:
             own_state=own, previous_command_rad_s=previous,
             altitude_m=float(t.pos_enu_m[2]), ground_ids=prediction.vehicle_ids,
             ground_pos_m=ground, peer_ids=tuple(peers), peer_tracks=tracks,
-            scenario=self.scenario, obstruction=self.obstruction)
+            scenario=self.scenario, obstruction=self.obstruction, uav_id=self.uav_id,
+            wind_enu_m_s=wind)
 
     def accept_plan(self, request: PlanRequest, outcome: PlanOutcome | BaseException,
                     now_s: float) -> PlanOutput:
@@ -1013,6 +1109,14 @@ class CompanionCore:
         result = outcome.result
         if result.stop_reason == "deadline":
             self.counters.plans_deadline += 1
+        if result.safety == "conflict":
+            self.counters.plan_conflicts += 1
+            self._warn.warn("conflict", now_s, "airspace conflict: no safe sequence for "
+                            "%.2f; flying the least unsafe one (separation slack %.1f m, "
+                            "area margin %.1f m)", request.plan_for_s,
+                            result.separation_slack_m, result.area_margin_m)
+        elif result.safety == "substituted":
+            self.counters.plans_substituted += 1
         if self._last_tick_s is not None and request.plan_for_s <= self._last_tick_s + \
                 0.25 * self.period_s:
             self.counters.plans_late += 1
@@ -1020,10 +1124,12 @@ class CompanionCore:
                             "discarded", request.plan_for_s)
             return PlanOutput(request, result, outcome.beta, None, None, self.plan_key, "late")
         self._plan_seq_out += 1
+        times, positions = (result.track_times_s, result.track_positions_m) \
+            if len(result.track_times_s) else (result.times_s, result.positions_m)
         plan = Plan(
             uav_id=self.uav_id,
-            times_s=tuple(float(x) for x in result.times_s),
-            positions_m=tuple(tuple(float(c) for c in p) for p in result.positions_m),
+            times_s=tuple(float(x) for x in times),
+            positions_m=tuple(tuple(float(c) for c in p) for p in positions),
             commands_rad_s=tuple(float(u) for u in result.commands_rad_s),
             cost=float(result.cost), metric=self.scenario.planner.metric,
             beta=int(outcome.beta), seq=self._plan_seq_out, stamp_s=float(now_s))

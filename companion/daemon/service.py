@@ -311,6 +311,7 @@ class CompanionService:
         subs = core.subscriptions
         self.bus.subscribe(subs["fix"], lambda k, p: self._enqueue("fix", k, p))
         self.bus.subscribe(subs["plan"], lambda k, p: self._enqueue("plan", k, p))
+        self.bus.subscribe(subs["state"], lambda k, p: self._enqueue("state", k, p))
         self.bus.subscribe_liveliness(subs["alive"], lambda k, a: self._enqueue("alive", k, a),
                                       history=True)
         self._token = self.bus.declare_token(core.token_key)
@@ -453,6 +454,8 @@ class CompanionService:
                     core.on_fix(key, value, now_s)
                 elif kind == "plan":
                     core.on_peer_plan(key, value, now_s)
+                elif kind == "state":
+                    core.on_peer_state(key, value, now_s)
                 else:
                     core.on_peer_liveliness(key, bool(value), now_s)
             except Exception:  # one bad input must never stop the loop

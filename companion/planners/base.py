@@ -11,6 +11,12 @@ and why it stopped:
 - ``"exhausted"``: every feasible sequence was scored (exhaustive search);
 - ``"baseline"``: a fixed rule (random, loiter, none), one sequence scored.
 
+Every answer goes through `PlanningProblem.enforce` in `make_result`: with an airspace
+(issue 11) an unsafe sequence is never flown while a safe one exists, whatever the
+planner (``safety``: "ok", "substituted" or "conflict"; "unconstrained" without one).
+The result also carries the sequence's ground track, sampled about every second, which
+is what the UAV shares with its peers.
+
 Time is passed in: ``clock`` (default `time.perf_counter`) is read, never slept on.
 The budget counts from the start of ``plan``; a planner always scores its first
 candidates (the GA's initial population, the exhaustive search's first chunk)
@@ -24,12 +30,12 @@ import math
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import ClassVar
 
 import numpy as np
 
-from companion.nmpc_cost import PlanningProblem
+from companion.nmpc_cost import SAFETY_STATES, PlanningProblem
 
 __all__ = [
     "STOP_REASONS",
@@ -80,11 +86,20 @@ class PlanResult:
     evaluations: int  # sequences scored (looked up in the candidate tree)
     wall_time_s: float  # time spent in plan(), on the clock passed in
     stop_reason: str  # one of STOP_REASONS
+    safety: str = "unconstrained"  # one of SAFETY_STATES (PlanningProblem.enforce)
+    area_margin_m: float = math.inf  # smallest predicted margin to the shrunk area
+    separation_slack_m: float = math.inf  # smallest predicted distance - required
+    # The ground track to share: (T,) UNIX times and (T, 3) ENU positions.
+    track_times_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    track_positions_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
 
     def __post_init__(self) -> None:
         if self.stop_reason not in STOP_REASONS:
             raise ValueError(f"stop_reason: must be one of {list(STOP_REASONS)}, got "
                              f"{self.stop_reason!r}")
+        if self.safety not in SAFETY_STATES:
+            raise ValueError(f"safety: must be one of {list(SAFETY_STATES)}, got "
+                             f"{self.safety!r}")
 
 
 def make_result(
@@ -95,11 +110,14 @@ def make_result(
     budget: Budget,
     stop_reason: str,
 ) -> PlanResult:
-    """The PlanResult of a feasible level ``sequence`` of ``problem``."""
-    seq = np.asarray(sequence, dtype=np.int64)
+    """The PlanResult of a feasible level ``sequence`` of ``problem``, made safe first
+    (`PlanningProblem.enforce`)."""
+    seq, safety = problem.enforce(np.asarray(sequence, dtype=np.int64))
     states = problem.trajectory(seq)
     commands = problem.grid.to_rad_s(seq).astype(np.float64)
     cost = float(problem.cost(seq)[0])
+    area_m, slack_m = problem.leaf_safety(seq)
+    track_t, track_p = problem.ground_track_m(seq)
     result = PlanResult(
         planner=name,
         command_rad_s=float(commands[0]),
@@ -111,6 +129,11 @@ def make_result(
         evaluations=int(evaluations),
         wall_time_s=budget.elapsed_s(),
         stop_reason=stop_reason,
+        safety=safety,
+        area_margin_m=area_m,
+        separation_slack_m=slack_m,
+        track_times_s=track_t,
+        track_positions_m=track_p,
     )
     log.debug("%s: u0=%s J_d=%.6g after %d evaluations (%s)", name, result.command_rad_s,
               cost, evaluations, stop_reason)

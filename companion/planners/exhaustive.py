@@ -4,7 +4,8 @@ Theory of operation. With the other nodes held fixed (end of Sec. 4.2.4) one UAV
 problem is finite: the feasible sequences of the command grid (Eqs. 28-29), at most
 3^N (243 for N = 5). They are scored in lexicographic order, in chunks of
 ``chunk`` sequences, checking the wall-time budget between chunks; the first chunk is
-always scored. Ties keep the first sequence in that order. Stop reason
+always scored. Ties keep the first sequence in that order. They are ranked by the
+penalised cost, so an unsafe sequence (issue 11) never beats a safe one. Stop reason
 ``"exhausted"`` when all were scored, ``"deadline"`` otherwise.
 """
 
@@ -49,7 +50,7 @@ class ExhaustivePlanner(Planner):
             if start > 0 and budget.expired():
                 stop = "deadline"
                 break
-            cost = problem.cost(seqs[start:start + self.chunk])
+            cost = problem.penalised_cost(seqs[start:start + self.chunk])
             evaluations += len(cost)
             i = int(np.argmin(cost))
             if cost[i] < best_cost:

@@ -63,6 +63,7 @@ from pathlib import Path
 
 import numpy as np
 
+from protocol.airspace import Airspace
 from protocol.errors import ProtocolError
 from protocol.mavlink_commands import companion_heartbeat, mavlink2
 from protocol.messages import TruthSample, decode_as
@@ -83,6 +84,7 @@ _GCS_SYSTEM, _GCS_COMPONENT = 255, 190  # a ground station's MAVLink ids
 _LATEST_ONLY = frozenset({"GLOBAL_POSITION_INT", "ATTITUDE", "VFR_HUD"})
 _UNREAD_STREAMS = ("SYS_STATUS", "GPS_RAW_INT", "HOME_POSITION", "EXTENDED_SYS_STATE")
 _EPS_S = 1e-9
+_MONITOR_RATE_HZ = 10.0  # the telemetry rate the companions ask for
 
 
 def apply_overrides(
@@ -165,6 +167,7 @@ class FastWorld:
         from sitl_sim.autopilot.autopilot import Autopilot, AutopilotConfig
         from sitl_sim.ground.publisher import GroundPublisher, MemorySink
         from sitl_sim.ground.traffic import Traffic
+        from sitl_sim.harness.airspace_monitor import AirspaceMonitor
         from sitl_sim.harness.mission import planner_seed
         from sitl_sim.harness.recorder import MissionRecorder
 
@@ -198,6 +201,11 @@ class FastWorld:
         self.recorder = MissionRecorder(len(scenario.uavs), len(scenario.ground),
                                         scenario.radio, self.obstruction,
                                         scenario.desired_weight)
+        # Safety from the true positions at the telemetry rate (10 Hz): the scenario's
+        # airspace, or separation alone (the issue's 50 m / 15 m) when it has none.
+        self.airspace_monitor = AirspaceMonitor(scenario.airspace or Airspace(),
+                                                tuple(u.id for u in scenario.uavs))
+        self._monitor_every = max(1, int(round(self.rate_hz / _MONITOR_RATE_HZ)))
         self.uavs: list[_Uav] = []
         for u in scenario.uavs:
             ap = Autopilot(AutopilotConfig.from_scenario(scenario, u.id))
@@ -322,6 +330,12 @@ class FastWorld:
             for uav in self.uavs:
                 if uav is not sender:
                     uav.core.on_peer_plan(key, payload, now)
+        for sender in self.uavs:  # the service publishes its state every tick
+            state = sender.core.state_message(now)
+            if state is not None:
+                for uav in self.uavs:
+                    if uav is not sender:
+                        uav.core.on_peer_state(sender.core.state_key, state, now)
         self._fly(t, t + self.period_s)
         self.k += 1
         self.t_s = self.k * self.period_s
@@ -340,6 +354,9 @@ class FastWorld:
                         continue
                     self._boot(uav, t)
                 self._deliver(uav, uav.autopilot.advance(t - uav.start_s), t)
+            if (k0 + j) % self._monitor_every == 0:
+                self.airspace_monitor.observe(
+                    t, np.array([u.autopilot.state.pos_enu_m for u in self.uavs]))
 
 
 def _aircraft_starts(value: float | Mapping[int, float], uav_ids: list[int]
@@ -381,6 +398,15 @@ def replay_aircraft_starts(run_summary: dict) -> dict[int, float]:
         delta = max(0.0, first - a) % period
         start = round((a + delta) / period) * period - delta
         out[u["id"]] = start + period if start < 0.0 else start
+    return out
+
+
+def airspace_summary(monitor, scenario: Scenario, counters: list[dict]) -> dict:
+    """summary.json's ``"airspace"``: the monitor's figures and the companions' conflicts."""
+    out = monitor.summary()
+    out["constrained"] = scenario.airspace is not None
+    out["plan_conflicts"] = sum(c.get("plan_conflicts", 0) for c in counters)
+    out["plans_substituted"] = sum(c.get("plans_substituted", 0) for c in counters)
     return out
 
 
@@ -439,12 +465,15 @@ def run_fast(
         if bar is not None:
             bar.close()
     wall = time.perf_counter() - wall0
+    world.airspace_monitor.finish()
     extras = {
         "wall_time_s": wall,
         "peers_seen": {str(u.id): sorted(u.peers_seen) for u in world.uavs},
         "companion_counters": {str(u.id): u.core.counters.as_dict() for u in world.uavs},
         "final_modes": {str(u.id): u.autopilot.mode.name for u in world.uavs},
         "aircraft_start_s": {str(u.id): u.start_s for u in world.uavs},
+        "airspace": airspace_summary(world.airspace_monitor, sc, [
+            u.core.counters.as_dict() for u in world.uavs]),
     }
     log.info("fast mission: %d periods in %.2f s of wall time", n_periods, wall)
     return MissionResult(

@@ -466,10 +466,17 @@ def test_plans_are_published_with_valid_payloads_on_the_exact_key():
         assert out.key == "relay/v1/default/uav/1/plan" == keys.uav_plan("default", 1)
         plan = decode_as(Plan, out.payload)
         assert plan.uav_id == 1 and plan.seq == k and plan.metric == "mgmc"
-        assert len(plan.times_s) == n + 1 and len(plan.commands_rad_s) == n
-        # Absolute UNIX times from the tick it plans for.
+        assert len(plan.commands_rad_s) == n
+        # The ground track: absolute UNIX times from the tick it plans for, every horizon
+        # point among them, at most a second apart, through the predicted states.
         want = horizon_times_s(core.scenario.planner, T0 + (k + 1) * core.period_s)
-        np.testing.assert_allclose(plan.times_s, want)
+        times = np.asarray(plan.times_s)
+        assert times[0] == pytest.approx(want[0]) and times[-1] == pytest.approx(want[-1])
+        assert np.all(np.diff(times) <= 1.0 + 1e-9)
+        at = [int(np.argmin(np.abs(times - w))) for w in want]
+        np.testing.assert_allclose(times[at], want)
+        np.testing.assert_allclose(np.asarray(plan.positions_m)[at], out.result.positions_m,
+                                   atol=1e-9)
         assert plan.positions_m[0][2] == pytest.approx(100.0, abs=0.01)
         assert plan.beta == out.beta and plan.cost == pytest.approx(out.result.cost)
     assert outs[-1].plan.fields["tracks"] == 3

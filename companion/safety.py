@@ -1,0 +1,217 @@
+"""The NMPC's hard airspace constraints: keep-in, no-fly zones and separation (issue 11).
+
+Theory of operation. Eq. 35's penalty A already removes the sequences that break the
+command limits (Eqs. 28-29). The airspace adds three more hard constraints, checked at
+EVERY model sub-step of the horizon (at most `FleetParams.substep_s` apart, the same
+sub-steps the Eq. 18 integration takes, `companion.fixed_wing.advance_path`), on the
+ground track, wind drift included:
+
+1. keep-in: the position lies inside ``keep_in_m`` shrunk by the margin m;
+2. no-fly: it lies outside every ``no_fly_m`` polygon grown by m;
+3. separation: for every peer within ``vertical_m`` of our altitude, the horizontal
+   distance to the peer's shared ground track, interpolated linearly at our sub-step's
+   time, is at least its required separation.
+
+With s(q) the signed distance to a polygon's boundary (positive inside,
+`protocol.airspace.signed_distance_m`), a sub-step's area margin is
+
+    a(q) = min( s_keep(q), min_z -s_z(q) ) - m,                  safe when a >= 0.
+
+The margin m lets the aircraft always turn back from the edge of the shrunk area
+without crossing the real boundary (`turn_back_margin_m`):
+
+    m = v / omega_max                    the turn radius: a half turn reaches r outwards
+      + v (tau + T_ramp)                 lag, and the ramp from -omega_max to +omega_max,
+                                         T_ramp = 2 (omega_max / du) T_s (Eq. 29)
+      + |w| pi / omega_max               the wind's drift during the half turn.
+
+The required separation of a peer is the scenario's ``horizontal_m`` plus
+``PlannerParams.separation_buffer_m`` (interpolation, model and telemetry errors, and
+the peer's next plan being one period newer than the one we hold), plus
+``PlannerParams.give_way_m`` when the peer has the right of way. Right of way: the UAV
+with the LOWER id stands on; the higher id gives way. Both keep the hard constraint, but
+the give-way UAV keeps a wider one, so that once it has moved aside the stand-on UAV
+sees no conflict and holds its course: the two never dodge into each other's new plan,
+and never dodge the same way forever.
+
+Per tree edge the kernel returns the smallest area margin, the area violation
+integrated over time (the sum of max(0, -a) h, in m s), and the smallest separation
+slack (distance minus required separation, +inf without peers); `PlanningProblem`
+accumulates them from the root to every leaf. A leaf is safe when its smallest margin
+and its smallest slack are both >= 0. When no leaf is safe (a peer turns into us, or a
+gust carried us over the margin), the least unsafe one is flown: the largest smallest
+separation slack (capped at 0, so that any separated sequence ties), then the smallest
+integrated area violation (so that a sequence that returns sooner wins), then J_d.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from protocol.airspace import Airspace
+from protocol.params import FleetParams, PlannerParams
+
+__all__ = [
+    "PeerTrack",
+    "EdgeChecks",
+    "Constraints",
+    "turn_back_margin_m",
+    "required_separation_m",
+]
+
+
+def turn_back_margin_m(fleet: FleetParams, control_period_s: float,
+                       wind_enu_m_s: Sequence[float] = (0.0, 0.0)) -> float:
+    """The keep-in shrink and no-fly growth m (module docstring)."""
+    v, omega = fleet.speed_m_s, fleet.max_turn_rate_rad_s
+    ramp_s = 2.0 * round(omega / fleet.turn_rate_step_rad_s) * control_period_s
+    wind = math.hypot(float(wind_enu_m_s[0]), float(wind_enu_m_s[1]))
+    return v / omega + v * (fleet.tau_s + ramp_s) + wind * math.pi / omega
+
+
+def required_separation_m(airspace: Airspace, planner: PlannerParams, own_id: int,
+                          peer_id: int) -> float:
+    """The horizontal separation this UAV keeps from ``peer_id`` (right of way by id)."""
+    extra = planner.give_way_m if peer_id < own_id else 0.0
+    return airspace.separation.horizontal_m + planner.separation_buffer_m + extra
+
+
+@dataclass(frozen=True)
+class PeerTrack:
+    """A peer's ground track (strictly increasing UNIX ``times_s`` (T,), ENU
+    ``positions_m`` (T, 3)) and the horizontal separation to keep from it."""
+
+    times_s: np.ndarray
+    positions_m: np.ndarray
+    required_m: float
+
+
+@dataclass(frozen=True)
+class EdgeChecks:
+    """Per edge (K,): smallest area margin (m), integrated violation (m s), smallest
+    separation slack (m)."""
+
+    area_min_m: np.ndarray
+    area_violation_m_s: np.ndarray
+    separation_slack_m: np.ndarray
+
+
+@njit(cache=True)
+def _signed_distance(px, py, xs, ys, lo, hi):
+    """s(q) of the ring xs[lo:hi], ys[lo:hi]: + inside (even-odd), - outside."""
+    best = np.inf
+    inside = False
+    n = hi - lo
+    for i in range(n):
+        ax, ay = xs[lo + i], ys[lo + i]
+        j = lo + (i + 1) % n
+        bx, by = xs[j], ys[j]
+        if (ay > py) != (by > py):
+            if px < ax + (py - ay) * (bx - ax) / (by - ay):
+                inside = not inside
+        ex, ey = bx - ax, by - ay
+        den = ex * ex + ey * ey
+        t = ((px - ax) * ex + (py - ay) * ey) / den if den > 0.0 else 0.0
+        t = min(1.0, max(0.0, t))
+        dx, dy = px - (ax + t * ex), py - (ay + t * ey)
+        d = math.sqrt(dx * dx + dy * dy)
+        if d < best:
+            best = d
+    return best if inside else -best
+
+
+@njit(cache=True)
+def _edge_kernel(path, h_s, has_keep, keep_x, keep_y, zone_x, zone_y, zone_start, margin_m,
+                 peer_xy, peer_active, required_m, area_min, violation, slack):
+    k_edges, n_sub = path.shape[0], path.shape[1]
+    n_zones = zone_start.shape[0] - 1
+    n_peers = required_m.shape[0]
+    for k in range(k_edges):
+        a_min = np.inf
+        viol = 0.0
+        s_min = np.inf
+        for j in range(n_sub):
+            px, py = path[k, j, 0], path[k, j, 1]
+            a = np.inf
+            if has_keep:
+                a = _signed_distance(px, py, keep_x, keep_y, 0, keep_x.shape[0])
+            for z in range(n_zones):
+                d = -_signed_distance(px, py, zone_x, zone_y, zone_start[z], zone_start[z + 1])
+                if d < a:
+                    a = d
+            a -= margin_m
+            if a < a_min:
+                a_min = a
+            if a < 0.0:
+                viol -= a * h_s
+            for p in range(n_peers):
+                if peer_active[j, p]:
+                    dx = px - peer_xy[j, p, 0]
+                    dy = py - peer_xy[j, p, 1]
+                    s = math.sqrt(dx * dx + dy * dy) - required_m[p]
+                    if s < s_min:
+                        s_min = s
+        area_min[k] = a_min
+        violation[k] = viol
+        slack[k] = s_min
+
+
+class Constraints:
+    """The airspace constraints of one planning problem (module docstring).
+
+    ``altitude_m`` is this UAV's; a peer counts at a sub-step when it is within the
+    scenario's ``vertical_m`` of it there.
+    """
+
+    def __init__(self, airspace: Airspace, *, margin_m: float, altitude_m: float,
+                 peers: Sequence[PeerTrack] = ()) -> None:
+        if not (math.isfinite(margin_m) and margin_m >= 0):
+            raise ValueError(f"margin_m: must be finite and >= 0, got {margin_m!r}")
+        self.airspace = airspace
+        self.margin_m = float(margin_m)
+        self.altitude_m = float(altitude_m)
+        self.peers = tuple(peers)
+        keep = airspace.keep_in_m
+        self._has_keep = keep is not None
+        ring = np.asarray(keep if keep is not None else np.zeros((0, 2)), dtype=np.float64)
+        self._keep_x = np.ascontiguousarray(ring[:, 0]) if len(ring) else np.zeros(0)
+        self._keep_y = np.ascontiguousarray(ring[:, 1]) if len(ring) else np.zeros(0)
+        zones = [np.asarray(z, dtype=np.float64) for z in airspace.no_fly_m]
+        allz = np.concatenate(zones) if zones else np.zeros((0, 2))
+        self._zone_x = np.ascontiguousarray(allz[:, 0])
+        self._zone_y = np.ascontiguousarray(allz[:, 1])
+        self._zone_start = np.concatenate([[0], np.cumsum([len(z) for z in zones])]
+                                          ).astype(np.int64)
+        self._required = np.array([p.required_m for p in self.peers], dtype=np.float64)
+
+    def peer_positions_m(self, times_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(T, P, 2) peer positions at ``times_s`` (held beyond a track's ends) and (T, P)
+        whether each is within ``vertical_m`` of this UAV's altitude there."""
+        t = np.asarray(times_s, dtype=np.float64)
+        xy = np.empty((len(t), len(self.peers), 2))
+        active = np.empty((len(t), len(self.peers)), dtype=np.bool_)
+        v = self.airspace.separation.vertical_m
+        for p, tr in enumerate(self.peers):
+            for a in range(2):
+                xy[:, p, a] = np.interp(t, tr.times_s, tr.positions_m[:, a])
+            z = np.interp(t, tr.times_s, tr.positions_m[:, 2])
+            active[:, p] = np.abs(z - self.altitude_m) < v
+        return xy, active
+
+    def check_edges(self, path_m: np.ndarray, start_s: float, dt_s: float) -> EdgeChecks:
+        """Checks of K edges from ``start_s`` lasting ``dt_s``: ``path_m`` (K, n, 2) holds
+        the ground positions after each of the n sub-steps."""
+        path = np.ascontiguousarray(path_m, dtype=np.float64)
+        k, n = path.shape[0], path.shape[1]
+        h = float(dt_s) / n
+        xy, active = self.peer_positions_m(start_s + h * np.arange(1, n + 1))
+        area, viol, slack = np.empty(k), np.empty(k), np.empty(k)
+        _edge_kernel(path, h, self._has_keep, self._keep_x, self._keep_y, self._zone_x,
+                     self._zone_y, self._zone_start, self.margin_m, xy, active,
+                     self._required, area, viol, slack)
+        return EdgeChecks(area, viol, slack)
