@@ -55,6 +55,8 @@ __all__ = [
     "substep_counts",
     "advance",
     "advance_path",
+    "sequence_path",
+    "substep_offsets_s",
     "propagate",
     "reference_propagate",
     "wrap_heading_rad",
@@ -171,6 +173,45 @@ def advance_path(
     sub-steps (`substep_counts`), at times (j + 1) dt_s / n."""
     out, path = _advance(state, command_rad_s, dt_s, params, wind_enu_m_s, record=True)
     return np.atleast_2d(out), path
+
+
+@njit(cache=True)
+def _sequence_kernel(state, u, steps_s, n_sub, speed_m_s, tau_s, wind_x, wind_y, out):
+    """The ground positions after every sub-step of one sequence, rows of out."""
+    cur = state.reshape(1, 4).copy()
+    nxt = np.empty((1, 4))
+    row = 0
+    for i in range(u.shape[0]):
+        seg = out[row:row + n_sub[i]].reshape(1, n_sub[i], 2)
+        _advance_kernel(cur, u[i:i + 1], steps_s[i], n_sub[i], speed_m_s, tau_s, wind_x,
+                        wind_y, nxt, seg)
+        cur[:] = nxt
+        row += n_sub[i]
+
+
+def substep_offsets_s(steps_s: np.ndarray, substep_s: float) -> np.ndarray:
+    """(S,) time offsets of the ends of every sub-step of the horizon steps ``steps_s``."""
+    steps = _check_steps(steps_s)
+    n_sub = substep_counts(steps, substep_s)
+    starts = np.concatenate([[0.0], np.cumsum(steps)[:-1]])
+    return np.concatenate([t0 + dt * np.arange(1, n + 1) / n
+                           for t0, dt, n in zip(starts, steps, n_sub, strict=True)])
+
+
+def sequence_path(state: np.ndarray, commands_rad_s: np.ndarray, steps_s: np.ndarray,
+                  params: FleetParams, wind_enu_m_s: tuple[float, float] = _NO_WIND
+                  ) -> np.ndarray:
+    """(S, 2) ground positions after every sub-step of one command sequence
+    (``commands_rad_s`` (N,) held over ``steps_s`` (N,)) from ``state`` (4,), in one
+    compiled call, at the offsets `substep_offsets_s`: what a shared track samples."""
+    s = np.ascontiguousarray(state, dtype=np.float64).reshape(4)
+    steps = np.ascontiguousarray(steps_s, dtype=np.float64)
+    u = np.ascontiguousarray(commands_rad_s, dtype=np.float64)
+    n_sub = substep_counts(steps, params.substep_s)
+    out = np.empty((int(n_sub.sum()), 2))
+    _sequence_kernel(s, u, steps, n_sub, params.speed_m_s, params.tau_s,
+                     float(wind_enu_m_s[0]), float(wind_enu_m_s[1]), out)
+    return out
 
 
 def _advance(state, command_rad_s, dt_s, params, wind_enu_m_s, *, record: bool):

@@ -64,12 +64,13 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from numba import njit
 
 from companion.command_grid import MOVES, CommandGrid
-from companion.fixed_wing import advance, advance_path
+from companion.fixed_wing import advance, advance_path, sequence_path, substep_offsets_s
 from companion.metrics import mgmc, tree_metrics
 from companion.network import Obstructing
 from companion.radio import NodeRadios, pair_weights, undirected_weights, weight_matrix
@@ -91,6 +92,8 @@ MAX_TREE_NODES = 300_000
 # many fixed nodes, first measuring each node's links to this many nearest neighbours.
 _PRUNE_MIN_FIXED = 24
 _PRUNE_NEIGHBOURS = 8
+# A shared ground track keeps a point every this many seconds (and the horizon points).
+_TRACK_SPACING_S = 1.0
 # Graphs per tree + metrics call are capped so that the (K, n, n) weight batch stays
 # under this many float64 entries (64 MB).
 _MAX_BATCH_ENTRIES = 8_000_000
@@ -547,27 +550,30 @@ class PlanningProblem:
             raise ValueError(f"sequence: {np.asarray(sequence).tolist()} breaks Eq. 28 or 29")
         return float(self.leaf_area_m[leaf]), float(self.leaf_slack_m[leaf])
 
-    def ground_track_m(self, sequence: np.ndarray, spacing_s: float = 1.0
-                       ) -> tuple[np.ndarray, np.ndarray]:
-        """(T,) times and (T, 3) positions of a feasible sequence's ground track: the
-        horizon points and every sub-step about ``spacing_s`` apart, for sharing (a peer
-        interpolates between them linearly, so that a turn is not cut into chords)."""
-        states = self.trajectory(sequence)
+    @cached_property
+    def _track_samples(self) -> tuple[np.ndarray, np.ndarray]:
+        """The sub-steps a shared track keeps: (offsets, mask), horizon-only data."""
+        offsets = substep_offsets_s(self.steps_s, self.fleet.substep_s)
+        spacing = _TRACK_SPACING_S
+        on_grid = np.abs(offsets / spacing - np.round(offsets / spacing)) < 1e-6
+        at_point = np.isin(np.round(offsets, 9), np.round(horizon_offsets_s(self.planner), 9))
+        keep = on_grid | at_point
+        return offsets[keep], keep
+
+    def ground_track_m(self, sequence: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(T,) times and (T, 3) positions of a feasible sequence's ground track: now, the
+        horizon points and every whole second, for sharing (a peer interpolates between
+        them linearly, so that a turn is not cut into chords)."""
         seq = self._levels(sequence)[0]
-        times, points = [self.times_s[:1]], [states[:1, :2]]
-        for d in range(self.n_steps):
-            dt = float(self.steps_s[d])
-            _, path = advance_path(states[d][None], self.grid.to_rad_s(seq[d:d + 1]), dt,
-                                   self.fleet, self.wind_enu_m_s)
-            n = path.shape[1]
-            every = max(1, int(round(spacing_s / (dt / n))))
-            pick = np.arange(every - 1, n, every)
-            if pick.size == 0 or pick[-1] != n - 1:
-                pick = np.append(pick, n - 1)
-            times.append(self.times_s[d] + dt * (pick + 1) / n)
-            points.append(path[0, pick])
+        if self.leaf_index(seq)[0] < 0:
+            raise ValueError(f"sequence: {seq.tolist()} breaks Eq. 28 or 29")
+        path = sequence_path(self.own_state, self.grid.to_rad_s(seq), self.steps_s,
+                             self.fleet, self.wind_enu_m_s)
+        offsets, keep = self._track_samples
+        times = np.concatenate([self.times_s[:1], self.times_s[0] + offsets])
+        points = [self.own_state[None, :2], path[keep]]
         xy = np.concatenate(points)
-        return np.concatenate(times), np.column_stack([xy, np.full(len(xy), self.altitude_m)])
+        return times, np.column_stack([xy, np.full(len(xy), self.altitude_m)])
 
     def _path(self, sequence: np.ndarray) -> list[int]:
         leaf = int(self.leaf_index(sequence)[0])

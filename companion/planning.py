@@ -111,8 +111,7 @@ def build_constraints(
                        required_separation_m(airspace, planner, own_id, int(i)))
              for i, tr in zip(other_ids, other_tracks, strict=True)]
     return Constraints(airspace, altitude_m=altitude_m, peers=peers,
-                       margin_m=turn_back_margin_m(fleet, planner.control_period_s,
-                                                   wind_enu_m_s))
+                       margin_m=turn_back_margin_m(fleet, wind_enu_m_s))
 
 
 def build_problem(

@@ -21,9 +21,12 @@ The margin m lets the aircraft always turn back from the edge of the shrunk area
 without crossing the real boundary (`turn_back_margin_m`):
 
     m = v / omega_max                    the turn radius: a half turn reaches r outwards
-      + v (tau + T_ramp)                 lag, and the ramp from -omega_max to +omega_max,
-                                         T_ramp = 2 (omega_max / du) T_s (Eq. 29)
+      + v tau                            the roll-in lag (Eq. 18)
       + |w| pi / omega_max               the wind's drift during the half turn.
+
+The command ramp (one grid step per period, Eq. 29) needs no term of its own: every
+planned path already obeys it, and the margin only has to cover what lies beyond the
+horizon's end, where the last command is held.
 
 The required separation of a peer is the scenario's ``horizontal_m`` plus
 ``PlannerParams.separation_buffer_m`` (interpolation, model and telemetry errors, and
@@ -65,13 +68,12 @@ __all__ = [
 ]
 
 
-def turn_back_margin_m(fleet: FleetParams, control_period_s: float,
+def turn_back_margin_m(fleet: FleetParams,
                        wind_enu_m_s: Sequence[float] = (0.0, 0.0)) -> float:
     """The keep-in shrink and no-fly growth m (module docstring)."""
     v, omega = fleet.speed_m_s, fleet.max_turn_rate_rad_s
-    ramp_s = 2.0 * round(omega / fleet.turn_rate_step_rad_s) * control_period_s
     wind = math.hypot(float(wind_enu_m_s[0]), float(wind_enu_m_s[1]))
-    return v / omega + v * (fleet.tau_s + ramp_s) + wind * math.pi / omega
+    return v / omega + v * fleet.tau_s + wind * math.pi / omega
 
 
 def required_separation_m(airspace: Airspace, planner: PlannerParams, own_id: int,
@@ -104,7 +106,7 @@ class EdgeChecks:
 @njit(cache=True)
 def _signed_distance(px, py, xs, ys, lo, hi):
     """s(q) of the ring xs[lo:hi], ys[lo:hi]: + inside (even-odd), - outside."""
-    best = np.inf
+    best2 = np.inf
     inside = False
     n = hi - lo
     for i in range(n):
@@ -119,15 +121,16 @@ def _signed_distance(px, py, xs, ys, lo, hi):
         t = ((px - ax) * ex + (py - ay) * ey) / den if den > 0.0 else 0.0
         t = min(1.0, max(0.0, t))
         dx, dy = px - (ax + t * ex), py - (ay + t * ey)
-        d = math.sqrt(dx * dx + dy * dy)
-        if d < best:
-            best = d
+        d2 = dx * dx + dy * dy
+        if d2 < best2:
+            best2 = d2
+    best = math.sqrt(best2)
     return best if inside else -best
 
 
 @njit(cache=True)
-def _edge_kernel(path, h_s, has_keep, keep_x, keep_y, zone_x, zone_y, zone_start, margin_m,
-                 peer_xy, peer_active, required_m, area_min, violation, slack):
+def _edge_kernel(path, h_s, has_keep, keep_x, keep_y, zone_x, zone_y, zone_start, zone_box,
+                 margin_m, peer_xy, peer_active, required_m, area_min, violation, slack):
     k_edges, n_sub = path.shape[0], path.shape[1]
     n_zones = zone_start.shape[0] - 1
     n_peers = required_m.shape[0]
@@ -141,6 +144,13 @@ def _edge_kernel(path, h_s, has_keep, keep_x, keep_y, zone_x, zone_y, zone_start
             if has_keep:
                 a = _signed_distance(px, py, keep_x, keep_y, 0, keep_x.shape[0])
             for z in range(n_zones):
+                # The distance to a zone's bounding box bounds its distance from below:
+                # a zone farther than the smallest distance so far cannot be the minimum.
+                gx = max(zone_box[z, 0] - px, 0.0, px - zone_box[z, 2])
+                gy = max(zone_box[z, 1] - py, 0.0, py - zone_box[z, 3])
+                bd2 = gx * gx + gy * gy
+                if bd2 > 0.0 and (a <= 0.0 or bd2 >= a * a):
+                    continue
                 d = -_signed_distance(px, py, zone_x, zone_y, zone_start[z], zone_start[z + 1])
                 if d < a:
                     a = d
@@ -187,6 +197,8 @@ class Constraints:
         self._zone_y = np.ascontiguousarray(allz[:, 1])
         self._zone_start = np.concatenate([[0], np.cumsum([len(z) for z in zones])]
                                           ).astype(np.int64)
+        self._zone_box = np.array([[z[:, 0].min(), z[:, 1].min(), z[:, 0].max(), z[:, 1].max()]
+                                   for z in zones]).reshape(-1, 4)
         self._required = np.array([p.required_m for p in self.peers], dtype=np.float64)
 
     def peer_positions_m(self, times_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -212,6 +224,6 @@ class Constraints:
         xy, active = self.peer_positions_m(start_s + h * np.arange(1, n + 1))
         area, viol, slack = np.empty(k), np.empty(k), np.empty(k)
         _edge_kernel(path, h, self._has_keep, self._keep_x, self._keep_y, self._zone_x,
-                     self._zone_y, self._zone_start, self.margin_m, xy, active,
+                     self._zone_y, self._zone_start, self._zone_box, self.margin_m, xy, active,
                      self._required, area, viol, slack)
         return EdgeChecks(area, viol, slack)

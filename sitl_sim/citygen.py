@@ -21,7 +21,20 @@ across; the paper gives no layout rule, so this module builds a Manhattan grid:
   the whole grid.
 - UAVs start at ``uav_altitude_m``, evenly spread on a circle with a random phase:
   at the edge (radius ``S/2``, heading to the centre) or at the centre (radius = the
-  fleet's loiter radius v / omega_max, Eq. 18, heading along the circle).
+  fleet's loiter radius v / omega_max, Eq. 18, heading along the circle). With
+  ``n_layers`` > 1, UAV k flies at ``uav_altitude_m + (k mod n_layers) layer_spacing_m``.
+- Airspace (issue 11; off unless ``keep_in_margin_m`` is set, as in the paper; the
+  scenario command turns it on): the keep-in is the city square grown by
+  ``keep_in_margin_m``; the altitude band reaches ``band_margin_m`` below the lowest
+  layer and above the highest; ``n_no_fly`` square no-fly zones of side
+  ``no_fly_side_m`` (a hospital, a stadium) lie in the city, each at least
+  ``no_fly_clearance_m`` from every UAV start; the separation is ``separation``.
+  Why 250 m of keep-in margin: the planner keeps a turn-back margin inside it
+  (v / omega_max + v tau = 107 m in still air, `companion.safety`), which leaves a
+  relay about 140 m beyond the city edge, room for one loiter circle centred at the
+  edge, where it can still serve a vehicle on the ring road; in an 8 m/s wind the
+  margin grows to 232 m and the usable area is still the whole city. A no-fly zone
+  keeps 250 m from every UAV start, more than that margin, so that no UAV starts in it.
 
 `generate_city` is pure: all randomness comes from the ``np.random.Generator`` passed
 in, so one seed gives one scenario, bit for bit. The radio, fleet, planner, traffic and
@@ -36,6 +49,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from protocol.airspace import Airspace, Separation
 from protocol.errors import ProtocolError
 from protocol.fields import check
 from protocol.params import FleetParams, PlannerParams, RadioParams, SitlParams, TrafficParams
@@ -85,10 +99,35 @@ class CityParams:
     planner: PlannerParams = field(default_factory=PlannerParams)
     traffic: TrafficParams = field(default_factory=TrafficParams)
     sitl: SitlParams = field(default_factory=SitlParams)
+    # Altitude layers (ours): UAV k at uav_altitude_m + (k mod n_layers) layer_spacing_m.
+    n_layers: int = 1
+    layer_spacing_m: float = 20.0
+    # Airspace (issue 11, ours); None: none, the paper's setting.
+    keep_in_margin_m: float | None = None
+    band_margin_m: float = 40.0
+    n_no_fly: int = 0
+    no_fly_side_m: float = 150.0
+    no_fly_clearance_m: float = 250.0
+    separation: Separation = field(default_factory=Separation)
 
     def __post_init__(self) -> None:
         check(math.isfinite(self.size_m) and self.size_m > 0, "size_m", self.size_m,
               "must be a finite number > 0")
+        check(isinstance(self.n_layers, int) and not isinstance(self.n_layers, bool)
+              and self.n_layers >= 1, "n_layers", self.n_layers, "must be an integer >= 1")
+        check(isinstance(self.n_no_fly, int) and not isinstance(self.n_no_fly, bool)
+              and self.n_no_fly >= 0, "n_no_fly", self.n_no_fly, "must be an integer >= 0")
+        for name in ("layer_spacing_m", "band_margin_m", "no_fly_side_m",
+                     "no_fly_clearance_m"):
+            value = getattr(self, name)
+            check(math.isfinite(value) and value > 0, name, value, "must be a finite number > 0")
+        if self.keep_in_margin_m is not None:
+            check(math.isfinite(self.keep_in_margin_m) and self.keep_in_margin_m >= 0,
+                  "keep_in_margin_m", self.keep_in_margin_m, "must be a finite number >= 0")
+        check(self.n_layers == 1 or self.layer_spacing_m >= self.separation.vertical_m,
+              "layer_spacing_m", self.layer_spacing_m,
+              f"must be >= the vertical separation ({self.separation.vertical_m:g} m) so "
+              "that layers are separated")
         for name in ("n_buildings", "n_ground", "n_uavs"):
             value = getattr(self, name)
             check(isinstance(value, int) and not isinstance(value, bool) and value >= 0,
@@ -280,9 +319,40 @@ def _uavs(p: CityParams, rng: np.random.Generator) -> list[UavSpec]:
     for k in range(p.n_uavs):
         phi = phase + 2.0 * math.pi * k / max(p.n_uavs, 1)
         pos = (round(radius * math.cos(phi), _DECIMALS), round(radius * math.sin(phi), _DECIMALS),
-               p.uav_altitude_m)
+               p.uav_altitude_m + (k % p.n_layers) * p.layer_spacing_m)
         out.append(UavSpec(k + 1, pos, round(_wrap(phi + turn), 6)))
     return out
+
+
+def _square(cx: float, cy: float, half: float) -> tuple[tuple[float, float], ...]:
+    r = _DECIMALS
+    return ((round(cx - half, r), round(cy - half, r)), (round(cx + half, r), round(cy - half, r)),
+            (round(cx + half, r), round(cy + half, r)), (round(cx - half, r), round(cy + half, r)))
+
+
+def _airspace(p: CityParams, uavs: list[UavSpec], rng: np.random.Generator) -> Airspace | None:
+    if p.keep_in_margin_m is None:
+        return None
+    h = 0.5 * p.size_m
+    keep = _square(0.0, 0.0, h + p.keep_in_margin_m)
+    top = p.uav_altitude_m + (min(p.n_layers, max(p.n_uavs, 1)) - 1) * p.layer_spacing_m
+    band = (max(0.0, p.uav_altitude_m - p.band_margin_m), top + p.band_margin_m)
+    half = 0.5 * p.no_fly_side_m
+    starts = np.array([u.position_m[:2] for u in uavs]).reshape(-1, 2)
+    zones = []
+    for i in range(p.n_no_fly):
+        for _ in range(1000):
+            c = rng.uniform(-(h - half), h - half, size=2)
+            # Distance from each start to the square: beyond its half side on each axis.
+            gap = np.maximum(np.abs(starts - c) - half, 0.0)
+            if not len(starts) or np.hypot(gap[:, 0], gap[:, 1]).min() >= p.no_fly_clearance_m:
+                zones.append(_square(float(c[0]), float(c[1]), half))
+                break
+        else:
+            raise ProtocolError("n_no_fly", f"no room for no-fly zone {i + 1} of {p.n_no_fly} "
+                                f"({p.no_fly_side_m:g} m square, {p.no_fly_clearance_m:g} m "
+                                "from every UAV start): ask for fewer, or a larger city")
+    return Airspace(keep, band, tuple(zones), p.separation)
 
 
 def generate_city(p: CityParams, rng: np.random.Generator, *, seed: int | None = None
@@ -293,10 +363,11 @@ def generate_city(p: CityParams, rng: np.random.Generator, *, seed: int | None =
     """
     layout = plan_layout(p)
     # Separate streams per concern, so adding a vehicle does not move the buildings.
-    rng_b, rng_g, rng_u = rng.spawn(3)
+    rng_b, rng_g, rng_u, rng_a = rng.spawn(4)
     buildings = _buildings(p, layout, rng_b)
     ground = _ground(p, layout, buildings, rng_g)
     uavs = _uavs(p, rng_u)
+    airspace = _airspace(p, uavs, rng_a)
     tag = f"s{seed}" if seed is not None else "custom"
     name = p.name or f"grid-{p.n_uavs}u{p.n_ground}g{p.n_buildings}b-{tag}"
     bx, by = layout.block_m
@@ -310,6 +381,13 @@ def generate_city(p: CityParams, rng: np.random.Generator, *, seed: int | None =
         f"graph; {p.n_uavs} UAVs at {p.uav_altitude_m:g} m starting at the "
         f"{p.uav_start}; W_d = {p.desired_weight:g}; seed {seed}."
     )
+    if airspace is not None:
+        description += (
+            f" Airspace: keep-in {p.keep_in_margin_m:g} m beyond the city, altitudes "
+            f"{airspace.altitude_band_m[0]:g}-{airspace.altitude_band_m[1]:g} m, "
+            f"{len(airspace.no_fly_m)} no-fly zone(s), separation "
+            f"{p.separation.horizontal_m:g} m / {p.separation.vertical_m:g} m"
+            f"{f', {p.n_layers} layers' if p.n_layers > 1 else ''}.")
     h = 0.5 * p.size_m
     scenario = Scenario(
         origin=p.origin,
@@ -324,6 +402,7 @@ def generate_city(p: CityParams, rng: np.random.Generator, *, seed: int | None =
         sitl=p.sitl,
         name=name,
         area_m=(-h, -h, h, h),
+        airspace=airspace,
         source="<generated>",
     )
     log.info("generated %s: %d buildings in %d lots, %d ground, %d uavs", name,

@@ -51,7 +51,7 @@ class AirspaceMonitor:
     airspace: Airspace
     uav_ids: tuple[int, ...]
     samples: int = 0
-    _last: tuple[float, np.ndarray] | None = None
+    _last: tuple[float, tuple[int, ...], np.ndarray] | None = None
     _gaps: list[float] = field(default_factory=list)
     closest: dict[tuple[int, int], ClosestApproach] = field(default_factory=dict)
     _loss: dict[tuple[int, int], _Area] = field(default_factory=dict)
@@ -67,15 +67,18 @@ class AirspaceMonitor:
         self._no_fly = {u: _Area() for u in self.uav_ids}
         self._band = {u: _Area() for u in self.uav_ids}
 
-    def observe(self, t_s: float, uav_pos_m: np.ndarray) -> None:
-        """True positions (n_uav, 3), rows in ``uav_ids`` order, at mission time ``t_s``."""
-        pos = np.asarray(uav_pos_m, dtype=np.float64).reshape(len(self.uav_ids), 3)
+    def observe(self, t_s: float, uav_pos_m: np.ndarray,
+                uav_ids: tuple[int, ...] | None = None) -> None:
+        """True positions (n, 3) of the UAVs ``uav_ids`` (default: all, in order) at
+        mission time ``t_s``; a UAV lost from the mission is simply left out."""
+        ids = self.uav_ids if uav_ids is None else tuple(uav_ids)
+        pos = np.asarray(uav_pos_m, dtype=np.float64).reshape(len(ids), 3)
         if self._last is not None:
             gap = t_s - self._last[0]
             if gap > 0:
                 self._gaps.append(gap)
                 self._score(*self._last, gap)
-        self._last = (float(t_s), pos.copy())
+        self._last = (float(t_s), ids, pos.copy())
 
     def finish(self) -> None:
         """Score the last sample (with the median gap); call once, at the end."""
@@ -84,10 +87,9 @@ class AirspaceMonitor:
             self._score(*self._last, gap)
             self._last = None
 
-    def _score(self, t_s: float, pos: np.ndarray, dt_s: float) -> None:
+    def _score(self, t_s: float, ids: tuple[int, ...], pos: np.ndarray, dt_s: float) -> None:
         a = self.airspace
         self.samples += 1
-        ids = self.uav_ids
         sep = a.separation
         for i, j in itertools.combinations(range(len(ids)), 2):
             pair = (ids[i], ids[j])

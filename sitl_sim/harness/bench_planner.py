@@ -10,6 +10,9 @@ times, the city's obstruction model), then the planner. Three settings:
   Table 2 parameters (M = 15, N_g = 15, N = 5, the 20 s horizon);
 - ``paper_no_buildings``: the same scene with the buildings ignored (open space,
   Table 4's left column);
+- ``paper_airspace``: the paper scene with the scenario command's airspace (keep-in
+  250 m beyond the city, one no-fly zone, 50 m / 15 m separation from both peers),
+  every candidate checked at every model sub-step (`companion.safety`);
 - ``city``: 10 UAVs, 100 ground vehicles and 3,000 buildings in a 2 km city.
 
 UAV 1 plans. The scene is frozen at the generated start: ground vehicles are
@@ -39,11 +42,13 @@ __all__ = ["SETTINGS", "BenchScene", "make_scene", "iteration_ms", "bench_planne
 
 log = logging.getLogger(__name__)
 
-# name: (UAVs, ground vehicles, buildings, city side in metres, buildings obstruct)
-SETTINGS: dict[str, tuple[int, int, int, float, bool]] = {
-    "paper": (3, 12, 30, 1000.0, True),
-    "paper_no_buildings": (3, 12, 30, 1000.0, False),
-    "city": (10, 100, 3000, 2000.0, True),
+# name: (UAVs, ground vehicles, buildings, city side in metres, buildings obstruct,
+#        airspace)
+SETTINGS: dict[str, tuple[int, int, int, float, bool, bool]] = {
+    "paper": (3, 12, 30, 1000.0, True, False),
+    "paper_no_buildings": (3, 12, 30, 1000.0, False, False),
+    "paper_airspace": (3, 12, 30, 1000.0, True, True),
+    "city": (10, 100, 3000, 2000.0, True, False),
 }
 
 
@@ -60,6 +65,8 @@ class BenchScene:
     fleet: FleetParams
     planner: PlannerParams
     obstruction: object | None
+    airspace: object | None = None  # protocol.airspace.Airspace
+    other_ids: tuple[int, ...] = ()
 
 
 def make_scene(setting: str, seed: int = 0) -> BenchScene:
@@ -68,10 +75,11 @@ def make_scene(setting: str, seed: int = 0) -> BenchScene:
 
     if setting not in SETTINGS:
         raise ValueError(f"setting: expected one of {sorted(SETTINGS)}, got {setting!r}")
-    n_uavs, n_ground, n_buildings, size_m, obstructs = SETTINGS[setting]
+    n_uavs, n_ground, n_buildings, size_m, obstructs, airspace = SETTINGS[setting]
     rng = np.random.default_rng(seed)
     city = generate_city(CityParams(size_m=size_m, n_buildings=n_buildings, n_ground=n_ground,
-                                    n_uavs=n_uavs), rng, seed=seed)
+                                    n_uavs=n_uavs, keep_in_margin_m=250.0 if airspace else None,
+                                    n_no_fly=1 if airspace else 0), rng, seed=seed)
     return scene_from_scenario(city.scenario, rng, obstructs)
 
 
@@ -106,7 +114,8 @@ def scene_from_scenario(sc, rng: np.random.Generator, obstructs: bool) -> BenchS
     own = np.array([me.position_m[0], me.position_m[1], me.heading_rad, 0.0])
     obstruction = Obstruction(load_city(sc)) if obstructs else None
     return BenchScene(own, float(me.position_m[2]), ground, tuple(tracks), sc.desired_weight,
-                      sc.radio, fleet, planner, obstruction)
+                      sc.radio, fleet, planner, obstruction, sc.airspace,
+                      tuple(u.id for u in sc.uavs[1:]))
 
 
 def iteration_ms(scene: BenchScene, planner_name: str, rng: np.random.Generator) -> float:
@@ -125,7 +134,8 @@ def iteration_ms(scene: BenchScene, planner_name: str, rng: np.random.Generator)
         own_state=own, previous_command_rad_s=prev, altitude_m=scene.altitude_m,
         ground_pos_m=scene.ground_pos_m, other_tracks=scene.other_tracks,
         desired_weight=scene.desired_weight, radio=scene.radio, fleet=scene.fleet,
-        planner=scene.planner, obstruction=scene.obstruction,
+        planner=scene.planner, obstruction=scene.obstruction, airspace=scene.airspace,
+        own_id=1, other_ids=scene.other_ids,
     )
     planner.plan(problem, rng)
     return (time.perf_counter() - t0) * 1e3

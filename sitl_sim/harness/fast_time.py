@@ -158,7 +158,8 @@ class FastWorld:
 
     def __init__(self, scenario: Scenario, *, seed: int = 0, planner: str = "ga",
                  city=None, obstruction=None, fleet_name: str | None = None,
-                 aircraft_start_s: float | Mapping[int, float] = 0.0) -> None:
+                 aircraft_start_s: float | Mapping[int, float] = 0.0,
+                 score_airspace: Airspace | None = None) -> None:
         from companion.daemon.config import CompanionConfig
         from companion.daemon.core import CompanionCore
         from companion.obstruction import Obstruction
@@ -203,8 +204,8 @@ class FastWorld:
                                         scenario.desired_weight)
         # Safety from the true positions at the telemetry rate (10 Hz): the scenario's
         # airspace, or separation alone (the 50 m / 15 m) when it has none.
-        self.airspace_monitor = AirspaceMonitor(scenario.airspace or Airspace(),
-                                                tuple(u.id for u in scenario.uavs))
+        scored = score_airspace or scenario.airspace or Airspace()
+        self.airspace_monitor = AirspaceMonitor(scored, tuple(u.id for u in scenario.uavs))
         self._monitor_every = max(1, int(round(self.rate_hz / _MONITOR_RATE_HZ)))
         self.uavs: list[_Uav] = []
         for u in scenario.uavs:
@@ -356,7 +357,8 @@ class FastWorld:
                 self._deliver(uav, uav.autopilot.advance(t - uav.start_s), t)
             if (k0 + j) % self._monitor_every == 0:
                 self.airspace_monitor.observe(
-                    t, np.array([u.autopilot.state.pos_enu_m for u in self.uavs]))
+                    t, np.array([u.autopilot.state.pos_enu_m for u in self.uavs]),
+                    tuple(u.id for u in self.uavs))
 
 
 def _aircraft_starts(value: float | Mapping[int, float], uav_ids: list[int]

@@ -9,6 +9,15 @@ floor on beta, `--min-beta` (ours, default 2; 0 is the paper): with 0 a network 
 link above W_d leaves the NMPC cost flat, and the UAVs drift off until weak links
 return (`relay-sim experiment beyond-beta`). The same arguments give the same file,
 byte for byte. A bad argument prints one error line and exits with 2.
+
+The scenario gets an airspace (docs/SCENARIO.md), which every planner keeps as a hard
+constraint: a keep-in square `--keep-in-margin-m` beyond the city (250 m: the planner's
+turn-back margin of about 110 m still leaves a relay room to circle at the city's
+edge), an altitude band 40 m around the UAV layers, `--no-fly-zones` square zones of
+150 m in the city, and a separation of `--separation-m` horizontally or
+`--vertical-separation-m` vertically. `--layers N` spreads the UAVs over N altitude
+layers 20 m apart (horizontal separation holds even when they all share one layer).
+`--no-airspace` writes the paper's unconstrained scene.
 """
 
 from __future__ import annotations
@@ -51,6 +60,18 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--min-beta", type=int, default=2,
                    help="floor on the planner's beta in J_mGMC (ours; default 2, "
                         "0 = the paper's Eq. 16 as printed)")
+    p.add_argument("--keep-in-margin-m", type=float, default=250.0,
+                   help="keep-in: the city square grown by this much (default 250)")
+    p.add_argument("--no-fly-zones", type=int, default=1,
+                   help="square 150 m no-fly zones in the city (default 1)")
+    p.add_argument("--separation-m", type=float, default=50.0,
+                   help="horizontal separation between relays (default 50)")
+    p.add_argument("--vertical-separation-m", type=float, default=15.0,
+                   help="vertical separation that also counts as separated (default 15)")
+    p.add_argument("--layers", type=int, default=1,
+                   help="altitude layers, 20 m apart, dealt to the UAVs in turn (default 1)")
+    p.add_argument("--no-airspace", action="store_true",
+                   help="no keep-in, no-fly zones or separation (the paper's setting)")
     p.add_argument("--origin-lat-deg", type=float, default=None,
                    help="WGS84 latitude of the ENU origin (default: Delft)")
     p.add_argument("--origin-lon-deg", type=float, default=None,
@@ -62,6 +83,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 def params_from_args(args: argparse.Namespace):
     """The `CityParams` of parsed arguments; raises ProtocolError naming the bad flag."""
+    from protocol.airspace import Separation
     from protocol.params import PlannerParams
     from protocol.scenario import Origin
     from sitl_sim.citygen import DEFAULT_ORIGIN, CityParams
@@ -77,8 +99,13 @@ def params_from_args(args: argparse.Namespace):
     flags = {"size_m": "--size-m", "n_buildings": "--buildings", "n_ground": "--ground",
              "n_uavs": "--uavs", "street_width_m": "--street-width-m",
              "height_range_m": "--height-min-m/--height-max-m",
-             "uav_altitude_m": "--altitude-m", "desired_weight": "--desired-weight"}
+             "uav_altitude_m": "--altitude-m", "desired_weight": "--desired-weight",
+             "keep_in_margin_m": "--keep-in-margin-m", "n_no_fly": "--no-fly-zones",
+             "n_layers": "--layers", "horizontal_m": "--separation-m",
+             "vertical_m": "--vertical-separation-m", "layer_spacing_m": "--layers"}
+    airspace = not args.no_airspace
     try:
+        separation = Separation(args.separation_m, args.vertical_separation_m)
         return CityParams(
             size_m=args.size_m,
             n_buildings=args.buildings,
@@ -92,6 +119,10 @@ def params_from_args(args: argparse.Namespace):
             origin=Origin(lat, lon, 0.0),
             name=args.name,
             planner=PlannerParams(min_beta=args.min_beta),
+            n_layers=args.layers,
+            keep_in_margin_m=args.keep_in_margin_m if airspace else None,
+            n_no_fly=args.no_fly_zones if airspace else 0,
+            separation=separation,
         )
     except ProtocolError as exc:
         raise ProtocolError(flags.get(exc.path, exc.path), exc.message) from None

@@ -36,7 +36,7 @@ def test_bench_comms_keys():
 def test_bench_planner_keys():
     r = _bench("planner")
     for planner in ("ga_ms", "exhaustive_ms"):
-        assert set(r[planner]) == {"paper", "paper_no_buildings", "city"}
+        assert set(r[planner]) == {"paper", "paper_no_buildings", "paper_airspace", "city"}
         assert all(_positive(v) for v in r[planner].values())
 
 

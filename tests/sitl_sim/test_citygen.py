@@ -137,7 +137,8 @@ def test_file_parses_with_the_papers_defaults(tmp_path):
 def test_cli_writes_identical_files(tmp_path):
     a, b = tmp_path / "a.json", tmp_path / "b.json"
     args = ["scenario", "--seed", "5", "--uavs", "2", "--ground", "6", "--buildings", "20",
-            "--size-m", "600", "--uav-start", "centre", "--altitude-m", "90"]
+            "--size-m", "600", "--uav-start", "centre", "--altitude-m", "90",
+            "--no-fly-zones", "0"]
     assert cli.main(args + ["-o", str(a)]) == 0
     assert cli.main(args + ["-o", str(b)]) == 0
     assert a.read_bytes() == b.read_bytes()

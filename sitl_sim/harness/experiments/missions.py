@@ -22,11 +22,21 @@ Fault injection (beyond-robustness), all seeded from the spec:
   Zenoh link); the sender is not told;
 - ``gps_outlier_prob``: fixes displaced by ``TrafficParams.gps_outlier_m`` (100 m) in a
   random direction (the traffic model's outlier process);
-- ``wind_enu_m_s``: a steady wind in the autopilots' aircraft model, unknown to the
-  planner (it predicts with Eq. 18 in still air);
+- ``wind_enu_m_s``: a steady wind in the autopilots' aircraft model; the companions
+  estimate it from their telemetry (`companion.wind`) and plan its drift;
 - ``uav_lost_at_s``: the first UAV is lost at that time: it stops flying, relaying and
   publishing plans; the others drop it when its plans time out (``peer_timeout_s``),
   and from then on the true network has one UAV fewer.
+
+Scenes and airspace (beyond-airspace). ``scene`` picks the city: ``grid`` (the default
+above), ``crowded`` (``n_uavs`` UAVs in one layer, started circling the centre),
+``head-on`` (two UAVs 600 m apart flying at each other along one east-west street) or
+``delft`` (the shipped Delft district; the seed varies its traffic and the planners).
+With ``airspace`` the planners get the scene's airspace (the scenario command's
+defaults: keep-in 250 m beyond the city, one no-fly zone, 50 m / 15 m separation);
+without, they fly the paper's unconstrained problem, and the same airspace is only
+scored. Either way the true positions are scored against it at 10 Hz
+(`sitl_sim.harness.airspace_monitor`), into ``MissionOutcome.airspace``.
 
 Timing. Each companion step (tick, prediction, problem build and plan: one NMPC
 iteration) is timed on the wall clock, so the search experiments can say which
@@ -49,10 +59,12 @@ from protocol.params import HORIZON_PRESETS_S
 
 __all__ = [
     "DEFAULT_HORIZON_S",
+    "SCENES",
     "MissionSpec",
     "MissionOutcome",
     "generated_city",
     "scenario_for",
+    "scored_airspace",
     "run_mission",
     "uniform_horizon_s",
 ]
@@ -61,6 +73,8 @@ log = logging.getLogger(__name__)
 
 DEFAULT_HORIZON_S = HORIZON_PRESETS_S[20]  # Table 3, the paper's best (PAPER-NOTES)
 _PLANNERS = ("ga", "exhaustive", "random", "loiter", "none")
+SCENES = ("grid", "crowded", "head-on", "delft")
+HEAD_ON_GAP_M = 600.0  # head-on: the two UAVs' distance at the start (ours)
 
 
 def uniform_horizon_s(n_steps: int, total_s: float = 20.0, first_s: float = 0.5
@@ -90,8 +104,12 @@ class MissionSpec:
     wind_enu_m_s: tuple[float, float] = (0.0, 0.0)
     uav_lost_at_s: float | None = None
     min_beta: int = 0  # PlannerParams.min_beta (ours; 0 = the paper)
+    scene: str = "grid"  # one of SCENES
+    airspace: bool = False  # plan with the scene's airspace (it is scored either way)
 
     def __post_init__(self) -> None:
+        if self.scene not in SCENES:
+            raise ValueError(f"scene: must be one of {list(SCENES)}, got {self.scene!r}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ValueError(f"seed: must be an integer >= 0, got {self.seed!r}")
         if not (math.isfinite(self.duration_s) and self.duration_s > 0):
@@ -149,6 +167,7 @@ class MissionOutcome:
     wall_s: float  # the whole mission's wall time
     desired_weight: float
     counters: dict[str, int] = field(default_factory=dict)
+    airspace: dict = field(default_factory=dict)  # summary.json's "airspace"
 
     @property
     def mean_mgmc(self) -> float:
@@ -168,16 +187,67 @@ class MissionOutcome:
 
 
 @functools.lru_cache(maxsize=64)
-def generated_city(seed: int, n_uavs: int):
+def generated_city(seed: int, n_uavs: int, uav_start: str = "edge",
+                   keep_in_margin_m: float | None = None, n_no_fly: int = 0):
     """The generated city of ``seed`` with ``n_uavs`` UAVs (cached per process)."""
     from sitl_sim.citygen import CityParams, generate_city
 
-    return generate_city(CityParams(n_uavs=n_uavs), np.random.default_rng(seed), seed=seed)
+    return generate_city(CityParams(n_uavs=n_uavs, uav_start=uav_start,
+                                    keep_in_margin_m=keep_in_margin_m, n_no_fly=n_no_fly),
+                         np.random.default_rng(seed), seed=seed)
+
+
+def _head_on(city):
+    """Two UAVs on the east-west street nearest the centre, flying at each other; the
+    no-fly zones that would lie within 150 m of their starts are left out."""
+    from protocol.scenario import UavSpec
+
+    sc, layout = city.scenario, city.layout
+    w = layout.street_width_m
+    ys = layout.street_offsets_m(1) + 0.5 * w
+    y = float(ys[np.argmin(np.abs(ys))])
+    z = sc.uavs[0].position_m[2]
+    half = 0.5 * HEAD_ON_GAP_M
+    uavs = (UavSpec(1, (-half, y, z), 0.0), UavSpec(2, (half, y, z), math.pi))
+    air = sc.airspace
+    if air is not None:
+        from protocol.airspace import signed_distance_m
+
+        starts = np.array([u.position_m[:2] for u in uavs])
+        zones = tuple(r for r in air.no_fly_m if (-signed_distance_m(r, starts)).min() >= 150.0)
+        air = dataclasses.replace(air, no_fly_m=zones)
+    return dataclasses.replace(sc, uavs=uavs, airspace=air)
+
+
+@functools.lru_cache(maxsize=4)
+def _delft():
+    from protocol.scenario import load_scenario
+    from sitl_sim.scenarios import DELFT_SCENARIO
+
+    return load_scenario(DELFT_SCENARIO)
+
+
+def _scene(spec: MissionSpec):
+    """The scene's scenario, with its airspace (planned with or not, per ``spec``)."""
+    if spec.scene == "delft":
+        sc = _delft()
+    else:
+        n = 2 if spec.scene == "head-on" else spec.n_uavs
+        start = "centre" if spec.scene == "crowded" else "edge"
+        city = generated_city(spec.seed, n, start, 250.0, 1)
+        sc = _head_on(city) if spec.scene == "head-on" else city.scenario
+    return sc
 
 
 def scenario_for(spec: MissionSpec):
-    """The `Scenario` of ``spec``: the generated city with the spec's settings applied."""
-    sc = generated_city(spec.seed, spec.n_uavs).scenario
+    """The `Scenario` of ``spec``: the scene with the spec's settings applied. Without
+    ``spec.airspace`` its airspace is removed (`scored_airspace` still has it)."""
+    if spec.scene == "grid" and not spec.airspace:
+        sc = generated_city(spec.seed, spec.n_uavs).scenario
+    else:
+        sc = _scene(spec)
+        if not spec.airspace:
+            sc = dataclasses.replace(sc, airspace=None)
     planner = dataclasses.replace(sc.planner, horizon_steps_s=spec.horizon_steps_s,
                                   min_beta=spec.min_beta)
     fleet = dataclasses.replace(sc.fleet, speed_m_s=spec.speed_m_s,
@@ -210,14 +280,24 @@ def _timed(step, sink: list[float]):
     return timed
 
 
+def scored_airspace(spec: MissionSpec):
+    """The airspace a mission is scored against: the scene's, or separation alone."""
+    from protocol.airspace import Airspace
+
+    if spec.scene == "grid" and not spec.airspace:
+        return Airspace()
+    return _scene(spec).airspace or Airspace()
+
+
 def run_mission(spec: MissionSpec) -> MissionOutcome:
     """Fly ``spec`` in fast time; the module docstring says what is recorded."""
-    from sitl_sim.harness.fast_time import FastWorld
+    from sitl_sim.harness.fast_time import FastWorld, airspace_summary
     from sitl_sim.harness.recorder import MissionRecorder
 
     sc = scenario_for(spec)
     wall0 = time.perf_counter()
-    world = FastWorld(sc, seed=spec.seed, planner=spec.planner)
+    world = FastWorld(sc, seed=spec.seed, planner=spec.planner,
+                      score_airspace=scored_airspace(spec))
     counters: dict[str, int] = {}
     step_times: dict[int, list[float]] = {}
     for uav in world.uavs:
@@ -250,11 +330,14 @@ def run_mission(spec: MissionSpec) -> MissionOutcome:
     for uav in world.uavs:
         for name in ("plans_made", "plans_used", "peers_dropped", "fixes_rejected"):
             counters[name] = counters.get(name, 0) + int(getattr(uav.core.counters, name))
+    world.airspace_monitor.finish()
     outcome = MissionOutcome(
         spec=spec, t_s=data[:, 0], mgmc_with=data[:, 1], mgmc_ground=data[:, 2],
         weak_with=data[:, 3], weak_ground=data[:, 4], gmc_with=data[:, 5], wcc_with=data[:, 6],
         step_ms=steps, wall_s=time.perf_counter() - wall0,
-        desired_weight=float(sc.desired_weight), counters=counters)
+        desired_weight=float(sc.desired_weight), counters=counters,
+        airspace=airspace_summary(world.airspace_monitor, sc,
+                                  [u.core.counters.as_dict() for u in world.uavs]))
     log.info("mission seed %d %s: mean mGMC %.4g (ground only %.4g), %.1f s wall", spec.seed,
              spec.planner, outcome.mean_mgmc, outcome.mean_mgmc_ground, outcome.wall_s)
     return outcome
