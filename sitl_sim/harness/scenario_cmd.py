@@ -35,6 +35,15 @@ __all__ = ["add_parser", "run", "params_from_args"]
 log = logging.getLogger(__name__)
 
 
+_FLAGS = {"size_m": "--size-m", "n_buildings": "--buildings", "n_ground": "--ground",
+          "n_uavs": "--uavs", "street_width_m": "--street-width-m",
+          "height_range_m": "--height-min-m/--height-max-m",
+          "uav_altitude_m": "--altitude-m", "desired_weight": "--desired-weight",
+          "keep_in_margin_m": "--keep-in-margin-m", "n_no_fly": "--no-fly-zones",
+          "n_layers": "--layers", "horizontal_m": "--separation-m",
+          "vertical_m": "--vertical-separation-m", "layer_spacing_m": "--layers"}
+
+
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser(
         "scenario",
@@ -96,13 +105,6 @@ def params_from_args(args: argparse.Namespace):
         raise ProtocolError("--origin-lon-deg", f"must be in [-180, 180], got {lon:g}")
     if isinstance(args.min_beta, bool) or args.min_beta < 0:
         raise ProtocolError("--min-beta", f"must be an integer >= 0, got {args.min_beta}")
-    flags = {"size_m": "--size-m", "n_buildings": "--buildings", "n_ground": "--ground",
-             "n_uavs": "--uavs", "street_width_m": "--street-width-m",
-             "height_range_m": "--height-min-m/--height-max-m",
-             "uav_altitude_m": "--altitude-m", "desired_weight": "--desired-weight",
-             "keep_in_margin_m": "--keep-in-margin-m", "n_no_fly": "--no-fly-zones",
-             "n_layers": "--layers", "horizontal_m": "--separation-m",
-             "vertical_m": "--vertical-separation-m", "layer_spacing_m": "--layers"}
     airspace = not args.no_airspace
     try:
         separation = Separation(args.separation_m, args.vertical_separation_m)
@@ -125,7 +127,7 @@ def params_from_args(args: argparse.Namespace):
             separation=separation,
         )
     except ProtocolError as exc:
-        raise ProtocolError(flags.get(exc.path, exc.path), exc.message) from None
+        raise ProtocolError(_FLAGS.get(exc.path, exc.path), exc.message) from None
 
 
 def run(args: argparse.Namespace) -> int:
@@ -137,7 +139,10 @@ def run(args: argparse.Namespace) -> int:
     params = params_from_args(args)
     if args.seed < 0:
         raise ProtocolError("--seed", f"must be >= 0, got {args.seed}")
-    city = generate_city(params, np.random.default_rng(args.seed), seed=args.seed)
+    try:
+        city = generate_city(params, np.random.default_rng(args.seed), seed=args.seed)
+    except ProtocolError as exc:
+        raise ProtocolError(_FLAGS.get(exc.path, exc.path), exc.message) from None
     obj = generated_city_json(city)
     parse_scenario(obj)  # never write a file the loader would refuse
     text = json.dumps(obj, indent=2) + "\n"
