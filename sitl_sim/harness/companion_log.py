@@ -22,7 +22,7 @@ import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
-__all__ = ["PeerEvent", "CompanionLog", "parse_companion_log"]
+__all__ = ["PeerEvent", "CompanionLog", "parse_companion_log", "counters_of"]
 
 _STAMP = re.compile(r"^(\d{4}-\d\d-\d\d \d\d:\d\d:\d\d,\d{3}) ")
 _PEER = re.compile(r"peer UAV (\d+)(: first plan| is back| withdrew its token| dropped)")
@@ -86,3 +86,15 @@ def parse_companion_log(path: Path | str) -> CompanionLog:
             if tm.group(3).isdigit():
                 out.tick_peers.append((t, int(tm.group(3))))
     return out
+
+
+def counters_of(path: Path | str) -> dict[str, int]:
+    """The last ``counters:`` line of a companion log as a dict ({} if there is none)."""
+    p = Path(path)
+    if not p.exists():
+        return {}
+    lines = [line for line in p.read_text(encoding="utf-8", errors="replace").splitlines()
+             if " counters: " in line]
+    if not lines:
+        return {}
+    return {k: int(v) for k, v in re.findall(r"(\w+) (\d+)", lines[-1].split(" counters: ", 1)[1])}

@@ -29,6 +29,8 @@ Experiments:
   beyond-robustness       30 % message loss, GPS outliers, wind, a UAV lost
   beyond-beta             a floor on beta in the NMPC cost (min_beta 0, 2, 4) vs loitering
   beyond-scale            time per iteration up to 200 vehicles and 3,000 buildings
+  beyond-airspace         the cost of safety: separation, keep-in and no-fly zones, in a
+                          crowded scene, a head-on encounter, Delft and 8 m/s of wind
 """
 
 from __future__ import annotations
@@ -47,7 +49,7 @@ log = logging.getLogger(__name__)
 
 NAMES = ("all", "static-sample", "static-mc", "horizon", "baselines", "num-uavs", "dynamics",
          "with-without", "compute-time", "beyond-search", "beyond-robustness", "beyond-beta",
-         "beyond-scale")
+         "beyond-scale", "beyond-airspace")
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:

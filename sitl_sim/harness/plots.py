@@ -45,6 +45,34 @@ def _polygons(geom):
     return []
 
 
+def _draw_airspace(ax, result: MissionResult) -> None:
+    """The keep-in (dashed green), the no-fly zones (hatched red) and the closest
+    approach between two UAVs (a magenta segment with its distance)."""
+    a = result.scenario.airspace
+    if a is not None:
+        if a.keep_in_m is not None:
+            ring = np.array(a.keep_in_m + a.keep_in_m[:1])
+            ax.plot(ring[:, 0], ring[:, 1], color="tab:green", ls="--", lw=1.2, zorder=2,
+                    label="keep-in")
+        for k, zone in enumerate(a.no_fly_m):
+            ring = np.array(zone + zone[:1])
+            ax.fill(ring[:, 0], ring[:, 1], facecolor="none", edgecolor="tab:red",
+                    hatch="//", lw=1.0, zorder=2, label="no-fly zone" if k == 0 else None)
+    air = result.extras.get("airspace") or {}
+    pairs = [p for p in air.get("pairs", []) if p.get("min_horizontal_m") is not None]
+    if not pairs or not result.records:
+        return
+    best = min(pairs, key=lambda p: p["min_horizontal_m"])
+    t = np.array([r.t_s for r in result.records])
+    k = int(np.argmin(np.abs(t - best["at_s"])))
+    i, j = (result.uav_ids.index(u) for u in best["uavs"])
+    pos = result.records[k].uav_pos_m
+    ax.plot(pos[[i, j], 0], pos[[i, j], 1], color="magenta", lw=2.0, zorder=6,
+            marker="o", ms=4,
+            label=f"closest approach {best['min_horizontal_m']:.0f} m (UAVs "
+                  f"{best['uavs'][0]}-{best['uavs'][1]}, t = {best['at_s']:.1f} s)")
+
+
 def plot_map(result: MissionResult, city: City, path: Path | str) -> Path:
     """Draw the map of ``result`` over ``city`` into ``path`` (PNG)."""
     plt = _pyplot()
@@ -81,6 +109,7 @@ def plot_map(result: MissionResult, city: City, path: Path | str) -> Path:
                             ls="--" if weak else "-", lw=1.6 if weak else 1.0, zorder=4)
                 ax.plot([], [], color="k", lw=1.0, label="final tree")
                 ax.plot([], [], color="tab:red", ls="--", lw=1.6, label="weak link (W > W_d)")
+        _draw_airspace(ax, result)
         ax.set_aspect("equal", adjustable="datalim")
         ax.set_xlabel("east (m)")
         ax.set_ylabel("north (m)")

@@ -73,6 +73,7 @@ __all__ = ["RunConfig", "LiveMission", "run_mission", "add_parser", "run",
 log = logging.getLogger(__name__)
 
 SET_ATTITUDE_TARGET_ID = 82  # MAVLink message id
+_MONITOR_PERIOD_S = 0.1  # the true positions are scored at the telemetry rate
 _POSITION_WAIT_S = 0.3  # how long an epoch waits for telemetry past its stamp
 _PROGRESS_EVERY_S = 1.0
 _PROGRESS_EVERY_S_NO_TTY = 10.0
@@ -130,6 +131,8 @@ class LiveMission:
         self.aircraft = None
         self.processes = None
         self.recorder = None
+        self.airspace_monitor = None
+        self._monitor_next_unix_s: float | None = None
         self.city = None
         self.epoch0_unix_s: float | None = None  # UNIX time of mission time 0
         self.t_s = -math.inf  # mission time of the latest recorded period
@@ -179,6 +182,11 @@ class LiveMission:
         self.city = load_city(sc)
         self.recorder = MissionRecorder(len(sc.uavs), len(sc.ground), sc.radio,
                                         Obstruction(self.city), sc.desired_weight)
+        from protocol.airspace import Airspace
+        from sitl_sim.harness.airspace_monitor import AirspaceMonitor
+
+        self.airspace_monitor = AirspaceMonitor(sc.airspace or Airspace(),
+                                                tuple(u.id for u in sc.uavs))
         # Load (or compile) the network kernels now, not while the aircraft talk.
         self.recorder.evaluate(np.array([u.position_m for u in sc.uavs]),
                                np.array([g.position_m for g in sc.ground]))
@@ -284,6 +292,7 @@ class LiveMission:
             self.aircraft.poll()
             self._pending.extend(self.truth.poll())
             self._record_ready(period, n_periods)
+            self._monitor_ready()
             if len(self.recorder.records) >= n_periods:
                 self.end_reason = "duration"
                 break
@@ -312,6 +321,24 @@ class LiveMission:
             self.t_s = t
             if self.on_period is not None:
                 self.on_period(self, rec)
+
+    def _monitor_ready(self) -> None:
+        """Score the true positions at the telemetry rate (10 Hz), up to the oldest
+        UAV's latest position, interpolated between receptions."""
+        if self.epoch0_unix_s is None or not self.recorder.records:
+            return
+        latest = [self.aircraft.telemetry(u.id).position_stamp_s for u in self.scenario.uavs]
+        if any(t is None for t in latest):
+            return
+        ready = min(latest)
+        nxt = self._monitor_next_unix_s
+        if nxt is None:
+            nxt = self.epoch0_unix_s
+        while nxt <= ready:
+            pos = [self._uav_position(u, nxt) for u in self.scenario.uavs]
+            self.airspace_monitor.observe(self.to_mission_time(nxt), np.array(pos))
+            nxt += _MONITOR_PERIOD_S
+        self._monitor_next_unix_s = nxt
 
     def _uav_position(self, uav, unix_s: float) -> np.ndarray:
         """Where UAV ``uav`` was at ``unix_s``: its start position until its autopilot
@@ -439,6 +466,15 @@ class LiveMission:
                                      self.aircraft.boot_unix_s(u.id)), 3) for u in sc.uavs},
             "events": self.events,
         }
+        if self.airspace_monitor is not None:
+            from sitl_sim.harness.companion_log import counters_of
+            from sitl_sim.harness.fast_time import airspace_summary
+
+            self.airspace_monitor.finish()
+            logs = self.config.out_dir / "logs"
+            extras["airspace"] = airspace_summary(
+                self.airspace_monitor, sc, [counters_of(logs / f"companion-{u.id}.log")
+                                            for u in sc.uavs])
         return extras
 
     # -- helpers ---------------------------------------------------------------------

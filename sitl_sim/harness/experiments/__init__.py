@@ -9,6 +9,7 @@ Modules, one concept each:
     dynamic.py    D1-D5 (Figs. 12-17): horizon, baselines, UAV count, dynamics, relays
     timing.py     T1 (Table 4, Fig. 18) and beyond-scale: time per NMPC iteration
     beyond.py     beyond-search (exhaustive, longer horizons) and beyond-robustness
+    airspace.py   beyond-airspace: the cost of safety (separation, keep-in, no-fly)
     common.py     sizes, verdicts and CSVs the dynamic experiments share
     stats.py      mean, std, 95 % t intervals, paired differences
     report.py     CSV and markdown writers, claims, claim.md and RESULTS.md

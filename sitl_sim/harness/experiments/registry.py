@@ -18,7 +18,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from sitl_sim.harness.experiments import beyond, dynamic, static, timing
+from sitl_sim.harness.experiments import airspace, beyond, dynamic, static, timing
 from sitl_sim.harness.experiments.report import (
     ExperimentReport,
     write_claim_md,
@@ -82,6 +82,8 @@ EXPERIMENTS: dict[str, Experiment] = {e.name: e for e in (
                beyond.beyond_beta),
     Experiment("beyond-scale", "beyond", "iteration time up to 200 vehicles, 3,000 buildings",
                timing.beyond_scale),
+    Experiment("beyond-airspace", "beyond", "the cost of safety: separation, keep-in, no-fly",
+               airspace.beyond_airspace),
 )}
 
 
