@@ -301,6 +301,17 @@ def _payload_bytes(payload: bytes | Oversized) -> bytes:
     return payload
 
 
+def _decode_uav_message(key: str, kind: str, cls, payload: bytes | Oversized):
+    """A peer's Plan or UavState from its ``kind`` key; MessageError if either is wrong."""
+    _, key_kind, key_id = keys.parse_key(key)
+    if key_kind != kind:
+        raise MessageError("key", f"not a {kind} key: {key!r}")
+    msg = decode_as(cls, _payload_bytes(payload))
+    if str(msg.uav_id) != key_id:
+        raise MessageError("uav_id", f"{msg.uav_id} does not match the key {key!r}")
+    return msg
+
+
 class LinkState(StrEnum):
     WAITING = "waiting"
     ENGAGING = "engaging"
@@ -806,12 +817,7 @@ class CompanionCore:
         c = self.counters
         c.plans_received += 1
         try:
-            _, kind, key_id = keys.parse_key(key)
-            if kind != "plan":
-                raise MessageError("key", f"not a plan key: {key!r}")
-            plan = decode_as(Plan, _payload_bytes(payload))
-            if str(plan.uav_id) != key_id:
-                raise MessageError("uav_id", f"{plan.uav_id} does not match the key {key!r}")
+            plan = _decode_uav_message(key, "plan", Plan, payload)
         except MessageError as exc:
             c.plans_invalid += 1
             self._warn.warn("plan", now_s, "invalid plan on %s dropped: %s", _short(key),
@@ -859,12 +865,7 @@ class CompanionCore:
         c = self.counters
         c.states_received += 1
         try:
-            _, kind, key_id = keys.parse_key(key)
-            if kind != "state":
-                raise MessageError("key", f"not a state key: {key!r}")
-            st = decode_as(UavState, _payload_bytes(payload))
-            if str(st.uav_id) != key_id:
-                raise MessageError("uav_id", f"{st.uav_id} does not match the key {key!r}")
+            st = _decode_uav_message(key, "state", UavState, payload)
         except MessageError as exc:
             c.states_invalid += 1
             self._warn.warn("state", now_s, "invalid peer state on %s dropped: %s",
