@@ -29,7 +29,8 @@ from pathlib import Path
 from protocol import keys
 from protocol.errors import ProtocolError
 
-__all__ = ["build_parser", "traffic_from_args", "zenoh_config", "ZenohSink", "serve", "main"]
+__all__ = ["build_parser", "add_zenoh_arguments", "traffic_from_args", "zenoh_config",
+           "ZenohSink", "open_session", "install_signals", "serve", "main"]
 
 log = logging.getLogger(__name__)
 
@@ -41,15 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--scenario", required=True, help="scenario file (format v1)")
-    p.add_argument("--fleet", default=keys.DEFAULT_FLEET, help="fleet name in the keys")
-    p.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT", default=[],
-                   help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
-    p.add_argument("--zenoh-listen", action="append", metavar="ENDPOINT", default=[],
-                   help="Zenoh endpoint to listen on (repeatable)")
-    p.add_argument("--zenoh-mode", choices=("peer", "client"), default=None,
-                   help="Zenoh session mode (default: the config's, else peer)")
-    p.add_argument("--zenoh-config", metavar="FILE", default=None,
-                   help="Zenoh JSON5 configuration file, applied before the flags above")
+    add_zenoh_arguments(p)
     p.add_argument("--rate-hz", type=float, default=None,
                    help="GPS fix rate (default: the scenario's traffic.gps_rate_hz)")
     p.add_argument("--truth-rate-hz", type=float, default=None,
@@ -71,6 +64,19 @@ def build_parser() -> argparse.ArgumentParser:
                    help="-v for DEBUG (INFO is the default)")
     p.add_argument("-q", "--quiet", action="store_true", help="warnings and errors only")
     return p
+
+
+def add_zenoh_arguments(p: argparse.ArgumentParser) -> None:
+    """--fleet and the Zenoh flags that `zenoh_config` reads (shared by the bridges)."""
+    p.add_argument("--fleet", default=keys.DEFAULT_FLEET, help="fleet name in the keys")
+    p.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT", default=[],
+                   help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
+    p.add_argument("--zenoh-listen", action="append", metavar="ENDPOINT", default=[],
+                   help="Zenoh endpoint to listen on (repeatable)")
+    p.add_argument("--zenoh-mode", choices=("peer", "client"), default=None,
+                   help="Zenoh session mode (default: the config's, else peer)")
+    p.add_argument("--zenoh-config", metavar="FILE", default=None,
+                   help="Zenoh JSON5 configuration file, applied before the flags above")
 
 
 def traffic_from_args(base, args: argparse.Namespace):
@@ -117,6 +123,16 @@ def zenoh_config(args: argparse.Namespace):
         raise ProtocolError("--zenoh-connect/--zenoh-listen", f"rejected by Zenoh: {exc}"
                             ) from None
     return conf
+
+
+def open_session(conf):
+    """``zenoh.open(conf)``, a failure raising ProtocolError (one line, exit 2)."""
+    import zenoh
+
+    try:
+        return zenoh.open(conf)
+    except zenoh.ZError as exc:
+        raise ProtocolError("zenoh", f"cannot open a session: {exc}") from None
 
 
 class ZenohSink:
@@ -172,7 +188,8 @@ def serve(publisher, stop: threading.Event, *, speedup: float = 1.0,
             worst_late_s = 0.0
 
 
-def _install_signals(stop: threading.Event) -> None:
+def install_signals(stop: threading.Event) -> None:
+    """SIGINT / SIGTERM set ``stop``; a second one exits at once (code 130)."""
     def handler(signum, frame):  # noqa: ARG001 - the signal API's signature
         if stop.is_set():
             log.warning("second %s: exiting now", signal.Signals(signum).name)
@@ -186,7 +203,6 @@ def _install_signals(stop: threading.Event) -> None:
 
 def run(args: argparse.Namespace, stop: threading.Event | None = None) -> int:
     import numpy as np
-    import zenoh
 
     from protocol.scenario import load_scenario
     from sitl_sim.ground.publisher import GroundPublisher
@@ -206,11 +222,7 @@ def run(args: argparse.Namespace, stop: threading.Event | None = None) -> int:
              "" if traffic.graph is None else
              f" on {traffic.graph.total_length_m:.0f} m of road ({traffic.graph.n_edges} edges)",
              time.perf_counter() - t_build)
-    try:
-        session = zenoh.open(conf)
-    except zenoh.ZError as exc:
-        raise ProtocolError("zenoh", f"cannot open a session: {exc}") from None
-    with session:
+    with open_session(conf) as session:
         sink = ZenohSink(session, GroundPublisher.keys_for(traffic.ids, args.fleet))
         publisher = GroundPublisher(traffic, sink, scenario.origin, fleet=args.fleet,
                                     truth_rate_hz=args.truth_rate_hz, epoch_unix_s=time.time())
@@ -234,7 +246,7 @@ def main(argv: list[str] | None = None) -> int:
     level = logging.WARNING if args.quiet else (logging.DEBUG if args.verbose else logging.INFO)
     logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     stop = threading.Event()
-    _install_signals(stop)
+    install_signals(stop)
     try:
         return run(args, stop)
     except ProtocolError as exc:
