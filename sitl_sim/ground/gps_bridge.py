@@ -15,6 +15,10 @@ then decides, with no clock or network of its own:
   ``seq``, strictly increase;
 * a fix the protocol refuses (a latitude out of range, an accuracy of 0) is dropped and
   counted ``invalid``;
+* a fix stating an accuracy worse than ``max_accuracy_m`` (1 sigma, 50 m by default) is
+  taken as no fix and counted ``inaccurate``: it would not help a tracker, and it is
+  usually a stale estimate (gpsd, after an outage, scales the first fix by the void
+  epochs' DOP of 99.9);
 * no fix publishes nothing: it is counted, the loss and the recovery are logged once
   each, and while it lasts a warning repeats at most once per ``warn_interval_s``.
 
@@ -36,11 +40,13 @@ from protocol.messages import GroundFix, encode
 from sitl_sim.ground.publisher import Sink
 
 __all__ = ["ReceiverFix", "NoFix", "Reading", "BridgeCounters", "GpsBridge", "STAMP_SOURCES",
+           "DEFAULT_MAX_ACCURACY_M",
            "SIGMA_PER_95_1D", "SIGMA_PER_95_2D"]
 
 log = logging.getLogger(__name__)
 
 STAMP_SOURCES = ("receiver", "host")
+DEFAULT_MAX_ACCURACY_M = 50.0
 # A 95 % bound of a Gaussian error is 1.960 sigma on one axis and, as the radius of a
 # circular error in the plane, sqrt(chi2_2(0.95)) = sqrt(-2 ln 0.05) = 2.448 sigma.
 SIGMA_PER_95_1D = 1.959964
@@ -70,14 +76,19 @@ class BridgeCounters:
     no_fix: int = 0
     stale: int = 0
     invalid: int = 0
+    inaccurate: int = 0
 
 
 class GpsBridge:
     """Turns `Reading`s of one vehicle into GroundFix payloads on a `Sink`."""
 
     def __init__(self, vehicle_id: str, sink: Sink, *, fleet: str = keys.DEFAULT_FLEET,
-                 stamp: str = "receiver", warn_interval_s: float = 10.0) -> None:
+                 stamp: str = "receiver", max_accuracy_m: float = DEFAULT_MAX_ACCURACY_M,
+                 warn_interval_s: float = 10.0) -> None:
         check(stamp in STAMP_SOURCES, "stamp", stamp, f"must be one of {STAMP_SOURCES}")
+        check(math.isfinite(max_accuracy_m) and max_accuracy_m > 0, "max_accuracy_m",
+              max_accuracy_m, "must be a finite number > 0")
+        self.max_accuracy_m = float(max_accuracy_m)
         self.vehicle_id = keys.check_name(vehicle_id, "--id")
         self.key = keys.ground_gps(fleet, vehicle_id)
         self.sink = sink
@@ -92,6 +103,11 @@ class GpsBridge:
         """Publish ``reading`` if it is a new, valid fix; returns the payload sent."""
         if isinstance(reading, NoFix):
             self._no_fix(reading.reason, host_s)
+            return None
+        if reading.accuracy_m > self.max_accuracy_m:
+            self.counters.inaccurate += 1
+            self._no_fix(f"stated accuracy {reading.accuracy_m:.3g} m, worse than "
+                         f"{self.max_accuracy_m:g} m", host_s)
             return None
         stamp = reading.stamp_s if self.stamp == "receiver" and reading.stamp_s is not None \
             else host_s

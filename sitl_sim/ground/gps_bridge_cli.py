@@ -14,8 +14,9 @@ Sources:
 
 One GroundFix per receiver epoch goes to relay/v1/<fleet>/ground/<id>/gps: seq +1 per
 fix, stamp_s the receiver's time of the fix (or the host's, with --stamp host or when
-the receiver gives none). No fix, or a 2-D fix, publishes nothing and is logged (a
-repeat at most every --warn-interval-s). Bad NMEA checksums and sentences are counted
+the receiver gives none). No fix, a 2-D fix, or a fix stating an accuracy worse than
+--max-accuracy-m publishes nothing and is logged (a repeat at most every
+--warn-interval-s). Bad NMEA checksums and sentences are counted
 in the summary lines. When gpsd or the device goes away, the bridge retries every
 --retry-s seconds and carries on where it was when it comes back. SIGINT or SIGTERM
 closes the source and the Zenoh session (exit 0; a second signal exits at once). A bad
@@ -43,7 +44,7 @@ from sitl_sim.ground.cli import (
     open_session,
     zenoh_config,
 )
-from sitl_sim.ground.gps_bridge import STAMP_SOURCES, GpsBridge
+from sitl_sim.ground.gps_bridge import DEFAULT_MAX_ACCURACY_M, STAMP_SOURCES, GpsBridge
 from sitl_sim.ground.gpsd_client import GpsdClient, SourceLost, parse_endpoint
 from sitl_sim.ground.nmea import DEFAULT_UERE_M, NmeaReader
 from sitl_sim.ground.nmea_port import NmeaFile, NmeaPort, SourceEnded, is_url
@@ -64,6 +65,9 @@ def add_bridge_arguments(p: argparse.ArgumentParser) -> None:
     """The flags both bridges share: the vehicle id, timing, logging and Zenoh."""
     p.add_argument("--id", required=True, metavar="ID",
                    help="the ground vehicle's id in the keys and payloads, e.g. g1")
+    p.add_argument("--max-accuracy-m", type=float, default=DEFAULT_MAX_ACCURACY_M,
+                   metavar="M", help="a fix stating a worse 1-sigma accuracy is taken as no "
+                                     f"fix (default {DEFAULT_MAX_ACCURACY_M:g})")
     p.add_argument("--retry-s", type=float, default=2.0, metavar="S",
                    help="seconds between attempts to reach a lost source (default 2)")
     p.add_argument("--warn-interval-s", type=float, default=10.0, metavar="S",
@@ -108,7 +112,7 @@ def check_positive(flag: str, value: float) -> None:
 def check_bridge_args(args: argparse.Namespace) -> None:
     keys.check_name(args.id, "--id")
     keys.check_name(args.fleet, "--fleet")
-    for flag in ("retry_s", "warn_interval_s", "summary_s"):
+    for flag in ("retry_s", "warn_interval_s", "summary_s", "max_accuracy_m"):
         check_positive(f"--{flag.replace('_', '-')}", getattr(args, flag))
 
 
@@ -183,8 +187,9 @@ def serve_source(source, bridge: GpsBridge, stop: threading.Event, *, retry_s: f
 def _summary(source, bridge: GpsBridge) -> None:
     c = bridge.counters
     extra = _source_counters(source)
-    log.info("published %d fixes (no fix %d, stale %d, invalid %d)%s", c.published, c.no_fix,
-             c.stale, c.invalid, f"; {source.name}: {extra}" if extra else "")
+    log.info("published %d fixes (no fix %d, inaccurate %d, stale %d, invalid %d)%s",
+             c.published, c.no_fix, c.inaccurate, c.stale, c.invalid,
+             f"; {source.name}: {extra}" if extra else "")
 
 
 def configure_logging(args: argparse.Namespace) -> None:
@@ -198,7 +203,7 @@ def run_bridge(args: argparse.Namespace, source, stop: threading.Event, **bridge
     with open_session(conf) as session:
         key = keys.ground_gps(args.fleet, args.id)
         sink = ZenohSink(session, [key])
-        bridge = GpsBridge(args.id, sink, fleet=args.fleet,
+        bridge = GpsBridge(args.id, sink, fleet=args.fleet, max_accuracy_m=args.max_accuracy_m,
                            warn_interval_s=args.warn_interval_s, **bridge_kw)
         log.info("vehicle %s: %s -> %s (zenoh id %s)", args.id, source.name, key, session.zid())
         try:

@@ -14,7 +14,10 @@ per line: DEVICES, WATCH, SKY, TPV, ... `tpv_reading` turns a TPV into a `Readin
   ``epx`` and ``epy``, sigma = max(epx, epy) / 1.96; with only the horizontal radius
   ``eph``, sigma = eph / 2.448 (`gps_bridge.SIGMA_PER_95_2D`). A TPV with neither is a
   `NoFix`: nothing says how good it is;
-* ``time`` (ISO 8601, UTC) is the receiver's time of the fix.
+* ``time`` (ISO 8601, UTC) is the receiver's time of the fix;
+* a 3-D TPV without a position, a height or an error estimate is not complete yet
+  (gpsd reports as the epoch's sentences arrive): it is counted ``incomplete`` and
+  skipped; the complete TPV of the same time follows.
 
 `GpsdClient` is the thin socket shell: it connects, sends the WATCH, and returns the
 readings of whatever arrived within a timeout; a closed or broken connection raises
@@ -56,6 +59,7 @@ class SourceLost(ConnectionError):
 class GpsdCounters:
     lines: int = 0
     tpv: int = 0
+    incomplete: int = 0  # 3-D TPVs without a position, height or error estimate
     bad_json: int = 0
     other: int = 0  # VERSION, DEVICES, WATCH, SKY, ...
     dropped_bytes: int = 0  # lines longer than the limit
@@ -82,27 +86,29 @@ def _iso_time(text: object) -> float | None:
     return t.timestamp()
 
 
-def tpv_reading(obj: dict) -> Reading:
-    """The `Reading` of one TPV object (module docstring)."""
+def tpv_reading(obj: dict) -> Reading | None:
+    """The `Reading` of one TPV object (module docstring); None for a 3-D TPV that is not
+    complete yet (gpsd reports each epoch as its sentences come: an RMC gives a TPV
+    without the height that the GGA brings a moment later)."""
     mode = obj.get("mode")
     if mode != 3:
         return NoFix("gpsd: 2-D fix" if mode == 2 else "gpsd: no fix")
     lat, lon = _number(obj, "lat"), _number(obj, "lon")
     if lat is None or lon is None:
-        return NoFix("gpsd: TPV without a position")
+        return None
     alt = _number(obj, "altHAE")
     if alt is None:
         msl, sep = _number(obj, "altMSL"), _number(obj, "geoidSep")
         alt = msl + sep if msl is not None and sep is not None else _number(obj, "alt")
     if alt is None:
-        return NoFix("gpsd: TPV without a height")
+        return None
     epx, epy, eph = _number(obj, "epx"), _number(obj, "epy"), _number(obj, "eph")
     if epx is not None and epy is not None and max(epx, epy) > 0:
         sigma = max(epx, epy) / SIGMA_PER_95_1D
     elif eph is not None and eph > 0:
         sigma = eph / SIGMA_PER_95_2D
     else:
-        return NoFix("gpsd: TPV without an error estimate (epx/epy or eph)")
+        return None
     return ReceiverFix(lat, lon, alt, sigma, _iso_time(obj.get("time")))
 
 
@@ -188,4 +194,7 @@ class GpsdClient:
             c.other += 1
             return None
         c.tpv += 1
-        return tpv_reading(obj)
+        reading = tpv_reading(obj)
+        if reading is None:
+            c.incomplete += 1
+        return reading

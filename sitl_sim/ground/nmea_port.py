@@ -78,7 +78,8 @@ class NmeaPort:
         if port is None:
             raise SourceLost(f"{self.name}: not open")
         try:
-            port.timeout = timeout_s
+            if port.timeout != timeout_s:
+                port.timeout = timeout_s
             data = port.read(max(1, port.in_waiting))
             if data and port.in_waiting:
                 data += port.read(port.in_waiting)

@@ -6,16 +6,16 @@ It is a `relay-ground` track: vehicle g1 of sitl_sim/scenarios/default.json, dri
 the traffic model (seed 18) and published by `GroundPublisher` at 1 Hz with 0.5 m of
 GPS noise, each GroundFix written as an RMC, a GGA and a GSA (u-blox order) with valid
 checksums. Heights above the ellipsoid become MSL altitudes with a geoid separation of
-47.0 m (about Delft's). HDOP wanders between 0.8 and 1.2. The log starts 30 s before
+47.0 m (about Delft's). HDOP wanders between 0.8 and 1.2. The log starts 20 s before
 midnight UTC, so readers must carry the date over, and it holds what a real log holds:
 
-* epochs 30-33 (a tunnel): GGA quality 0, RMC void, GSA mode 1, no position;
-* epoch 12: the RMC's checksum is wrong; epoch 45: the GGA's checksum is wrong;
+* epochs 20-23 (a tunnel, from midnight): GGA quality 0, RMC void, GSA mode 1, no position;
+* epoch 8: the RMC's checksum is wrong; epoch 30: the GGA's checksum is wrong;
 * a line of noise before the first sentence, as a port opened mid-sentence gives.
 
 `nmea_log(start_unix_s)` makes the same log starting at another time (the tests replay
-it starting now); `logged_positions` gives the (UNIX time, lat, lon, height) of every
-epoch with a valid GGA.
+it starting now); `epoch_lines` cuts it into epochs; `logged_positions` gives the (UNIX
+time, lat, lon, height, HDOP) of every epoch with a valid GGA.
 """
 
 from __future__ import annotations
@@ -33,17 +33,17 @@ from sitl_sim.ground.publisher import GroundPublisher, MemorySink
 from sitl_sim.ground.traffic import Traffic
 
 __all__ = ["LOG_PATH", "START_UNIX_S", "EPOCHS", "OUTAGE", "BAD_RMC", "BAD_GGA", "GEOID_M",
-           "SCENARIO", "VEHICLE", "nmea_log", "logged_positions", "main"]
+           "SCENARIO", "VEHICLE", "nmea_log", "epoch_lines", "logged_positions", "main"]
 
 ROOT = Path(__file__).resolve().parents[2]
 LOG_PATH = Path(__file__).with_name("ground_g1.nmea")
 SCENARIO = ROOT / "sitl_sim" / "scenarios" / "default.json"
 VEHICLE = "g1"
-START_UNIX_S = 1_767_225_570.0  # 2025-12-31T23:59:30Z
-EPOCHS = 60
-OUTAGE = range(30, 34)
-BAD_RMC = 12
-BAD_GGA = 45
+START_UNIX_S = 1_767_225_580.0  # 2025-12-31T23:59:40Z
+EPOCHS = 40
+OUTAGE = range(20, 24)
+BAD_RMC = 8
+BAD_GGA = 30
 GEOID_M = 47.0
 _SEED = 18
 
@@ -99,8 +99,8 @@ def nmea_log(start_unix_s: float = START_UNIX_S) -> str:
     return "".join(out)
 
 
-def logged_positions(text: str) -> list[tuple[float, float, float, float]]:
-    """(UNIX time, lat, lon, height) of each epoch with a valid GGA, read back with
+def logged_positions(text: str) -> list[tuple[float, float, float, float, float]]:
+    """(UNIX time, lat, lon, height, HDOP) of each epoch with a valid GGA, read back with
     pynmea2 alone, independently of `sitl_sim.ground.nmea.NmeaReader`."""
     import datetime as dt
 
@@ -120,8 +120,22 @@ def logged_positions(text: str) -> list[tuple[float, float, float, float]]:
             if out and t.timestamp() < out[-1][0]:  # the RMC of this epoch was corrupt
                 t += dt.timedelta(days=1)
             out.append((t.timestamp(), msg.latitude, msg.longitude,
-                        float(msg.altitude) + float(msg.geo_sep)))
+                        float(msg.altitude) + float(msg.geo_sep), float(msg.horizontal_dil)))
     return out
+
+
+def epoch_lines(text: str) -> list[str]:
+    """The log cut into its epochs (the leading noise stays with the first)."""
+    lines = text.splitlines(keepends=True)
+    epochs: list[str] = []
+    for line in lines:
+        if line.startswith("$GPRMC") and epochs and "$GPRMC" in epochs[-1]:
+            epochs.append(line)
+        elif epochs:
+            epochs[-1] += line
+        else:
+            epochs.append(line)
+    return epochs
 
 
 def main() -> None:
