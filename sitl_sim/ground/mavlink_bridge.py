@@ -21,7 +21,7 @@ counted and ignored.
   fix states ``default_accuracy_m``.
 * **Time**: SYSTEM_TIME maps the vehicle's boot time to UNIX time (time_unix_usec -
   time_boot_ms, once time_unix_usec is set); the fix's stamp is then time_boot_ms plus
-  that offset, else None (the bridge stamps it with the host's time).
+  that offset, else the host's time ``host_s`` at reception.
 """
 
 from __future__ import annotations
@@ -137,4 +137,4 @@ class MavlinkFixes:
         height = msg.alt * 1e-3
         if raw is not None and raw.geoid_sep_m is not None:
             height += raw.geoid_sep_m
-        return ReceiverFix(msg.lat * 1e-7, msg.lon * 1e-7, height, accuracy, stamp)
+        return ReceiverFix(msg.lat * 1e-7, msg.lon * 1e-7, height, accuracy, t)
