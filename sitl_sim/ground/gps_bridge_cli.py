@@ -51,7 +51,7 @@ from sitl_sim.ground.nmea_port import NmeaFile, NmeaPort, SourceEnded, is_url
 
 __all__ = ["build_parser", "make_source", "serve_source", "add_bridge_arguments",
            "check_bridge_args", "check_positive", "OneLineParser", "configure_logging",
-           "run_bridge", "run", "main"]
+           "run_bridge", "bridge_main", "run", "main"]
 
 log = logging.getLogger(__name__)
 
@@ -222,16 +222,21 @@ def run(args: argparse.Namespace, stop: threading.Event) -> int:
     return run_bridge(args, source, stop, stamp=args.stamp)
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+def bridge_main(parser: argparse.ArgumentParser, run_fn, argv: list[str] | None) -> int:
+    """Parse, configure logging and signals, run; a ProtocolError is one line, exit 2."""
+    args = parser.parse_args(argv)
     configure_logging(args)
     stop = threading.Event()
     install_signals(stop)
     try:
-        return run(args, stop)
+        return run_fn(args, stop)
     except ProtocolError as exc:
-        print(f"relay-gps-bridge: error: {exc}", file=sys.stderr)
+        print(f"{parser.prog}: error: {exc}", file=sys.stderr)
         return 2
+
+
+def main(argv: list[str] | None = None) -> int:
+    return bridge_main(build_parser(), run, argv)
 
 
 if __name__ == "__main__":  # pragma: no cover

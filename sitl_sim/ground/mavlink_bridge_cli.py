@@ -38,14 +38,13 @@ from collections.abc import Callable
 from protocol.errors import ProtocolError
 from protocol.mavlink_input import FrameReader, WarnLimiter
 from protocol.signing import SigningVerifier, TimestampClock, key_file_warning, load_key
-from sitl_sim.ground.cli import install_signals
 from sitl_sim.ground.gps_bridge import NoFix, Reading
 from sitl_sim.ground.gps_bridge_cli import (
     OneLineParser,
     add_bridge_arguments,
+    bridge_main,
     check_bridge_args,
     check_positive,
-    configure_logging,
     run_bridge,
 )
 from sitl_sim.ground.gpsd_client import SourceLost
@@ -247,15 +246,7 @@ def run(args: argparse.Namespace, stop: threading.Event) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    configure_logging(args)
-    stop = threading.Event()
-    install_signals(stop)
-    try:
-        return run(args, stop)
-    except ProtocolError as exc:
-        print(f"relay-mavlink-bridge: error: {exc}", file=sys.stderr)
-        return 2
+    return bridge_main(build_parser(), run, argv)
 
 
 if __name__ == "__main__":  # pragma: no cover

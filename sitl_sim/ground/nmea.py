@@ -66,22 +66,22 @@ def sentence(body: str) -> str:
     return f"${body}*{checksum(body)}\r\n"
 
 
-def _lat(lat_deg: float) -> str:
-    d = abs(lat_deg)
+def _angle(value_deg: float, width: int, hemispheres: str) -> str:
+    """(d)ddmm.mmmmm,H: whole degrees, then minutes to 1e-5 (1.9 cm of latitude)."""
+    d = abs(value_deg)
     deg = int(d)
     minutes = round((d - deg) * 60.0, 5)
     if minutes >= 60.0:
         deg, minutes = deg + 1, 0.0
-    return f"{deg:02d}{minutes:08.5f},{'N' if lat_deg >= 0 else 'S'}"
+    return f"{deg:0{width}d}{minutes:08.5f},{hemispheres[value_deg < 0]}"
+
+
+def _lat(lat_deg: float) -> str:
+    return _angle(lat_deg, 2, "NS")
 
 
 def _lon(lon_deg: float) -> str:
-    d = abs(lon_deg)
-    deg = int(d)
-    minutes = round((d - deg) * 60.0, 5)
-    if minutes >= 60.0:
-        deg, minutes = deg + 1, 0.0
-    return f"{deg:03d}{minutes:08.5f},{'E' if lon_deg >= 0 else 'W'}"
+    return _angle(lon_deg, 3, "EW")
 
 
 def _utc(unix_s: float) -> dt.datetime:

@@ -22,7 +22,7 @@ def test_help_explains_itself(cli, capsys):
     assert "GroundFix" in out and "--zenoh-connect" in out and "examples:" in out
 
 
-@pytest.mark.parametrize("argv, message", [
+GPS_CASES = [
     (["--id", "g1"], "one of the arguments --gpsd --nmea is required"),
     (["--id", "g1", "--gpsd", "h", "--nmea", "f"], "not allowed with argument"),
     (["--id", "g 1", "--gpsd", "h"], "--id: invalid key chunk"),
@@ -34,18 +34,8 @@ def test_help_explains_itself(cli, capsys):
     (["--id", "g1", "--gpsd", "h", "--fleet", "a/b"], "--fleet: invalid key chunk"),
     (["--id", "g1", "--gpsd", "h", "--zenoh-config", "nope.json5"], "--zenoh-config"),
     (["--id", "g1", "--nmea", "x", "--bau", "1"], "unrecognized arguments: --bau"),  # no abbrev.
-])
-def test_gps_bridge_bad_flags(argv, message, capsys):
-    try:
-        code = gps_bridge_cli.main(argv)
-    except SystemExit as exc:
-        code = exc.code
-    assert code == 2
-    err = capsys.readouterr().err
-    assert message in err and len(err.strip().splitlines()) == 1
-
-
-@pytest.mark.parametrize("argv, message", [
+]
+MAVLINK_CASES = [
     (["--id", "g7"], "the following arguments are required: --mavlink"),
     (["--id", "g7", "--mavlink", "udpin:127.0.0.1"], "expected udpin:HOST:PORT"),
     (["--id", "g7", "--mavlink", "somewhere"], "use udpin:HOST:PORT"),
@@ -53,10 +43,15 @@ def test_gps_bridge_bad_flags(argv, message, capsys):
     (["--id", "g7", "--mavlink", "udpin:127.0.0.1:1", "--max-rate-hz", "0"], "--max-rate-hz"),
     (["--id", "g7", "--mavlink", "udpin:127.0.0.1:1", "--signing-key", "nope.key"],
      "--signing-key: cannot read"),
-])
-def test_mavlink_bridge_bad_flags(argv, message, capsys):
+]
+
+
+@pytest.mark.parametrize("cli, argv, message",
+                         [(gps_bridge_cli, *c) for c in GPS_CASES]
+                         + [(mavlink_bridge_cli, *c) for c in MAVLINK_CASES])
+def test_bad_flags(cli, argv, message, capsys):
     try:
-        code = mavlink_bridge_cli.main(argv)
+        code = cli.main(argv)
     except SystemExit as exc:
         code = exc.code
     assert code == 2
