@@ -283,3 +283,34 @@ def test_gpsd_bridge_feeds_a_live_companion(tmp_path, router):
     (tmp_path / "track_error.json").write_text(json.dumps(report))
     print(f"gpsd -> relay-gps-bridge -> companion track error: {report}")
     assert max(errors) <= 5.0
+
+
+def test_nmea_over_tcp_url_reconnects(tmp_path, router):
+    """--nmea socket://HOST:PORT (a receiver or a phone app serving NMEA over TCP): the
+    server closes the connection, comes back, and the bridge carries on."""
+    endpoint, rec = router
+    epochs = epoch_lines(nmea_log(time.time()))[:12]
+    server = socket.create_server(("127.0.0.1", 0))
+    port = server.getsockname()[1]
+    out = tmp_path / "bridge.log"
+    proc = start([BRIDGE, "--id", "g1", "--nmea", f"socket://127.0.0.1:{port}",
+                  "--retry-s", "0.2", "--zenoh-mode", "client", "--zenoh-connect", endpoint],
+                 out)
+    try:
+        server.settimeout(30)
+        for part, want in ((epochs[:6], 5), (epochs[6:], 11)):
+            conn, _ = server.accept()
+            with conn:
+                for chunk in part:
+                    conn.sendall(chunk.encode())
+                    time.sleep(0.1)
+                wait_for(lambda want=want: len(fixes_of(rec)) >= want, 10, "the fixes")
+            # closed: the receiver went away; the bridge reconnects to the next accept()
+    finally:
+        stop(proc)
+        server.close()
+    assert proc.returncode == 0
+    fixes = fixes_of(rec)
+    check_against_log(fixes, "".join(epochs))
+    assert len(fixes) >= 11 and fixes[-1].seq == len(fixes) - 1
+    assert any("socket disconnected; reconnecting" in line for _, _, line in log_lines(out))
