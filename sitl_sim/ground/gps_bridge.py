@@ -19,6 +19,8 @@ then decides, with no clock or network of its own:
   taken as no fix and counted ``inaccurate``: it would not help a tracker, and it is
   usually a stale estimate (gpsd, after an outage, scales the first fix by the void
   epochs' DOP of 99.9);
+* a receiver time more than 10 s from the host's clock is published as it is, with a
+  warning (rate-limited): companions drop fixes stamped over 30 s from their arrival;
 * no fix publishes nothing: it is counted, the loss and the recovery are logged once
   each, and while it lasts a warning repeats at most once per ``warn_interval_s``.
 
@@ -47,6 +49,7 @@ log = logging.getLogger(__name__)
 
 STAMP_SOURCES = ("receiver", "host")
 DEFAULT_MAX_ACCURACY_M = 50.0
+CLOCK_WARN_S = 10.0  # a receiver time this far from the host's is worth a warning
 # A 95 % bound of a Gaussian error is 1.960 sigma on one axis and, as the radius of a
 # circular error in the plane, sqrt(chi2_2(0.95)) = sqrt(-2 ln 0.05) = 2.448 sigma.
 SIGMA_PER_95_1D = 1.959964
@@ -111,6 +114,12 @@ class GpsBridge:
             return None
         stamp = reading.stamp_s if self.stamp == "receiver" and reading.stamp_s is not None \
             else host_s
+        if abs(stamp - host_s) > CLOCK_WARN_S:
+            held = self._warn.due("clock", host_s)
+            if held is not None:
+                log.warning("the receiver's time is %+.0f s from this host's clock: "
+                            "companions drop fixes stamped over 30 s from their arrival "
+                            "(--stamp host replays an old log as now)", stamp - host_s)
         if self.last_stamp_s is not None and not stamp > self.last_stamp_s:
             self.counters.stale += 1
             log.debug("fix stamped %.3f, not after the last one (%.3f): dropped", stamp,

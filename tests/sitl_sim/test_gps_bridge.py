@@ -56,6 +56,16 @@ def test_bridge_seq_and_stamps():
     assert bridge.counters.stale == 1 and bridge.counters.published == 4
 
 
+def test_bridge_warns_of_a_receiver_clock_far_from_the_host(caplog):
+    bridge = GpsBridge("g1", MemorySink(), warn_interval_s=10.0)
+    with caplog.at_level(logging.WARNING, logger="sitl_sim.ground.gps_bridge"):
+        for k in range(5):
+            bridge.handle(ReceiverFix(52.0, 4.3, 1.0, 2.5, T + k), host_s=T + 3600 + k)
+    assert bridge.counters.published == 5
+    (record,) = caplog.records
+    assert "-3600 s from this host's clock" in record.getMessage()
+
+
 def test_bridge_host_stamps():
     sink = MemorySink()
     bridge = GpsBridge("g1", sink, stamp="host")
