@@ -207,10 +207,8 @@ def test_size_limit_edges_are_what_they_claim():
     assert decoder_accepts(at) and not decoder_accepts(over)
 
 
-@pytest.mark.xfail(strict=True, raises=OverflowError,
-                   reason="decoder bug: an integer literal beyond the float range in a number "
-                          "field raises OverflowError from float(), not MessageError")
 def test_integer_literal_beyond_float_range():
+    # float(10**400) overflows: the decoder names the field instead of raising it.
     payload = text({**valid_obj("gps"), "lat_deg": 10**400})
     assert not schema_accepts(payload)
     assert not decoder_accepts(payload)
