@@ -137,9 +137,9 @@ def beyond_airspace(ctx: Context) -> ExperimentReport:
         w_on = np.array([o.mean_weak for o in on])
         w_off = np.array([o.mean_weak for o in off])
         dm, dw = paired_difference(m_on, m_off), paired_difference(w_on, w_off)
-        rel = 100 * dm.mean / m_off.mean() if m_off.mean() > 0 else float("nan")
+        rel = f"{100 * dm.mean / m_off.mean():+.1f} %" if m_off.mean() > 0 else "– (no weak link)"
         cost_rows.append((scene, summarize(m_on).fmt(".4g"), summarize(m_off).fmt(".4g"),
-                          dm.fmt(".3g"), f"{rel:+.1f} %", summarize(w_on).fmt(".3g"),
+                          dm.fmt(".3g"), rel, summarize(w_on).fmt(".3g"),
                           summarize(w_off).fmt(".3g"), dw.fmt(".3g")))
     safety_table = Table(
         f"Safety from the true positions at 10 Hz, over {len(seeds)} missions of "
