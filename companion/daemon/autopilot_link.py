@@ -35,7 +35,10 @@ key (``KEYFILE.<uav id>-191.timestamp``), incoming frames are verified by the gu
 `SigningVerifier`.
 
 `check_mavlink_url` validates a URL before anything is opened (pymavlink would print
-or raise something obscure), raising `AutopilotLinkError` naming ``--mavlink``.
+or raise something obscure), raising `AutopilotLinkError` naming ``--mavlink``. A
+``udpin:`` port already bound on this host is such an error too: the socket is bound
+without ``SO_REUSEADDR``, so a second process cannot share the port and take the
+autopilot's datagrams.
 """
 
 from __future__ import annotations
@@ -162,8 +165,17 @@ class UdpTransport:
         self.listening = scheme in ("udpin", "udp")
         self._peer: Address | None = None
         if self.listening:
-            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            self.sock.bind(address)
+            # No SO_REUSEADDR: with it a second process could bind the same port and Linux
+            # would hand it the autopilot's datagrams. A port in use is an error instead.
+            try:
+                self.sock.bind(address)
+            except OSError as exc:
+                self.sock.close()
+                if exc.errno == errno.EADDRINUSE:
+                    raise AutopilotLinkError(
+                        "--mavlink", f"{url!r}: port {port_text} is already in use on this "
+                        "host (another relay-companion for this autopilot?)") from None
+                raise
         else:
             self._peer = address[:2]
 
@@ -393,6 +405,8 @@ class AutopilotLink:
                 transport = MavutilTransport(mavutil.mavlink_connection(
                     device, baud=baud, source_system=source_system,
                     source_component=source_component))
+        except AutopilotLinkError:
+            raise
         except Exception as exc:  # OSError, SerialException, pymavlink's own errors
             raise AutopilotLinkError("--mavlink", f"{url!r}: cannot open: {exc}") from None
         log.info("MAVLink link %s open (system %d, component %d%s)", url, source_system,

@@ -7,7 +7,9 @@
 A bus publishes bytes on a key, calls ``handler(key, payload)`` for every sample on a
 subscribed key expression, declares liveliness tokens and reports other tokens'
 appearance (``handler(key, True)``) and withdrawal (``handler(key, False)``). With
-``history=True`` a liveliness subscriber first hears every token already alive.
+``history=True`` a liveliness subscriber first hears every token already alive;
+``alive(keyexpr)`` asks which tokens are alive now (a liveliness query: it returns as
+soon as the network has answered, at most ``timeout_s`` later).
 ``close()`` withdraws the bus's tokens (their subscribers see the delete) and ends
 its subscriptions.
 
@@ -15,7 +17,8 @@ Handlers run on the transport's own threads (Zenoh's callback threads; the calle
 thread for the in-memory bus) and must never block: the daemon's handlers put the
 sample on a queue and return (zenoh-python's callback rule). An exception escaping a
 handler is caught, counted (``counters.handler_errors``) and logged at most once per
-``LOG_INTERVAL_S``: one bad sample never reaches the transport's threads.
+``LOG_INTERVAL_S``, with its traceback once per site (`companion.daemon.logs`): one
+bad sample never reaches the transport's threads.
 
 Payload size. A sample longer than the bus's ``max_payload_bytes`` (default
 `protocol.messages.MAX_PAYLOAD_BYTES`, the largest payload any v1 message may have) is
@@ -43,6 +46,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
 
+from companion.daemon.logs import LogLimiter
 from protocol.errors import ProtocolError
 from protocol.messages import MAX_PAYLOAD_BYTES
 
@@ -103,9 +107,8 @@ class _Guard:
     def __init__(self, max_payload_bytes: int, clock: Callable[[], float]) -> None:
         self.limit = _check_limit(max_payload_bytes)
         self.counters = BusCounters()
-        self._clock = clock
         self._lock = threading.Lock()
-        self._last_log: dict[str, float] = {}
+        self._log = LogLimiter(log, LOG_INTERVAL_S, clock=clock)
 
     def sized(self, size: int) -> bool:
         """Whether a sample of ``size`` bytes may be copied."""
@@ -121,14 +124,8 @@ class _Guard:
         except Exception:  # never let one sample's error reach the transport's threads
             with self._lock:
                 self.counters.handler_errors += 1
-                now = self._clock()
-                last = self._last_log.get("handler")
-                quiet = last is not None and now - last < LOG_INTERVAL_S
-                if not quiet:
-                    self._last_log["handler"] = now
-            if not quiet:
-                log.exception("bus handler failed on %.100s (%d so far)", key,
-                              self.counters.handler_errors)
+                n = self.counters.handler_errors
+            self._log.exception("handler", "bus handler failed on %.100s (%d so far)", key, n)
 
 
 class Subscription(Protocol):
@@ -151,6 +148,8 @@ class Bus(Protocol):
     def subscribe_liveliness(
         self, keyexpr: str, handler: LivelinessHandler, *, history: bool = True
     ) -> Subscription: ...
+
+    def alive(self, keyexpr: str, timeout_s: float = 2.0) -> list[str]: ...
 
     def close(self) -> None: ...
 
@@ -287,6 +286,12 @@ class ZenohBus:
         with self._lock:
             self._entities.append(sub)
         return sub
+
+    def alive(self, keyexpr: str, timeout_s: float = 2.0) -> list[str]:
+        """The keys of the liveliness tokens matching ``keyexpr`` alive now."""
+        _key_expr(keyexpr, "liveliness key expression")
+        replies = self._session.liveliness().get(keyexpr, timeout=timeout_s)
+        return sorted({str(r.ok.key_expr) for r in replies if r.ok is not None})
 
     def close(self) -> None:
         """Withdraw the tokens first (peers see the delete), then close the session."""
@@ -426,6 +431,11 @@ class InMemoryBus:
                     self._guard.call(handler, key, True)
         return _MemEntity(lambda: self.network._live_subs.remove(entry)
                           if entry in self.network._live_subs else None)
+
+    def alive(self, keyexpr: str, timeout_s: float = 2.0) -> list[str]:
+        self._check_open()
+        ke = _key_expr(keyexpr, "liveliness key expression")
+        return sorted({key for key in self.network.alive_keys() if ke.intersects(key)})
 
     def close(self) -> None:
         if not self.closed:

@@ -4,12 +4,16 @@
                     [--fleet NAME] [--zenoh-connect EP] [--zenoh-listen EP]
                     [--zenoh-config FILE] [--planner ga|exhaustive|random|loiter|none]
                     [--command-style bank|body_rate] [--seed S] [--signing-key FILE]
-                    [-v] [--log-level LEVEL]
+                    [--takeover] [-v] [--log-level LEVEL]
 
 `main` maps the command line onto a `CompanionConfig` (TOML file first, flags on top),
 configures logging, then runs `CompanionService(config).run()`. A bad flag, file, URL,
 signing key or value prints one line naming it and exits 2; SIGINT or SIGTERM stops
-the service cleanly (exit 0), a second signal skips the waiting. See docs/COMPANION.md.
+the service cleanly (exit 0), a second signal skips the waiting. A ``udpin:`` port
+already bound on this host, and a UAV id whose liveliness token is already alive in
+the fleet (another companion commands it; ``--takeover`` overrides), are errors too.
+Options must be given in full: no abbreviations (``allow_abbrev=False``), so that no
+prefix reaches a flag it was not meant for. See docs/COMPANION.md.
 
 Test hook: the hidden flag ``--fault planner-hang-after=S[,hang-for=D][,hang-every=P]``
 (not in --help) makes the planner hang on purpose (`service.FaultInjection`), for the
@@ -108,6 +112,7 @@ def build_parser() -> argparse.ArgumentParser:
             "--planner exhaustive"
         ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
+        allow_abbrev=False,
     )
     p.add_argument("--scenario", type=Path, metavar="FILE",
                    help="scenario JSON file (format v1): map, radio, fleet, planner")
@@ -137,6 +142,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="MAVLink 2 signing with the autopilot: a file with the shared 32-byte "
                         "key (raw, or 64 hex characters). Everything sent is signed; "
                         "unsigned, MAVLink 1, wrongly signed and replayed frames are dropped")
+    p.add_argument("--takeover", action="store_true",
+                   help="start even if this UAV's liveliness token is already alive in the "
+                        "fleet (a deliberate restart while the old process is still "
+                        "registered); without it that is an error, exit 2")
     p.add_argument("--fault", type=parse_fault, default=None, help=argparse.SUPPRESS)
     p.add_argument("--log-level", choices=LOG_LEVELS, help="logging level (default INFO)")
     p.add_argument("-v", "--verbose", action="store_true", help="DEBUG logging")
@@ -179,7 +188,7 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=getattr(logging, config.log_level),
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
-        return CompanionService(config, fault=args.fault).run()
+        return CompanionService(config, fault=args.fault, takeover=args.takeover).run()
     except ProtocolError as exc:
         print(f"relay-companion: error: {exc}", file=sys.stderr)
         return 2

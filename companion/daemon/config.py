@@ -112,6 +112,11 @@ class CompanionConfig:
     # Control loop (the period itself is the scenario's planner.control_period_s).
     planning_fraction: float = 0.6  # planner deadline, as a fraction of the period
     late_tick_fraction: float = 0.25  # a tick reached later than this is skipped (missed)
+    # Input handling (decoding fixes, plans, tokens) per control period, at most: this
+    # fraction of the period, and this many samples. The rest waits in the inbox, where
+    # newer samples of the same key shed the older ones.
+    input_budget_fraction: float = 0.25
+    input_max_per_period: int = 2000
     # No fresh plan: the latest plan's later commands stand in for at most this long
     # after the tick it was planned for; then commanding stops (heartbeats go on) and
     # the autopilot's GUIDED timeout takes over. Keep it well below GUIDED_TIMEOUT.
@@ -171,7 +176,7 @@ class CompanionConfig:
                 raise ConfigError("body_rate_thrust", f"must be in [0, 1], got {thrust:g}")
         if self.seed is not None:
             _integer("seed", self.seed, 0, 2**63 - 1)
-        for name in ("planning_fraction", "late_tick_fraction"):
+        for name in ("planning_fraction", "late_tick_fraction", "input_budget_fraction"):
             value = _number(name, getattr(self, name))
             if not 0.0 < value < 1.0:
                 raise ConfigError(name, f"must be in (0, 1), got {value:g}")
@@ -181,6 +186,7 @@ class CompanionConfig:
                      "attitude_rate_hz", "vfr_hud_rate_hz", "stream_retry_s",
                      "telemetry_timeout_s", "counters_period_s", "invalid_log_interval_s"):
             _positive(name, getattr(self, name))
+        _integer("input_max_per_period", self.input_max_per_period, 1, 10**6)
         _integer("guided_custom_mode", self.guided_custom_mode, 0, 2**32 - 1)
         _integer("target_component", self.target_component, 0, 255)
         _integer("source_component", self.source_component, 1, 255)

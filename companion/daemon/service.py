@@ -3,17 +3,25 @@
 Theory of operation (the uvicorn shape). `CompanionService(config).run()` is
 ``startup()``, then ``main_loop()``, then ``shutdown()``:
 
-* startup loads the scenario and the city, builds the obstruction model, the planner
-  and the `CompanionCore`, runs one throw-away plan so the numba kernels are compiled
-  or loaded before the first tick (never inside the timed loop), opens the MAVLink
-  link and the bus, subscribes to the ground fixes, the peers' plans and the peers'
-  liveliness (with history, so peers already alive are seen), declares the liveliness
-  token, and finally freezes the garbage collector's view of everything loaded
-  (``gc.freeze``: a full collection over the libraries' objects took 0.2-0.6 s, enough
-  to miss a tick). Bus callbacks only put the sample on a bounded queue and return.
+* startup loads the scenario, opens the MAVLink link (a ``udpin:`` port already bound
+  on this host is an error, exit 2) and the bus, and asks the bus whether this UAV's
+  liveliness token is already alive: another companion then commands this UAV, and
+  this one refuses (`IdentityConflict`, exit 2) unless started with ``takeover``. It
+  declares the token at once (a rival starting later sees it), then loads the city,
+  builds the obstruction model, the planner and the `CompanionCore`, runs one
+  throw-away plan so the numba kernels are compiled or loaded before the first tick
+  (never inside the timed loop), subscribes to the ground fixes, the peers' plans and
+  the peers' liveliness (with history, so peers already alive are seen), and finally
+  freezes the garbage collector's view of everything loaded (``gc.freeze``: a full
+  collection over the libraries' objects took 0.2-0.6 s, enough to miss a tick). Bus
+  callbacks only put the sample in the `Inbox` (bounded per key and in bytes; surplus
+  is shed there, per key, before any decoding) and return.
 * main_loop runs on ``time.monotonic``. Ticks lie on the grid t_k = t_0 + k T with
-  absolute deadlines, so the period never drifts. Each pass: drain the queue into the
-  core, drain the MAVLink link into the core, send our 1 Hz heartbeat and then what
+  absolute deadlines, so the period never drifts. Each pass: hand inbox samples to the
+  core within the input budget (at most ``input_budget_fraction`` T of work and
+  ``input_max_per_period`` samples per period, and never past the next tick; the rest
+  waits, and its oldest samples are shed by newer ones), drain the MAVLink link into
+  the core, send our 1 Hz heartbeat and then what
   ``core.poll`` asks for, collect a finished plan (publish it), and when t_k comes, send the
   tick's ONE command first, then publish the UavState and submit the plan for t_{k+1}
   to the planner thread with a deadline of ``planning_fraction`` T after t_k. The
@@ -36,6 +44,9 @@ Fault injection (a test hook, never for flight). `FaultInjection` makes the plan
 hang on purpose, so that tests can check the companion's and the autopilot's answer
 to a hung planner with real processes; relay-companion's hidden ``--fault`` flag sets
 it (docs/COMPANION.md, "Test hooks"). Without it nothing is injected.
+
+Logging: every repeated warning or error is rate-limited (`companion.daemon.logs`); an
+unexpected exception logs its traceback once per site, then one line per interval.
 
 Time base: the core works in UNIX seconds (fix stamps and plans are UNIX times), taken
 as monotonic + an offset read once at startup, so the control clock stays steady even
@@ -68,18 +79,26 @@ from companion.daemon.core import (
     solve,
     warm_up_request,
 )
+from companion.daemon.inbox import Inbox
+from companion.daemon.logs import LogLimiter
 from companion.planners import make_planner
+from protocol import keys
 from protocol.errors import ProtocolError
 
 __all__ = ["CompanionService", "ThreadRunner", "InlineRunner", "ServiceCounters",
-           "FaultInjection"]
+           "FaultInjection", "IdentityConflict"]
 
 log = logging.getLogger(__name__)
 
 _MAX_WAIT_S = 0.05  # longest sleep, so a signal is noticed within 50 ms
-_QUEUE_MAX = 10_000  # bus samples waiting for the main loop
 _WAITING_LOG_S = 5.0
 _PLAN_WAIT_S = 1.0  # at shutdown, the longest wait for a running plan
+_INPUT_MARGIN_S = 0.005  # input work stops this long before the next tick is due
+_IDENTITY_TIMEOUT_S = 2.0  # longest wait for the answer to "is this UAV alive?"
+
+
+class IdentityConflict(ProtocolError):
+    """This UAV's liveliness token is already alive in the fleet: another companion."""
 
 
 class ThreadRunner:
@@ -194,10 +213,18 @@ class FaultInjection:
 
 @dataclass
 class ServiceCounters:
-    bus_overflow: int = 0  # samples dropped because the queue was full
     handler_errors: int = 0  # unexpected errors while handling one input
     publish_errors: int = 0
     plans_overrun: int = 0  # a tick came while the previous plan was still running
+    input_deferred: int = 0  # passes that left samples waiting: the input budget ran out
+
+
+def _known_keys(scenario, fleet: str) -> set[str]:
+    """The input keys of the scenario's vehicles and UAVs: the inbox's known class."""
+    known = {keys.ground_gps(fleet, g.id) for g in scenario.ground}
+    for u in scenario.uavs:
+        known |= {keys.uav_plan(fleet, u.id), keys.alive_uav(fleet, u.id)}
+    return known
 
 
 def _default_link(config: CompanionConfig) -> AutopilotLink:
@@ -228,9 +255,11 @@ class CompanionService:
         clock: Callable[[], float] = time.monotonic,
         unix_clock: Callable[[], float] = time.time,
         fault: FaultInjection | None = None,
+        takeover: bool = False,
     ) -> None:
         self.config = config
         self.fault = fault
+        self.takeover = bool(takeover)
         self._bus_factory = bus_factory
         self._link_factory = link_factory
         self._runner = runner
@@ -243,7 +272,10 @@ class CompanionService:
         self.bus: Bus | None = None
         self.link = None
         self._token = None
-        self._queue: queue.Queue = queue.Queue(maxsize=_QUEUE_MAX)
+        self._inbox = Inbox(clock=clock)
+        self._log = LogLimiter(log, config.invalid_log_interval_s, clock=clock)
+        self._input_spent_s = 0.0  # input work in the current control period
+        self._input_left = config.input_max_per_period  # samples left in this period
         self._unix_offset_s = 0.0
         self._future: Future | None = None
         self._request: PlanRequest | None = None
@@ -287,6 +319,12 @@ class CompanionService:
             scenario.uav(cfg.uav_id)
         except ProtocolError as exc:
             raise ConfigError("--uav-id", f"{exc.message} in {scenario.source}") from None
+        # The link and the identity first: a port in use or a UAV already commanded by
+        # another companion is an error before seconds of loading.
+        self.link = self._link_factory(cfg)
+        self.bus = self._bus_factory(cfg)
+        self._claim_identity(keys.alive_uav(cfg.fleet, cfg.uav_id))
+        self._inbox = Inbox(_known_keys(scenario, cfg.fleet), clock=self._clock)
         city = load_city(scenario)
         obstruction = Obstruction(city) if city.n_buildings else None
         planner = make_planner(cfg.planner)
@@ -305,15 +343,13 @@ class CompanionService:
                  cfg.planner, self.core.period_s, t1 - t0, time.perf_counter() - t1)
         if self._runner is None:
             self._runner = ThreadRunner()
-        self.link = self._link_factory(cfg)
-        self.bus = self._bus_factory(cfg)
         core = self.core
         subs = core.subscriptions
-        self.bus.subscribe(subs["fix"], lambda k, p: self._enqueue("fix", k, p))
-        self.bus.subscribe(subs["plan"], lambda k, p: self._enqueue("plan", k, p))
-        self.bus.subscribe_liveliness(subs["alive"], lambda k, a: self._enqueue("alive", k, a),
+        put = self._inbox.put
+        self.bus.subscribe(subs["fix"], lambda k, p: put("fix", k, p))
+        self.bus.subscribe(subs["plan"], lambda k, p: put("plan", k, p))
+        self.bus.subscribe_liveliness(subs["alive"], lambda k, a: put("alive", k, a),
                                       history=True)
-        self._token = self.bus.declare_token(core.token_key)
         # Everything loaded so far (numpy, scipy, numba, zenoh, the dialect, the city)
         # lives as long as the process: move it out of the collector's reach. A full
         # collection over it took 0.2-0.6 s, long enough to miss a tick; from now on it
@@ -322,15 +358,26 @@ class CompanionService:
         gc.freeze()
         self._started = True
         log.info("relay-companion UAV %d ready: fleet %r, MAVLink %s, command style %s, "
-                 "token %s", cfg.uav_id, cfg.fleet, cfg.mavlink_url, cfg.command_style,
-                 core.token_key)
+                 "token %s; input held at most %.0f MiB", cfg.uav_id, cfg.fleet,
+                 cfg.mavlink_url, cfg.command_style, core.token_key,
+                 self._inbox.bound_bytes / 2**20)
 
-    def _enqueue(self, kind: str, key: str, value: object) -> None:
-        # Runs on the bus's threads: never block.
-        try:
-            self._queue.put_nowait((kind, key, value, self._clock()))
-        except queue.Full:
-            self.counters.bus_overflow += 1
+    def _claim_identity(self, token_key: str) -> None:
+        """Refuse to run as a UAV whose token is alive (unless ``takeover``), then
+        declare ours at once, so that a companion started after this one sees it."""
+        cfg = self.config
+        alive = self.bus.alive(token_key, _IDENTITY_TIMEOUT_S)
+        if alive and not self.takeover:
+            log.error("UAV %d is already alive in fleet %r (token %s): another companion "
+                      "commands it; refusing to start", cfg.uav_id, cfg.fleet, token_key)
+            raise IdentityConflict("--uav-id", f"UAV {cfg.uav_id} is already alive in fleet "
+                                   f"{cfg.fleet!r} (token {token_key}): another companion "
+                                   "commands it; stop that one first, or give --takeover for "
+                                   "a deliberate restart")
+        if alive:
+            log.warning("--takeover: UAV %d's token is alive (another companion?); taking "
+                        "over", cfg.uav_id)
+        self._token = self.bus.declare_token(token_key)
 
     def main_loop(self) -> None:
         core = self.core
@@ -347,7 +394,7 @@ class CompanionService:
         next_waiting_log = t0
         while not self.should_exit:
             now = self._clock()
-            self._drain_bus()
+            self._drain_bus(next_tick)
             self._drain_link()
             self.link.heartbeat(now)  # before any request: the autopilot hears us first
             self._send_all(core.poll(self.unix(now)))
@@ -361,14 +408,16 @@ class CompanionService:
                     k_next = math.floor((now - t0) / period) + 1
                     missed = k_next - self._tick_index
                     core.note_missed_ticks(missed)
-                    log.warning("%d tick(s) missed (%.0f ms late): skipping to the next one",
-                                missed, 1e3 * (now - next_tick))
+                    self._log.warn("missed", "%d tick(s) missed (%.0f ms late): skipping to "
+                                   "the next one", missed, 1e3 * (now - next_tick))
                     self._tick_index = k_next
                     next_tick = t0 + k_next * period
                 else:
                     self._tick(next_tick, period)
                     self._tick_index += 1
                     next_tick = t0 + self._tick_index * period
+                self._input_spent_s = 0.0  # a new control period: a new input budget
+                self._input_left = self.config.input_max_per_period
             if now >= next_counters:
                 self.log_counters()
                 next_counters = now + self.config.counters_period_s
@@ -391,7 +440,8 @@ class CompanionService:
             request = core.prepare_plan(tick_unix + period, self.unix(self._clock()))
         except Exception:  # a bug in one plan's inputs must not stop the commands
             self.counters.handler_errors += 1
-            log.exception("preparing the plan for tick %d failed", self._tick_index + 1)
+            self._log.exception("prepare", "preparing the plan for tick %d failed",
+                                self._tick_index + 1)
             return
         if request is None:
             return
@@ -440,13 +490,20 @@ class CompanionService:
                  "-" if dt is None else f"{1e3 * dt:.0f} ms", f.get("stop_reason", "-"),
                  f.get("evaluations", "-"), f.get("tracks", "-"), f.get("peers", "-"), state)
 
-    def _drain_bus(self) -> None:
-        core = self.core
-        while True:
-            try:
-                kind, key, value, recv_mono = self._queue.get_nowait()
-            except queue.Empty:
-                return
+    def _drain_bus(self, next_tick: float) -> None:
+        """Hand inbox samples to the core within the period's input budget (time and
+        count), stopping ``_INPUT_MARGIN_S`` before the next tick is due."""
+        core, clock = self.core, self._clock
+        start = clock()
+        stop = min(start + self.config.input_budget_fraction * core.period_s
+                   - self._input_spent_s, next_tick - _INPUT_MARGIN_S)
+        left = self._input_left
+        while left > 0 and clock() < stop:
+            item = self._inbox.pop()
+            if item is None:
+                break
+            left -= 1
+            kind, key, value, recv_mono = item
             now_s = self.unix(recv_mono)
             try:
                 if kind == "fix":
@@ -457,7 +514,12 @@ class CompanionService:
                     core.on_peer_liveliness(key, bool(value), now_s)
             except Exception:  # one bad input must never stop the loop
                 self.counters.handler_errors += 1
-                log.exception("error while handling a %s sample on %s", kind, key)
+                self._log.exception(f"handle-{kind}", "error while handling a %s sample on "
+                                    "%.100s", kind, key)
+        self._input_left = left
+        self._input_spent_s += clock() - start
+        if len(self._inbox):
+            self.counters.input_deferred += 1
 
     def _drain_link(self) -> None:
         now_s = self.unix(self._clock())
@@ -466,7 +528,7 @@ class CompanionService:
                 self.core.on_telemetry(msg, now_s)
             except Exception:
                 self.counters.handler_errors += 1
-                log.exception("error while handling %s", msg.get_type())
+                self._log.exception("telemetry", "error while handling %s", msg.get_type())
 
     def _send_all(self, messages) -> None:
         for msg in messages:
@@ -477,13 +539,14 @@ class CompanionService:
             self.bus.publish(key, payload)
         except Exception as exc:  # a transport error must not stop the control loop
             self.counters.publish_errors += 1
-            log.warning("publish on %s failed: %s", key, exc)
+            self._log.warn("publish", "publish on %s failed: %s", key, exc)
 
     def log_counters(self) -> None:
         if self.core is None:
             return
         values = self.core.counters.as_dict()
         values.update(self.counters.__dict__)
+        values.update(self._inbox.shed())
         link = getattr(self.link, "counters", None)
         if link is not None:
             values.update({f"mavlink_{k}": v for k, v in link.__dict__.items()})

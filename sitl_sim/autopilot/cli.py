@@ -22,7 +22,10 @@ on.
 MAVLink 2 signing (``--signing-key FILE``, `protocol.signing`): every frame sent on
 every link is signed (link id = the link's index), and only validly signed, fresh
 frames are handed to the autopilot; the rest are counted and dropped. The outgoing
-timestamps persist in ``FILE.<sysid>-1.timestamp`` beside the key.
+timestamps persist in ``FILE.<sysid>-1.timestamp`` beside the key. On a ``udpin:`` link
+(pymavlink's UDP server answers every address it has heard from) an address becomes a
+destination of the telemetry only once a validly signed frame came from it: an
+unsigned or wrongly signed sender hears nothing.
 
 Signal handlers only set a flag; the loop notices within one pass (< 50 ms) and exits
 with code 0 after closing links and tlog. A second signal exits at once.
@@ -36,6 +39,7 @@ broadcast). Its stamps are the wall time at start plus the simulated time, so wi
 from __future__ import annotations
 
 import argparse
+import errno
 import logging
 import math
 import os
@@ -194,6 +198,7 @@ def build_parser() -> argparse.ArgumentParser:
             "use mavproxy.py --master udpin:127.0.0.1:14550."
         ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
+        allow_abbrev=False,
     )
     p.add_argument("--scenario", required=True, type=Path, metavar="FILE",
                    help="scenario JSON file (format v1)")
@@ -396,15 +401,24 @@ class SitlServer:
     def _poll(self, i: int, conn) -> list[Frame]:
         out: list[Frame] = []
         reader = self._readers[i]
+        signed_server = self._key is not None and getattr(conn, "udp_server", False)
         for _ in range(_RX_BUDGET):
             try:
-                data = conn.recv(_CHUNK)
+                if signed_server:
+                    data, address = _recv_datagram(conn)
+                else:
+                    data = conn.recv(_CHUNK)
             except Exception as exc:  # a reset TCP peer, a serial error: next pass
                 log.debug("link %d: receive error: %s", i, exc)
                 break
             if not data:
                 break
-            out.extend(reader.feed(bytes(data), time.time()))
+            frames = reader.feed(bytes(data), time.time())
+            if signed_server and any(f.accepted for f in frames):
+                # A validly signed frame: this address may hear the telemetry from now on.
+                conn.clients.add(address)
+                conn.clients_last_alive[address] = time.time()
+            out.extend(frames)
         return out
 
     def _dispatch(self, frame: Frame, link: int) -> None:
@@ -472,6 +486,20 @@ class SitlServer:
             select.select(fds, [], [], timeout_s)
         except (OSError, ValueError):
             time.sleep(timeout_s)
+
+
+def _recv_datagram(conn) -> tuple[bytes, tuple | None]:
+    """One datagram of a pymavlink UDP server link and its sender, without the link's
+    own ``recv``, which would make every sender a destination of what is sent."""
+    try:
+        data, address = conn.port.recvfrom(65535)
+    except (BlockingIOError, InterruptedError):
+        return b"", None
+    except OSError as exc:
+        if exc.errno in (errno.EAGAIN, errno.EWOULDBLOCK, errno.ECONNREFUSED):
+            return b"", None
+        raise
+    return data, address
 
 
 def _mavutil():

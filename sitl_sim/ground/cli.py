@@ -39,6 +39,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="relay-ground",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
+        allow_abbrev=False,
     )
     p.add_argument("--scenario", required=True, help="scenario file (format v1)")
     p.add_argument("--fleet", default=keys.DEFAULT_FLEET, help="fleet name in the keys")

@@ -5,7 +5,8 @@ and ``run(args) -> int``. Modules import their heavy dependencies (numba kernels
 Zenoh) inside ``run`` so that ``relay-sim --help`` stays instant.
 
 Errors in user input (a malformed scenario, a bad flag value) are `ProtocolError`s:
-they print one line on stderr and exit with code 2, never a traceback.
+they print one line on stderr and exit with code 2, never a traceback. Options must be
+given in full, in every subcommand: abbreviations are refused (``allow_abbrev=False``).
 """
 
 from __future__ import annotations
@@ -30,8 +31,17 @@ SUBCOMMANDS: tuple[str, ...] = (
 )
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse without abbreviated options; the subcommands' parsers are of this class
+    too (argparse makes them with the class of their parent)."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        kwargs.setdefault("allow_abbrev", False)
+        super().__init__(*args, **kwargs)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="relay-sim",
         description=(
             "Communication-relay UAVs over a city. Evaluate a scenario's network, place "

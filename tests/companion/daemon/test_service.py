@@ -17,6 +17,7 @@ from companion.daemon.service import CompanionService, InlineRunner
 from protocol import keys
 from protocol.mavlink_commands import PlaneMode
 from protocol.messages import Plan, UavState, decode_as
+from protocol.scenario import load_scenario
 from tests.companion.daemon.fakes import (
     FakeClock,
     FakeLink,
@@ -52,7 +53,7 @@ class Harness:
         self.fix_seq = 0
 
     def _make_link(self, config):
-        s = self.service.core.scenario
+        s = load_scenario(config.scenario)  # the link is opened before the core is built
         self.autopilot = IdealAutopilot(s.origin, s.fleet, boot_s=self.boot_s)
         self.link = FakeLink(self.autopilot, self.clock, self.clock())
         self.link.on_wait = self._on_wait
