@@ -8,7 +8,9 @@ jerk, or Singer), so fixes may come at any interval and predictions may be asked
 times. A GPS fix, already in local ENU metres, is z = H x + v (Eq. 23) with H of Eq. 24
 and R = diag(sigma_x^2, sigma_y^2) (Eq. 25) built from the fix's stated 1-sigma
 accuracy, or from ``default_sigma_m`` when it states none. The filter steps are
-filterpy's ``predict`` (x = F x, P = F P F' + Q) and ``update`` (Joseph form).
+filterpy's ``predict`` (x = F x, P = F P F' + Q) and ``update`` (Joseph form), run as
+the compiled kernels of `companion.kalman` (filterpy's own functions are their
+reference, checked against them in the tests).
 Predictions at the horizon times (`predict_positions`) apply the same x = F x,
 P = F P F' + Q to every (track, time) pair at once, as stacked matrix products.
 
@@ -17,7 +19,8 @@ Around the filter:
 * **Gate.** The innovation y = z - H x^- and S = H P^- H' + R give the normalised
   innovation squared NIS = y' S^-1 y, chi-square with 2 degrees of freedom for a
   consistent filter. A fix with NIS above the ``gate_prob`` quantile is rejected and
-  leaves the state untouched.
+  leaves the state untouched. With 2 degrees of freedom the CDF is 1 - exp(-x / 2), so
+  the quantile is exactly -2 ln(1 - gate_prob).
 * **Re-initialisation.** When a fix follows the last one that entered the filter by
   more than ``reinit_gap_s`` (the prediction is then worth less than the prior), the
   track restarts from it: x = (z, 0, 0), P = diag(R, init sigmas). After
@@ -51,10 +54,9 @@ from enum import StrEnum
 from functools import cached_property, lru_cache
 
 import numpy as np
-from filterpy.kalman import predict as kf_predict
-from filterpy.kalman import update as kf_update
-from scipy.stats import chi2
 
+from companion.kalman import gated_update
+from companion.kalman import predict as kf_predict
 from companion.motion_models import (
     POS_INDEX,
     STATE_DIM,
@@ -169,8 +171,9 @@ class TrackerParams:
 
     @cached_property
     def gate_threshold(self) -> float:
-        """The ``gate_prob`` quantile of chi-square with 2 degrees of freedom."""
-        return float(chi2.ppf(self.gate_prob, df=2))
+        """The ``gate_prob`` quantile of chi-square with 2 degrees of freedom:
+        -2 ln(1 - p), the inverse of its CDF 1 - exp(-x / 2)."""
+        return float(-2.0 * math.log1p(-self.gate_prob))
 
     def motion(self) -> MotionModel:
         """The configured motion model."""
@@ -349,6 +352,12 @@ def measurement_covariance(
     ``accuracy_m`` is None (use ``default_sigma_m`` on both axes), one number (both
     axes) or (sigma_x, sigma_y). Raises `InvalidFixError` naming ``accuracy_m``.
     """
+    if accuracy_m is None or type(accuracy_m) is float:  # the common case, without numpy's
+        s = default_sigma_m if accuracy_m is None else accuracy_m  # array handling
+        if math.isfinite(s) and s > 0:
+            R = np.zeros((2, 2))
+            R[0, 0] = R[1, 1] = s * s
+            return R
     if accuracy_m is None:
         sigma = np.array([default_sigma_m, default_sigma_m], dtype=float)
     else:
@@ -375,6 +384,15 @@ def validate_fix(
     default_sigma_m: float,
 ) -> Fix:
     """Check a raw fix and build its z and R; raises `InvalidFixError` naming the field."""
+    if type(stamp_s) is float and type(pos_enu_m) is tuple and len(pos_enu_m) == 3 and \
+            all(type(v) is float and math.isfinite(v) for v in pos_enu_m) and \
+            math.isfinite(stamp_s):
+        # The common case (three floats from a decoded fix), without numpy's array handling.
+        R = measurement_covariance(accuracy_m, default_sigma_m)
+        z = np.array(pos_enu_m[:2])
+        z.flags.writeable = False
+        R.flags.writeable = False
+        return Fix(stamp_s, z, R, pos_enu_m[2])
     try:
         stamp = float(stamp_s)
     except (TypeError, ValueError) as exc:
@@ -468,17 +486,21 @@ def innovation(x: np.ndarray, P: np.ndarray, fix: Fix) -> tuple[np.ndarray, np.n
 def kalman_update(state: FilterState, fix: Fix, model: MotionModel) -> FilterState:
     """Predict to the fix and update with it, ungated (filterpy, Joseph form)."""
     x_prior, P_prior = propagate(state, model, fix.stamp_s)
-    return _correct(state, x_prior, P_prior, fix)
+    posterior, _ = _correct(state, x_prior, P_prior, fix)
+    if posterior is None:  # a singular S (never with R > 0): keep the prior's state
+        return FilterState(fix.stamp_s, x_prior, P_prior, state.alt_m)
+    return posterior
 
 
 def _correct(state: FilterState, x_prior: np.ndarray, P_prior: np.ndarray,
-             fix: Fix) -> FilterState:
-    """The posterior at the fix from the prior there (filterpy's update, Joseph form)."""
-    x, P = kf_update(x_prior, P_prior, fix.z_m, fix.R_m2, H)
-    # Joseph form is symmetric in exact arithmetic; remove the rounding asymmetry.
-    P = 0.5 * (P + P.T)
+             fix: Fix, gate: float = math.inf) -> tuple[FilterState | None, float]:
+    """The posterior at the fix from the prior there (filterpy's update, Joseph form,
+    symmetrised) and the NIS; None instead of the posterior if NIS > ``gate``."""
+    x, P, nis = gated_update(x_prior, P_prior, fix.z_m, fix.R_m2, H, gate)
+    if x is None:
+        return None, nis
     alt_m = state.alt_m if fix.alt_m is None else fix.alt_m
-    return FilterState(fix.stamp_s, x, P, alt_m)
+    return FilterState(fix.stamp_s, x, P, alt_m), nis
 
 
 def filter_step(
@@ -498,8 +520,8 @@ def filter_step(
         return StepResult(initial_state(fix, params, state.alt_m), FixStatus.REINITIALISED,
                           math.nan, reason="gap")
     x_prior, P_prior = propagate(state, model, fix.stamp_s)
-    _, _, nis = innovation(x_prior, P_prior, fix)
-    if not nis <= params.gate_threshold:
+    posterior, nis = _correct(state, x_prior, P_prior, fix, params.gate_threshold)
+    if posterior is None:
         run = (*rejected, fix)
         if len(run) < params.max_consecutive_rejections:
             # The posterior stays where it was: predicting it again later is exact.
@@ -508,7 +530,7 @@ def filter_step(
         for later in run[1:]:
             restarted = kalman_update(restarted, later, model)
         return StepResult(restarted, FixStatus.REINITIALISED, nis, reason="rejections")
-    return StepResult(_correct(state, x_prior, P_prior, fix), FixStatus.ACCEPTED, nis)
+    return StepResult(posterior, FixStatus.ACCEPTED, nis)
 
 
 @dataclass(frozen=True, eq=False)

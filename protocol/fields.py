@@ -109,7 +109,10 @@ class Fields:
     ) -> float:
         if not _is_number(value):
             self.fail(name, f"expected a number, got {fmt_value(value)}")
-        x = float(value)  # type: ignore[arg-type]
+        try:
+            x = float(value)  # type: ignore[arg-type]
+        except OverflowError:  # an integer beyond the largest double
+            x = math.inf
         if not math.isfinite(x):
             self.fail(name, f"expected a finite number, got {fmt_value(value)}")
         if positive and x <= 0:

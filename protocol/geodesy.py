@@ -37,7 +37,7 @@ import pymap3d
 
 from protocol.scenario import Origin
 
-__all__ = ["enu_from_geodetic", "geodetic_from_enu"]
+__all__ = ["enu_from_geodetic", "enu_point", "geodetic_from_enu"]
 
 # WGS84 semi-major and semi-minor axes, metres (pymap3d's "wgs84" ellipsoid).
 _A = 6378137.0
@@ -49,6 +49,9 @@ _ISCLOSE_ZERO = 1e-8  # numpy.isclose(x, 0)'s atol: You's singular cases
 
 def _finite_point(a, b, c) -> tuple[float, float, float] | None:
     """(a, b, c) as floats if they are three finite scalars (the scalar path), else None."""
+    if type(a) is float and type(b) is float and type(c) is float:  # the common case
+        return (a, b, c) if math.isfinite(a) and math.isfinite(b) and math.isfinite(c) \
+            else None
     if np.ndim(a) or np.ndim(b) or np.ndim(c):
         return None
     try:
@@ -116,6 +119,14 @@ def _geodetic_from_enu_point(e_m: float, n_m: float, u_m: float, origin: Origin)
     t = cl * u_m - sl * n_m
     w = sl * u_m + cl * n_m
     return _ecef2geodetic(x0 + (co * t - so * e_m), y0 + (so * t + co * e_m), z0 + w)
+
+
+def enu_point(lat_deg: float, lon_deg: float, alt_m: float, origin: Origin
+              ) -> tuple[float, float, float] | None:
+    """(e_m, n_m, u_m) of one finite WGS84 point as floats, exactly as
+    `enu_from_geodetic` computes them; None if the three are not finite scalars."""
+    point = _finite_point(lat_deg, lon_deg, alt_m)
+    return None if point is None else _enu_from_geodetic_point(*point, origin)
 
 
 def enu_from_geodetic(lat_deg, lon_deg, alt_m, origin: Origin):

@@ -19,18 +19,33 @@ plus its own fields (units in the names):
 strictly and raises `MessageError` naming the field for anything malformed: not UTF-8,
 not JSON, NaN or infinity, a wrong type, a missing or unknown field, an absurd value, or
 a payload over `MAX_PAYLOAD_BYTES`. Receivers log, count and drop such payloads.
+
+Two decoders, one verdict. The reference is hand-written (`decode_reference`, on
+`protocol.fields`): it says what is valid and names the bad field. In front of it,
+`decode` first tries a typed msgspec decoder that parses and checks types, ranges,
+lengths and unknown fields in one pass in C (a GroundFix in about 2 us instead of
+20), then runs the checks msgspec cannot express (id characters, strictly increasing
+times, one position per time). A payload it accepts is one the reference accepts,
+with the same values; anything it refuses, for whatever reason, goes to the reference,
+which gives the error. So the accepted set and every error message are the
+reference's (tests/protocol/test_messages.py compares the two on fuzzed and generated
+payloads); malformed input costs both decoders.
 """
 
 from __future__ import annotations
 
 import json
+import sys
 from dataclasses import dataclass
-from typing import Any, TypeVar
+from typing import Annotated, Any, Literal, TypeVar
+
+import msgspec
 
 from protocol.errors import MessageError, fmt_value
 from protocol.fields import Fields
 
 __all__ = [
+    "decode_reference",
     "SCHEMA_VERSION",
     "MAX_PAYLOAD_BYTES",
     "MAX_COORD_M",
@@ -127,9 +142,13 @@ def _reject_constant(name: str) -> float:
     raise ValueError(f"{name} is not allowed")
 
 
+def _id_ok(value: str) -> bool:
+    return bool(value) and len(value) <= 64 and not any(c in "/*$?# " for c in value)
+
+
 def _id(f: Fields, name: str) -> str:
     value = f.string(name)
-    if not value or len(value) > 64 or any(c in "/*$?# " for c in value):
+    if not _id_ok(value):
         f.fail(name, f"invalid id {fmt_value(value)}")
     return value
 
@@ -226,8 +245,9 @@ _PARSERS = {"gps": _parse_gps, "truth": _parse_truth, "plan": _parse_plan,
             "state": _parse_state}
 
 
-def decode(data: bytes | bytearray | memoryview | str) -> Message:
-    """Validate one payload strictly. Raises MessageError naming the bad field."""
+def decode_reference(data: bytes | bytearray | memoryview | str) -> Message:
+    """The hand-written strict decoder (module docstring); MessageError naming the
+    bad field."""
     if isinstance(data, str):
         data = data.encode()
     raw = bytes(data)
@@ -253,9 +273,112 @@ def decode(data: bytes | bytearray | memoryview | str) -> Message:
     return msg
 
 
+# -- the typed fast path ----------------------------------------------------------------
+# The same bounds as the parsers above, as msgspec constraints (Meta: ge/le inclusive,
+# gt exclusive). An inclusive bound at the largest double keeps infinity out.
+_Stamp = Annotated[float, msgspec.Meta(ge=_MIN_STAMP_S, le=_MAX_STAMP_S)]
+_Seq = Annotated[int, msgspec.Meta(ge=0, le=2**63 - 1)]
+_UavId = Annotated[int, msgspec.Meta(ge=1, le=255)]
+_Coord = Annotated[float, msgspec.Meta(ge=-MAX_COORD_M, le=MAX_COORD_M)]
+_Vec3 = tuple[_Coord, _Coord, _Coord]
+_Finite = Annotated[float, msgspec.Meta(ge=-sys.float_info.max, le=sys.float_info.max)]
+
+
+class _FastGps(msgspec.Struct, tag_field="type", tag="gps", forbid_unknown_fields=True):
+    v: Literal[1]
+    id: str
+    lat_deg: Annotated[float, msgspec.Meta(ge=-90.0, le=90.0)]
+    lon_deg: Annotated[float, msgspec.Meta(ge=-180.0, le=180.0)]
+    alt_m: Annotated[float, msgspec.Meta(ge=-1.0e4, le=1.0e5)]
+    accuracy_m: Annotated[float, msgspec.Meta(gt=0.0, le=1.0e4)]
+    seq: _Seq
+    stamp_s: _Stamp
+
+
+class _FastTruth(msgspec.Struct, tag_field="type", tag="truth", forbid_unknown_fields=True):
+    v: Literal[1]
+    id: str
+    position_m: _Vec3
+    seq: _Seq
+    stamp_s: _Stamp
+
+
+class _FastPlan(msgspec.Struct, tag_field="type", tag="plan", forbid_unknown_fields=True):
+    v: Literal[1]
+    uav_id: _UavId
+    times_s: Annotated[tuple[_Stamp, ...], msgspec.Meta(min_length=1, max_length=MAX_PLAN_POINTS)]
+    positions_m: tuple[_Vec3, ...]
+    commands_rad_s: Annotated[tuple[Annotated[float, msgspec.Meta(ge=-10.0, le=10.0)], ...],
+                              msgspec.Meta(max_length=MAX_PLAN_POINTS)]
+    cost: Annotated[float, msgspec.Meta(ge=0.0, le=sys.float_info.max)]
+    metric: Literal["gmc", "wcc", "mgmc"]
+    beta: Annotated[int, msgspec.Meta(ge=0, le=1_000_000)]
+    seq: _Seq
+    stamp_s: _Stamp
+
+
+class _FastState(msgspec.Struct, tag_field="type", tag="state", forbid_unknown_fields=True):
+    v: Literal[1]
+    uav_id: _UavId
+    position_m: _Vec3
+    heading_rad: Annotated[float, msgspec.Meta(ge=-1.0e3, le=1.0e3)]
+    turn_rate_rad_s: Annotated[float, msgspec.Meta(ge=-10.0, le=10.0)]
+    speed_m_s: Annotated[float, msgspec.Meta(ge=0.0, le=1.0e3)]
+    mode: str
+    seq: _Seq
+    stamp_s: _Stamp
+
+
+# Always the tagged union: decoding into one tagged struct alone would not require the tag.
+_FAST_DECODER = msgspec.json.Decoder(_FastGps | _FastTruth | _FastPlan | _FastState,
+                                     strict=True)
+
+
+def _from_fast(m) -> Message | None:
+    """The message of a msgspec-decoded struct; None if a check msgspec cannot express
+    fails (the reference decoder then gives the error)."""
+    if isinstance(m, _FastGps):
+        if not _id_ok(m.id):
+            return None
+        return GroundFix(m.id, m.lat_deg, m.lon_deg, m.alt_m, m.accuracy_m, m.seq, m.stamp_s)
+    if isinstance(m, _FastPlan):
+        times = m.times_s
+        if len(m.positions_m) != len(times) or \
+                any(b <= a for a, b in zip(times, times[1:], strict=False)):
+            return None
+        return Plan(m.uav_id, times, m.positions_m, m.commands_rad_s, m.cost, m.metric, m.beta,
+                    m.seq, m.stamp_s)
+    if isinstance(m, _FastState):
+        return UavState(m.uav_id, m.position_m, m.heading_rad, m.turn_rate_rad_s, m.speed_m_s,
+                        m.mode, m.seq, m.stamp_s)
+    if not _id_ok(m.id):
+        return None
+    return TruthSample(m.id, m.position_m, m.seq, m.stamp_s)
+
+
+def _decode_fast(data, cls: type | None = None) -> Message | None:
+    """The message if the typed decoder accepts ``data`` (as a ``cls``), else None."""
+    if not isinstance(data, bytes | bytearray | memoryview) or len(data) > MAX_PAYLOAD_BYTES:
+        return None
+    try:
+        msg = _from_fast(_FAST_DECODER.decode(data))
+    except (msgspec.DecodeError, UnicodeError):  # ValidationError is a DecodeError
+        return None
+    return msg if cls is None or isinstance(msg, cls) else None
+
+
+def decode(data: bytes | bytearray | memoryview | str) -> Message:
+    """Validate one payload strictly. Raises MessageError naming the bad field."""
+    msg = _decode_fast(data)
+    return msg if msg is not None else decode_reference(data)
+
+
 def decode_as(cls: type[M], data: bytes | bytearray | memoryview | str) -> M:
     """Decode and check the payload is a ``cls`` (e.g. a GroundFix on a gps key)."""
-    msg = decode(data)
+    msg = _decode_fast(data, cls)
+    if msg is not None:
+        return msg
+    msg = decode_reference(data)
     if not isinstance(msg, cls):
         raise MessageError("type", f"expected {cls.TYPE!r}, got {msg.TYPE!r}")
     return msg

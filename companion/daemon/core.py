@@ -123,7 +123,7 @@ from companion.planning import UavTrack, horizon_times_s, plan_step
 from companion.tracker import FixStatus, Tracker
 from protocol import keys
 from protocol.errors import MessageError, fmt_value
-from protocol.geodesy import enu_from_geodetic
+from protocol.geodesy import enu_from_geodetic, enu_point
 from protocol.mavlink_commands import (
     PlaneMode,
     body_rate_command,
@@ -688,8 +688,9 @@ class CompanionCore:
             fix = decode_as(GroundFix, _payload_bytes(payload))
             if fix.id != key_id:
                 raise MessageError("id", f"{fix.id!r} does not match the key {key!r}")
-            e, n, u = (float(x) for x in enu_from_geodetic(
-                fix.lat_deg, fix.lon_deg, fix.alt_m, self.scenario.origin))
+            origin = self.scenario.origin
+            e, n, u = enu_point(fix.lat_deg, fix.lon_deg, fix.alt_m, origin) or (
+                float(x) for x in enu_from_geodetic(fix.lat_deg, fix.lon_deg, fix.alt_m, origin))
             if not max(abs(e), abs(n), abs(u)) <= MAX_COORD_M:
                 raise MessageError("lat_deg/lon_deg", f"{e:.0f}, {n:.0f}, {u:.0f} m ENU: "
                                                       "beyond any relay mission")

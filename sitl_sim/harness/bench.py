@@ -1,4 +1,4 @@
-"""`relay-sim bench comms|planner [--json]`: kernel benchmarks, medians over repeats.
+"""`relay-sim bench comms|planner|input [--json]`: benchmarks, medians over repeats.
 
 Timings on a shared machine are noisy, so every figure is the median of several
 repeats after a warm-up (numba compilation excluded), on one core (numba threads = 1).
@@ -8,6 +8,8 @@ comms    segment-box slab tests per second; 118,000 segments against a generated
 planner  median wall time of one UAV's NMPC iteration (problem build + plan) for the GA
          and the exhaustive planner, in the paper's setting with and without buildings
          and at city scale
+input    ground fixes one companion ingests per second (decode, ENU conversion,
+         tracker), ``fixes_per_s``; target >= 10,000 (docs/SAFETY.md)
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ import argparse
 import json
 import sys
 
-SUITES = ("comms", "planner")
+SUITES = ("comms", "planner", "input")
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -58,6 +60,12 @@ def run_planner(repeats: int) -> dict:
     return bench_planner(repeats=repeats)
 
 
+def run_input(repeats: int) -> dict:
+    from sitl_sim.harness.bench_input import bench_input
+
+    return bench_input(repeats=repeats)
+
+
 def _print_human(suite: str, result: dict) -> None:
     print(f"relay-sim bench {suite} (medians, one core)")
     for key, value in result.items():
@@ -73,7 +81,8 @@ def run(args: argparse.Namespace) -> int:
         print("relay-sim bench: error: --repeats must be >= 1", file=sys.stderr)
         return 2
     _one_core()
-    result = run_comms(args.repeats) if args.suite == "comms" else run_planner(args.repeats)
+    result = {"comms": run_comms, "planner": run_planner, "input": run_input}[args.suite](
+        args.repeats)
     if args.json:
         print(json.dumps(result))
     else:

@@ -40,6 +40,12 @@ def test_bench_planner_keys():
         assert all(_positive(v) for v in r[planner].values())
 
 
+def test_bench_input_keys():
+    r = _bench("input")
+    for key in ("fixes_per_s", "decode_us_per_fix", "tracker_us_per_fix"):
+        assert _positive(r[key]), (key, r)
+
+
 def test_bench_rejects_bad_repeats():
     out = subprocess.run([RELAY_SIM, "bench", "comms", "--repeats", "0"],
                          capture_output=True, text=True, timeout=60)
