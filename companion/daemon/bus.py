@@ -234,6 +234,16 @@ class ZenohBus:
     def session(self):
         return self._session
 
+    def _direct(self, callback):
+        """``callback`` run on Zenoh's own receiving thread where zenoh-python allows it
+        (``Callback(indirect=False)``, 1.10 on): no extra thread and queue in between.
+        Under a flood of 64 KB samples that queue held some 20 MB; the handlers here
+        only hand the sample to the inbox, so running them in place is cheap."""
+        try:
+            return self._zenoh.handlers.Callback(callback, indirect=False)
+        except (AttributeError, TypeError):  # an older zenoh-python: a plain callback
+            return callback
+
     @property
     def counters(self) -> BusCounters:
         return self._guard.counters
@@ -259,7 +269,7 @@ class ZenohBus:
             value = payload.to_bytes() if guard.sized(size) else Oversized(size, guard.limit)
             guard.call(handler, str(sample.key_expr), value)
 
-        sub = self._session.declare_subscriber(keyexpr, on_sample)
+        sub = self._session.declare_subscriber(keyexpr, self._direct(on_sample))
         with self._lock:
             self._entities.append(sub)
         return sub

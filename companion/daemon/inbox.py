@@ -7,10 +7,12 @@ shed per key, so that one flooding key cannot starve the others:
 
 * **Per key, the newest samples.** A key (one vehicle's fixes, one peer's plans, one
   liveliness token) holds at most ``depth`` samples and ``key_bytes`` bytes. A sample
-  that would exceed either pushes out the same key's oldest ones (shed ``superseded``
-  or ``bytes``): the newest fix of a vehicle and the newest plan of a peer are what
-  matter, an older one is stale. Order within a key is kept, so the core's sequence
-  guard sees a sender's samples in the order they came.
+  beyond ``depth`` pushes out the same key's oldest one (shed ``superseded``): the
+  newest fix of a vehicle and the newest plan of a peer are what matter, an older one
+  is stale. Beyond ``key_bytes`` the key's largest sample goes first, the oldest of
+  equal ones (shed ``bytes``): a genuine fix (under 300 bytes) outlives the large
+  samples of a flood on its own key. Order within a key is kept, so the core's
+  sequence guard sees a sender's samples in the order they came.
 * **Two classes of key.** ``known`` keys (the scenario's vehicles and UAVs) always
   have a place; at most ``max_keys`` other keys are held at once, and a sample of a
   new other key beyond that is refused (shed ``keys``). A flood of made-up keys
@@ -122,7 +124,7 @@ class Inbox:
             while len(q.items) > lim.depth:
                 self._drop_oldest(q, "superseded")
             while q.bytes > lim.key_bytes and len(q.items) > 1:
-                self._drop_oldest(q, "bytes")
+                self._drop_largest(q)
             if self._bytes > self.peak_bytes:
                 self.peak_bytes = self._bytes
 
@@ -132,6 +134,16 @@ class Inbox:
         self._bytes -= charge
         self._count -= 1
         self._shed_one(q, reason)
+
+    def _drop_largest(self, q: _Queue) -> None:
+        items = q.items
+        i = max(range(len(items)), key=lambda j: (items[j][2], -j))  # the oldest largest
+        _, _, charge = items[i]
+        del items[i]
+        q.bytes -= charge
+        self._bytes -= charge
+        self._count -= 1
+        self._shed_one(q, "bytes")
 
     def pop(self) -> tuple[str, str, object, float] | None:
         """The next sample to handle, (lane, key, value, received_s), None if none:

@@ -68,6 +68,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from companion import kalman
 from companion.daemon.autopilot_link import AutopilotLink
 from companion.daemon.bus import Bus, ZenohBus, zenoh_config
 from companion.daemon.config import CompanionConfig, ConfigError
@@ -337,6 +338,7 @@ class CompanionService:
         # the warm-up without skipping any of them (an anytime planner would run on).
         solve(warm_up_request(scenario, cfg.uav_id, planner, obstruction),
               np.random.default_rng(0), budget_s=self.core.period_s, clock=time.perf_counter)
+        kalman.warm_up()  # the tracker's kernels too, before the first fix
         log.info("scenario %s: %d buildings, %d ground vehicles, UAV %d, planner %s, "
                  "period %.3g s; loaded in %.2f s, planner warmed up in %.2f s",
                  scenario.source, city.n_buildings, len(scenario.ground), cfg.uav_id,
@@ -547,6 +549,12 @@ class CompanionService:
         values = self.core.counters.as_dict()
         values.update(self.counters.__dict__)
         values.update(self._inbox.shed())
+        # Gauges: the tracks held now (stale: no fix for stale_timeout_s, as of the last
+        # tick) and the most the inbox has held.
+        tracker = self.core.tracker
+        stale = sum(tracker.track(v).stale for v in tracker.vehicle_ids)
+        values.update(tracks_live=len(tracker) - stale, tracks_stale=stale,
+                      inbox_peak_kib=self._inbox.peak_bytes // 1024)
         link = getattr(self.link, "counters", None)
         if link is not None:
             values.update({f"mavlink_{k}": v for k, v in link.__dict__.items()})
