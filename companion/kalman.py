@@ -55,7 +55,7 @@ def _predict(x, P, F, Q, x_out, P_out):
 
 @njit(cache=True)
 def _gated_update(x, P, z, R, H, gate, x_out, P_out):
-    """Writes the posterior into x_out, P_out if NIS <= gate; returns NIS."""
+    """Writes the posterior into x_out, P_out if NIS <= gate; returns (NIS, written)."""
     n = x.shape[0]
     m = z.shape[0]  # 2: the kernel inverts S in closed form
     PHt = np.empty((n, m))
@@ -79,7 +79,7 @@ def _gated_update(x, P, z, R, H, gate, x_out, P_out):
             S[i, j] = acc + R[i, j]
     det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
     if not (math.isfinite(det) and det != 0.0):
-        return math.inf
+        return math.inf, False
     Si = np.empty((m, m))
     Si[0, 0] = S[1, 1] / det
     Si[0, 1] = -S[0, 1] / det
@@ -90,7 +90,7 @@ def _gated_update(x, P, z, R, H, gate, x_out, P_out):
         for j in range(m):
             nis += y[i] * Si[i, j] * y[j]
     if not nis <= gate:
-        return nis
+        return nis, False
     K = np.empty((n, m))
     for i in range(n):
         for j in range(m):
@@ -138,7 +138,7 @@ def _gated_update(x, P, z, R, H, gate, x_out, P_out):
             s = 0.5 * (P_out[i, j] + P_out[j, i])
             P_out[i, j] = s
             P_out[j, i] = s
-    return nis
+    return nis, True
 
 
 def predict(x: np.ndarray, P: np.ndarray, F: np.ndarray, Q: np.ndarray
@@ -155,8 +155,8 @@ def gated_update(x: np.ndarray, P: np.ndarray, z: np.ndarray, R: np.ndarray, H: 
     """(x, P, NIS) after the measurement z if NIS <= ``gate``, else (None, None, NIS)."""
     x_out = np.empty(x.shape[0])
     P_out = np.empty(P.shape)
-    nis = _gated_update(x, P, z, R, H, float(gate), x_out, P_out)
-    if not nis <= gate:
+    nis, written = _gated_update(x, P, z, R, H, float(gate), x_out, P_out)
+    if not written:
         return None, None, nis
     return x_out, P_out, nis
 

@@ -28,8 +28,8 @@ lengths and unknown fields in one pass in C (a GroundFix in about 2 us instead o
 times, one position per time). A payload it accepts is one the reference accepts,
 with the same values; anything it refuses, for whatever reason, goes to the reference,
 which gives the error. So the accepted set and every error message are the
-reference's (tests/protocol/test_messages.py compares the two on fuzzed and generated
-payloads); malformed input costs both decoders.
+reference's (tests/protocol/test_decode_paths.py compares the two on fuzzed, mutated
+and boundary payloads); malformed input costs both decoders.
 """
 
 from __future__ import annotations

@@ -80,7 +80,7 @@ class LogLimiter:
             first = site not in self._sites
             if first:
                 if len(self._sites) >= self._max_sites:
-                    site = f"{kind}|*"
+                    site = "*"  # every site past the table's end shares one entry
                     first = site not in self._sites
                 self._sites.add(site)
             held = self._due.due(site, self._clock())

@@ -385,6 +385,53 @@ def test_sitl_refuses_unsigned_forged_replayed_and_mavlink1_commands(tmp_path):
 
 @pytest.mark.system
 @pytest.mark.timeout(120)
+def test_a_signing_sitl_sends_telemetry_only_to_validly_signed_senders(tmp_path):
+    key_file = tmp_path / "fleet.key"
+    key_file.write_bytes(KEY)
+    os.chmod(key_file, 0o600)
+    port = free_port()
+    ap = sitl(tmp_path, write_scenario(tmp_path), [f"udpin:127.0.0.1:{port}"],
+              "--signing-key", str(key_file), "-v")
+    plain, wrong, genuine = SignedClient(port), SignedClient(port, OTHER_KEY), SignedClient(port)
+    heard = {}
+    try:
+        assert ap.wait_log(r"link 0: udpin", 30), ap.tail()
+        for _ in range(10):  # 2 s of unsigned and wrongly signed heartbeats
+            plain.send(unsigned(companion_heartbeat()))
+            wrong.genuine(companion_heartbeat())  # signed, with another key
+            plain.pump(0.1)
+            wrong.pump(0.1)
+        heard["before"] = (len(plain.frames), len(wrong.frames))
+        deadline = time.monotonic() + 10
+        while genuine.mode() is None:  # one validly signed heartbeat: telemetry follows
+            assert time.monotonic() < deadline and ap.alive(), ap.tail()
+            genuine.genuine(companion_heartbeat())
+            genuine.pump(0.3)
+        for _ in range(10):  # the others keep trying while the genuine one is served
+            plain.send(unsigned(companion_heartbeat()))
+            wrong.genuine(companion_heartbeat())
+            genuine.genuine(companion_heartbeat())
+            for c in (plain, wrong, genuine):
+                c.pump(0.05)
+        heard["after"] = (len(plain.frames), len(wrong.frames))
+        code, _ = ap.stop()
+        assert code == 0
+    finally:
+        for c in (plain, wrong, genuine):
+            c.close()
+        stop_all([ap])
+    assert heard == {"before": (0, 0), "after": (0, 0)}, heard
+    kinds = {m.get_type() for _, v, m in genuine.frames if v is Verdict.OK}
+    assert {"HEARTBEAT", "ATTITUDE", "GLOBAL_POSITION_INT"} <= kinds, kinds
+    counts = sitl_input_counters(ap.log())
+    assert counts["unsigned"] >= 20 and counts["bad_signature"] >= 20, counts
+    print(f"\nsigning SITL: {len(genuine.frames)} frames to the signed sender, 0 to the "
+          f"unsigned and the wrongly signed ones ({counts['unsigned']} unsigned, "
+          f"{counts['bad_signature']} wrongly signed frames refused)")
+
+
+@pytest.mark.system
+@pytest.mark.timeout(120)
 def test_timestamps_stay_monotonic_across_restarts_and_crashes(tmp_path):
     key_file = tmp_path / "fleet.key"
     key_file.write_bytes(KEY)

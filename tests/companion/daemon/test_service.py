@@ -3,6 +3,7 @@ slow plans, publication, liveliness, bad input and signals."""
 
 from __future__ import annotations
 
+import logging
 import os
 import signal
 from concurrent.futures import Future
@@ -240,3 +241,68 @@ def test_signal_handlers_only_set_flags():
     finally:
         for s, handler in old.items():
             signal.signal(s, handler)
+
+
+def test_a_repeated_handler_exception_logs_one_traceback_and_a_bounded_rate(tmp_path,
+                                                                            caplog):
+    # A bug hit by every fix (the core's handler raising) must not flood the log: one
+    # traceback for the site, then at most one line per invalid_log_interval_s.
+    h = Harness(tmp_path, duration_s=20.0)
+    junk = h.net.bus()
+
+    def broken_on_fix(key, payload, now_s):
+        raise RuntimeError(f"handler bug on {key}")
+
+    def flood():
+        for i in range(5000):
+            junk.publish(keys.ground_gps("default", f"v{i % 50}"), b"{}")
+
+    h.events.append((2.0, flood))
+    h.events.append((10.0, flood))
+    svc = h.service
+    with caplog.at_level(logging.INFO, logger="companion.daemon.service"):
+        svc.startup()
+        svc.core.on_fix = broken_on_fix
+        try:
+            svc.main_loop()
+        finally:
+            svc.shutdown()
+    errors = [r for r in caplog.records if "error while handling" in r.getMessage()]
+    shed = sum(svc._inbox.shed().values())  # a key holds its newest 64: the rest is shed
+    assert svc.counters.handler_errors > 6000 and svc.counters.handler_errors + shed >= 10_000
+    assert sum(r.exc_info is not None for r in errors) == 1
+    assert len(errors) <= 20.0 / h.config.invalid_log_interval_s + 1, len(errors)
+    assert "more since the last such line" in errors[-1].getMessage()
+    cmds = h.commands()  # and the loop kept its clock
+    assert on_grid(cmds, 0.5, 0.0) and cmds[-1] >= 19.5
+
+
+def test_input_work_per_period_is_bounded_by_count(tmp_path):
+    # 30,000 samples at once: each control period handles at most input_max_per_period of
+    # them, the tick runs on time, and what waits is shed per key, never more than the
+    # inbox's bound.
+    h = Harness(tmp_path, duration_s=8.0, input_max_per_period=500)
+    junk = h.net.bus()
+    h.events.append((2.0, lambda: [junk.publish(keys.ground_gps("default", f"v{i % 300}"),
+                                                b'{"v":1}') for i in range(30_000)]))
+    handled: list[float] = []
+    svc = h.service
+    svc.startup()
+    real_on_fix = svc.core.on_fix
+
+    def counting_on_fix(key, payload, now_s):
+        handled.append(h.clock())
+        return real_on_fix(key, payload, now_s)
+
+    svc.core.on_fix = counting_on_fix
+    try:
+        svc.main_loop()
+    finally:
+        svc.shutdown()
+    per_period = np.bincount(np.floor((np.array(handled) - h.link.t0_s) / 0.5).astype(int))
+    assert per_period.max() <= 500, per_period
+    shed = svc._inbox.shed()
+    assert shed.get("shed_fix_other_keys", 0) > 0  # only 128 made-up keys are held at once
+    assert svc.counters.input_deferred > 0
+    cmds = h.commands()
+    assert on_grid(cmds, 0.5, 0.0) and np.allclose(np.diff(cmds), 0.5)
