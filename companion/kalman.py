@@ -32,25 +32,30 @@ __all__ = ["predict", "gated_update", "reference_predict", "reference_update", "
 
 
 @njit(cache=True)
+def _mul(A, B, out, transpose_b):
+    """out = A B (or A B' with ``transpose_b``), by plain loops: tiny matrices."""
+    n, m = out.shape
+    inner = A.shape[1]
+    for i in range(n):
+        for j in range(m):
+            acc = 0.0
+            for k in range(inner):
+                acc += A[i, k] * (B[j, k] if transpose_b else B[k, j])
+            out[i, j] = acc
+
+
+@njit(cache=True)
 def _predict(x, P, F, Q, x_out, P_out):
     n = x.shape[0]
-    FP = np.empty((n, n))
     for i in range(n):
         acc = 0.0
         for k in range(n):
             acc += F[i, k] * x[k]
         x_out[i] = acc
-        for j in range(n):
-            acc = 0.0
-            for k in range(n):
-                acc += F[i, k] * P[k, j]
-            FP[i, j] = acc
-    for i in range(n):
-        for j in range(n):
-            acc = 0.0
-            for k in range(n):
-                acc += FP[i, k] * F[j, k]
-            P_out[i, j] = acc + Q[i, j]
+    FP = np.empty((n, n))
+    _mul(F, P, FP, False)
+    _mul(FP, F, P_out, True)
+    P_out += Q
 
 
 @njit(cache=True)
@@ -59,24 +64,16 @@ def _gated_update(x, P, z, R, H, gate, x_out, P_out):
     n = x.shape[0]
     m = z.shape[0]  # 2: the kernel inverts S in closed form
     PHt = np.empty((n, m))
-    for i in range(n):
-        for j in range(m):
-            acc = 0.0
-            for k in range(n):
-                acc += P[i, k] * H[j, k]
-            PHt[i, j] = acc
-    y = np.empty(m)
+    _mul(P, H, PHt, True)
     S = np.empty((m, m))
+    _mul(H, PHt, S, False)
+    S += R
+    y = np.empty(m)
     for i in range(m):
         acc = 0.0
         for k in range(n):
             acc += H[i, k] * x[k]
         y[i] = z[i] - acc
-        for j in range(m):
-            acc = 0.0
-            for k in range(n):
-                acc += H[i, k] * PHt[k, j]
-            S[i, j] = acc + R[i, j]
     det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
     if not (math.isfinite(det) and det != 0.0):
         return math.inf, False
@@ -92,47 +89,25 @@ def _gated_update(x, P, z, R, H, gate, x_out, P_out):
     if not nis <= gate:
         return nis, False
     K = np.empty((n, m))
-    for i in range(n):
-        for j in range(m):
-            acc = 0.0
-            for k in range(m):
-                acc += PHt[i, k] * Si[k, j]
-            K[i, j] = acc
+    _mul(PHt, Si, K, False)
     for i in range(n):
         acc = 0.0
         for k in range(m):
             acc += K[i, k] * y[k]
         x_out[i] = x[i] + acc
     A = np.empty((n, n))  # I - K H
+    _mul(K, H, A, False)
     for i in range(n):
         for j in range(n):
-            acc = 0.0
-            for k in range(m):
-                acc += K[i, k] * H[k, j]
-            A[i, j] = (1.0 if i == j else 0.0) - acc
+            A[i, j] = (1.0 if i == j else 0.0) - A[i, j]
     AP = np.empty((n, n))
-    for i in range(n):
-        for j in range(n):
-            acc = 0.0
-            for k in range(n):
-                acc += A[i, k] * P[k, j]
-            AP[i, j] = acc
+    _mul(A, P, AP, False)
+    _mul(AP, A, P_out, True)
     KR = np.empty((n, m))
-    for i in range(n):
-        for j in range(m):
-            acc = 0.0
-            for k in range(m):
-                acc += K[i, k] * R[k, j]
-            KR[i, j] = acc
-    for i in range(n):
-        for j in range(n):
-            acc = 0.0
-            for k in range(n):
-                acc += AP[i, k] * A[j, k]
-            acc2 = 0.0
-            for k in range(m):
-                acc2 += KR[i, k] * K[j, k]
-            P_out[i, j] = acc + acc2
+    _mul(K, R, KR, False)
+    KRKt = np.empty((n, n))
+    _mul(KR, K, KRKt, True)
+    P_out += KRKt
     for i in range(n):  # Joseph form is symmetric in exact arithmetic: remove rounding
         for j in range(i + 1, n):
             s = 0.5 * (P_out[i, j] + P_out[j, i])

@@ -37,6 +37,9 @@ Around the filter:
   fix entering its filter (its predictions keep growing in covariance) and removes it
   after ``dead_timeout_s``.
 
+Re-initialisations and removals are logged at INFO, at most once per 5 s each (with the
+number held back since): a sender can cause them at will.
+
 Ground vehicles' height is not filtered: a track keeps the last measured z (0 until a
 3-D fix arrives) for the 3-D link model.
 
@@ -57,6 +60,7 @@ import numpy as np
 
 from companion.kalman import gated_update
 from companion.kalman import predict as kf_predict
+from companion.logs import LogLimiter
 from companion.motion_models import (
     POS_INDEX,
     STATE_DIM,
@@ -95,6 +99,9 @@ __all__ = [
 ]
 
 logger = logging.getLogger(__name__)
+# Re-initialisations and removals are logged at most once per 5 s each, with the count
+# held back: a sender can cause them at will (outliers, made-up vehicle ids).
+_LOG = LogLimiter(logger, 5.0)
 
 MOTION_MODELS = ("ca", "singer")
 
@@ -621,8 +628,8 @@ class Track:
     def _run(self, fix: Fix, before: FilterState | None, rejected: tuple[Fix, ...]) -> _Entry:
         step = filter_step(before, fix, rejected, self.params, self.model)
         if step.outcome is FixStatus.REINITIALISED:
-            logger.info("track %s re-initialised at %s s (%s)", self.vehicle_id,
-                        fix.stamp_s, step.reason)
+            _LOG.warn("reinit", "track %s re-initialised at %s s (%s)", self.vehicle_id,
+                      fix.stamp_s, step.reason, level=logging.INFO)
         return _Entry(fix, before, rejected, step)
 
     def _insert(self, fix: Fix, k: int) -> UpdateResult:
@@ -770,8 +777,8 @@ class Tracker:
                 self._retired = self._retired + track.counters
                 self.tracks_removed += 1
                 removed.append(vehicle_id)
-                logger.info("track %s removed: no fix since %s s", vehicle_id,
-                            track.last_fix_s)
+                _LOG.warn("removed", "track %s removed: no fix since %s s", vehicle_id,
+                          track.last_fix_s, level=logging.INFO)
             elif track.stale:
                 stale.append(vehicle_id)
         return PruneResult(tuple(removed), tuple(stale))

@@ -17,7 +17,7 @@ Handlers run on the transport's own threads (Zenoh's callback threads; the calle
 thread for the in-memory bus) and must never block: the daemon's handlers put the
 sample on a queue and return (zenoh-python's callback rule). An exception escaping a
 handler is caught, counted (``counters.handler_errors``) and logged at most once per
-``LOG_INTERVAL_S``, with its traceback once per site (`companion.daemon.logs`): one
+``LOG_INTERVAL_S``, with its traceback once per site (`companion.logs`): one
 bad sample never reaches the transport's threads.
 
 Payload size. A sample longer than the bus's ``max_payload_bytes`` (default
@@ -46,7 +46,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
 
-from companion.daemon.logs import LogLimiter
+from companion.logs import LogLimiter
 from protocol.errors import ProtocolError
 from protocol.messages import MAX_PAYLOAD_BYTES
 

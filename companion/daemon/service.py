@@ -7,15 +7,16 @@ Theory of operation (the uvicorn shape). `CompanionService(config).run()` is
   on this host is an error, exit 2) and the bus, and asks the bus whether this UAV's
   liveliness token is already alive: another companion then commands this UAV, and
   this one refuses (`IdentityConflict`, exit 2) unless started with ``takeover``. It
-  declares the token at once (a rival starting later sees it), then loads the city,
-  builds the obstruction model, the planner and the `CompanionCore`, runs one
-  throw-away plan so the numba kernels are compiled or loaded before the first tick
-  (never inside the timed loop), subscribes to the ground fixes, the peers' plans and
-  the peers' liveliness (with history, so peers already alive are seen), and finally
-  freezes the garbage collector's view of everything loaded (``gc.freeze``: a full
-  collection over the libraries' objects took 0.2-0.6 s, enough to miss a tick). Bus
-  callbacks only put the sample in the `Inbox` (bounded per key and in bytes; surplus
-  is shed there, per key, before any decoding) and return.
+  subscribes to the ground fixes, the peers' plans and the peers' liveliness (with
+  history, so peers already alive are seen) and declares its token at once (a rival
+  starting later sees it; a peer seeing it knows its plans are heard). Then it loads
+  the city, builds the obstruction model, the planner and the `CompanionCore`, runs
+  one throw-away plan so the numba kernels are compiled or loaded before the first
+  tick (never inside the timed loop), and finally freezes the garbage collector's view
+  of everything loaded (``gc.freeze``: a full collection over the libraries' objects
+  took 0.2-0.6 s, enough to miss a tick). Bus callbacks only put the sample in the
+  `Inbox` (bounded per key and in bytes; surplus is shed there, per key, before any
+  decoding) and return; what arrives while loading waits there.
 * main_loop runs on ``time.monotonic``. Ticks lie on the grid t_k = t_0 + k T with
   absolute deadlines, so the period never drifts. Each pass: hand inbox samples to the
   core within the input budget (at most ``input_budget_fraction`` T of work and
@@ -45,7 +46,7 @@ hang on purpose, so that tests can check the companion's and the autopilot's ans
 to a hung planner with real processes; relay-companion's hidden ``--fault`` flag sets
 it (docs/COMPANION.md, "Test hooks"). Without it nothing is injected.
 
-Logging: every repeated warning or error is rate-limited (`companion.daemon.logs`); an
+Logging: every repeated warning or error is rate-limited (`companion.logs`); an
 unexpected exception logs its traceback once per site, then one line per interval.
 
 Time base: the core works in UNIX seconds (fix stamps and plans are UNIX times), taken
@@ -81,7 +82,7 @@ from companion.daemon.core import (
     warm_up_request,
 )
 from companion.daemon.inbox import Inbox
-from companion.daemon.logs import LogLimiter
+from companion.logs import LogLimiter
 from companion.planners import make_planner
 from protocol import keys
 from protocol.errors import ProtocolError
@@ -324,8 +325,18 @@ class CompanionService:
         # another companion is an error before seconds of loading.
         self.link = self._link_factory(cfg)
         self.bus = self._bus_factory(cfg)
-        self._claim_identity(keys.alive_uav(cfg.fleet, cfg.uav_id))
+        token_key = keys.alive_uav(cfg.fleet, cfg.uav_id)
+        self._refuse_if_alive(token_key)
+        # Subscribe, then declare the token at once, so that a companion started after
+        # this one sees it, and a peer that sees it knows we hear its plans. What arrives
+        # while the rest loads waits in the inbox (bounded as ever).
         self._inbox = Inbox(_known_keys(scenario, cfg.fleet), clock=self._clock)
+        put = self._inbox.put
+        self.bus.subscribe(keys.ground_gps_all(cfg.fleet), lambda k, p: put("fix", k, p))
+        self.bus.subscribe(keys.uav_plan_all(cfg.fleet), lambda k, p: put("plan", k, p))
+        self.bus.subscribe_liveliness(keys.alive_uav_all(cfg.fleet),
+                                      lambda k, a: put("alive", k, a), history=True)
+        self._token = self.bus.declare_token(token_key)
         city = load_city(scenario)
         obstruction = Obstruction(city) if city.n_buildings else None
         planner = make_planner(cfg.planner)
@@ -346,12 +357,6 @@ class CompanionService:
         if self._runner is None:
             self._runner = ThreadRunner()
         core = self.core
-        subs = core.subscriptions
-        put = self._inbox.put
-        self.bus.subscribe(subs["fix"], lambda k, p: put("fix", k, p))
-        self.bus.subscribe(subs["plan"], lambda k, p: put("plan", k, p))
-        self.bus.subscribe_liveliness(subs["alive"], lambda k, a: put("alive", k, a),
-                                      history=True)
         # Everything loaded so far (numpy, scipy, numba, zenoh, the dialect, the city)
         # lives as long as the process: move it out of the collector's reach. A full
         # collection over it took 0.2-0.6 s, long enough to miss a tick; from now on it
@@ -364,9 +369,8 @@ class CompanionService:
                  cfg.mavlink_url, cfg.command_style, core.token_key,
                  self._inbox.bound_bytes / 2**20)
 
-    def _claim_identity(self, token_key: str) -> None:
-        """Refuse to run as a UAV whose token is alive (unless ``takeover``), then
-        declare ours at once, so that a companion started after this one sees it."""
+    def _refuse_if_alive(self, token_key: str) -> None:
+        """`IdentityConflict` if this UAV's token is alive (unless ``takeover``)."""
         cfg = self.config
         alive = self.bus.alive(token_key, _IDENTITY_TIMEOUT_S)
         if alive and not self.takeover:
@@ -379,7 +383,6 @@ class CompanionService:
         if alive:
             log.warning("--takeover: UAV %d's token is alive (another companion?); taking "
                         "over", cfg.uav_id)
-        self._token = self.bus.declare_token(token_key)
 
     def main_loop(self) -> None:
         core = self.core

@@ -24,8 +24,11 @@ every link is signed (link id = the link's index), and only validly signed, fres
 frames are handed to the autopilot; the rest are counted and dropped. The outgoing
 timestamps persist in ``FILE.<sysid>-1.timestamp`` beside the key. On a ``udpin:`` link
 (pymavlink's UDP server answers every address it has heard from) an address becomes a
-destination of the telemetry only once a validly signed frame came from it: an
-unsigned or wrongly signed sender hears nothing.
+destination of the telemetry only once a frame signed with the key came from it: an
+unsigned or wrongly signed sender hears nothing. A correctly signed frame refused as
+replayed or stale counts (it proves the key; only an eavesdropper, who sees the
+telemetry anyway, could replay one), so that a sender whose clock is behind ours still
+hears the timestamps it has to catch up with.
 
 Signal handlers only set a flag; the loop notices within one pass (< 50 ms) and exits
 with code 0 after closing links and tlog. A second signal exits at once.
@@ -78,6 +81,9 @@ _WARN_INTERVAL_S = 5.0  # at most one warning per kind of bad input this often
 _MAX_WAIT_S = 0.05  # longest select() wait, so signals are noticed quickly
 _MAX_LAG_S = 2.0  # simulated seconds behind before the clock is re-based
 _STATS_EVERY_S = 10.0
+# Verdicts of a frame whose signature the verifier found correct (protocol.signing checks
+# the signature before the timestamp): its sender holds the key.
+_KEY_PROVEN = frozenset({Verdict.OK, Verdict.UNKNOWN, Verdict.REPLAYED, Verdict.STALE})
 
 
 class LinkError(ProtocolError):
@@ -414,8 +420,8 @@ class SitlServer:
             if not data:
                 break
             frames = reader.feed(bytes(data), time.time())
-            if signed_server and any(f.accepted for f in frames):
-                # A validly signed frame: this address may hear the telemetry from now on.
+            if signed_server and any(f.verdict in _KEY_PROVEN for f in frames):
+                # Signed with the key: this address may hear the telemetry from now on.
                 conn.clients.add(address)
                 conn.clients_last_alive[address] = time.time()
             out.extend(frames)

@@ -479,8 +479,8 @@ def test_companion_and_sitl_fly_signed_and_a_wrong_key_engages_nothing(tmp_path)
     relay = Relay(port)
     comp = companion(tmp_path, scenario, port, "--signing-key", str(key_a), "-v")
     ap = sitl(tmp_path, scenario, [relay.link], "--signing-key", str(key_a), "-v")
-    # The wrong key, with the companion sending first (udpout) so that both sides hear
-    # the other's frames and refuse them.
+    # The wrong key, with the companion sending first (udpout): relay-sitl refuses its
+    # frames and, as none of them was signed with its key, never answers it.
     wrong_port = free_port()
     bad_ap = sitl(tmp_path, scenario, [f"udpin:127.0.0.1:{wrong_port}"], "--signing-key",
                   str(key_a), "-v", name="sitl-wrong")
@@ -493,7 +493,7 @@ def test_companion_and_sitl_fly_signed_and_a_wrong_key_engages_nothing(tmp_path)
         assert relay.wait_for(lambda: relay.commands(since_s=t_guided).size >= 6, 10)
         up = [s for s in relay.snapshot() if s.up]
         assert up and all(s.msg.get_msgbuf()[2] & 0x01 for s in up)  # all signed
-        assert bad_comp.wait_log("MAVLink input: .* bad_signature", 30), bad_comp.tail()
+        assert bad_ap.wait_log("input: .* bad_signature", 30), bad_ap.tail()
         for p in procs:
             code, _ = p.stop()
             assert code == 0, p.tail()
@@ -504,7 +504,8 @@ def test_companion_and_sitl_fly_signed_and_a_wrong_key_engages_nothing(tmp_path)
     assert good.get("mavlink_bad_signature", 0) == 0 and good["commands_sent"] >= 6
     assert sitl_input_counters(ap.log())["bad_signature"] == 0
     bad = final_counters(bad_comp.log())
-    assert bad["mavlink_bad_signature"] > 0 and bad.get("commands_sent", 0) == 0
+    assert bad.get("mavlink_received", 0) == 0 and bad.get("mavlink_bad_signature", 0) == 0
+    assert bad.get("commands_sent", 0) == 0
     wrong = sitl_input_counters(bad_ap.log())
     assert wrong["bad_signature"] > 0 and wrong["handled"] == 0
     assert "GUIDED" not in bad_ap.log()  # never left its start mode

@@ -13,6 +13,10 @@ Two levels, the same fuzz (`tests.hardening.fuzz_inputs`):
   disappearing) next to genuine traffic. The companion must keep commanding at 2 Hz
   (counted in the SITL's tlog), keep publishing plans, count every bad input in its
   ``counters:`` log line (read at shutdown), not flood its log, and exit 0 on SIGINT.
+  The fuzz comes in bursts: when one burst holds more than the inbox keeps for a key
+  (128 KiB: a few of the ~50 KB deeply nested payloads) the surplus is shed there,
+  before decoding, and counted ``shed_*``: then every bad input is in the counter it
+  was made for or in the shed count of its kind, and no genuine one is lost.
 
 The default run fuzzes 1,000 inputs per key; the ``slow`` variants 10,000.
 """
@@ -332,10 +336,17 @@ def _check_system(comp_log: Path, tlog: Path, plans: Recorder, expected: Counter
     c = counters_of(comp_log)
     got = {name: c.get(name, 0) for name in (*GPS_COUNTERS, *PLAN_COUNTERS,
                                               "liveliness_invalid")}
-    assert got == {name: expected[name] for name in got}
+    shed = {lane: sum(v for k, v in c.items() if k.startswith(f"shed_{lane}_"))
+            for lane in ("fix", "plan", "alive")}
+    assert all(got[name] <= expected[name] for name in got), (got, expected)
+    for lane, names in (("fix", GPS_COUNTERS), ("plan", PLAN_COUNTERS)):
+        missing = sum(expected[name] - got[name] for name in names)
+        assert missing == shed[lane], (lane, got, expected, shed)
+    assert expected["liveliness_invalid"] - got["liveliness_invalid"] <= shed["alive"]
+    assert sum(shed.values()) <= 0.02 * sum(expected.values()), shed  # bursts only
     assert c.get("fixes_accepted", 0) + c.get("fixes_rejected", 0) == good["fixes"]
     assert c.get("plans_used", 0) == good["plans"]
-    for name in ("handler_errors", "bus_overflow", "plan_errors"):
+    for name in ("handler_errors", "plan_errors"):
         assert c.get(name, 0) == 0, (name, c)
     # -- no hang: one command per 0.5 s all through the fuzz (the SITL's tlog) --------------
     cmds = np.array([t for t in companion_commands(tlog) if t0 - 1.0 <= t <= t1 + 1.0])

@@ -102,6 +102,9 @@ def test_one_command_per_tick_on_a_steady_grid_and_everything_published(tmp_path
                                                                                        p)))
     alive = []
     probe.subscribe_liveliness(keys.alive_uav_all("default"), lambda k, a: alive.append((k, a)))
+    subscribed: set[str] = set()
+    h.events.append((1.0, lambda: subscribed.update(
+        str(ke) for _, ke, _ in [*h.net._subs, *h.net._live_subs])))
     h.run()
     period = h.service.core.period_s
     cmds = h.commands()
@@ -124,6 +127,7 @@ def test_one_command_per_tick_on_a_steady_grid_and_everything_published(tmp_path
         k = (plan.times_s[0] - t0_unix) / period
         assert k == pytest.approx(round(k), abs=1e-6)
     assert c.fixes_accepted > 60 and plans[-1].beta >= 0
+    assert set(h.service.core.subscriptions.values()) <= subscribed
     assert alive[0] == ("relay/v1/default/alive/uav/1", True)
     assert alive[-1] == ("relay/v1/default/alive/uav/1", False)  # withdrawn at shutdown
     assert h.net.alive_keys() == [] and h.link.closed

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import logging
 
-from companion.daemon.logs import LogLimiter
+from companion.logs import LogLimiter
 
 
 class Clock:
