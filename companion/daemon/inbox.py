@@ -21,6 +21,11 @@ shed per key, so that one flooding key cannot starve the others:
   before the other: every legitimate vehicle's newest fix reaches the tracker in every
   pass, however many samples wait on other keys.
 
+Why not Zenoh's own `RingChannel` handler: it keeps the newest N samples of a
+subscriber, not of a key, so one flooding key would push every other key's samples out
+of the ring, and what it drops it drops uncounted. The bus runs the callback on Zenoh's
+receiving thread (`companion.daemon.bus`), which costs a few microseconds a sample.
+
 Memory: at most (``max_keys`` + number of known keys) x ``key_bytes`` bytes of
 samples, whatever the input rate (each sample is charged its length plus
 ``ENTRY_BYTES`` of bookkeeping). Counters: ``shed_<lane>_<class>_<reason>``, e.g.

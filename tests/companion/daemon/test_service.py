@@ -277,6 +277,8 @@ def test_a_repeated_handler_exception_logs_one_traceback_and_a_bounded_rate(tmp_
     assert sum(r.exc_info is not None for r in errors) == 1
     assert len(errors) <= 20.0 / h.config.invalid_log_interval_s + 1, len(errors)
     assert "more since the last such line" in errors[-1].getMessage()
+    print(f"\n{svc.counters.handler_errors} failing samples in 20 s: {len(errors)} lines, "
+          f"{sum(r.exc_info is not None for r in errors)} traceback")
     cmds = h.commands()  # and the loop kept its clock
     assert on_grid(cmds, 0.5, 0.0) and cmds[-1] >= 19.5
 
@@ -305,6 +307,7 @@ def test_input_work_per_period_is_bounded_by_count(tmp_path):
         svc.shutdown()
     per_period = np.bincount(np.floor((np.array(handled) - h.link.t0_s) / 0.5).astype(int))
     assert per_period.max() <= 500, per_period
+    print(f"\n{len(handled)} samples handled, at most {per_period.max()} in a period")
     shed = svc._inbox.shed()
     assert shed.get("shed_fix_other_keys", 0) > 0  # only 128 made-up keys are held at once
     assert svc.counters.input_deferred > 0
