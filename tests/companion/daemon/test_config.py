@@ -100,6 +100,10 @@ def test_the_flag_wins_whenever_given(file_planner, flag_planner, timeout, uav):
     ("zenoh_connect = [1]", "c.toml: zenoh_connect"),
     ('log_level = "LOUD"', "c.toml: log_level"),
     ("heartbeat_timeout_s = nan", "c.toml: heartbeat_timeout_s"),
+    ("input_budget_fraction = 1.0", "c.toml: input_budget_fraction"),
+    ("input_budget_fraction = 0", "c.toml: input_budget_fraction"),
+    ("input_max_per_period = 0", "c.toml: input_max_per_period"),
+    ("input_max_per_period = 2.5", "c.toml: input_max_per_period"),
 ])
 def test_bad_toml_values_are_named(tmp_path, text, where):
     f = tmp_path / "c.toml"
