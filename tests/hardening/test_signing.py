@@ -385,6 +385,53 @@ def test_sitl_refuses_unsigned_forged_replayed_and_mavlink1_commands(tmp_path):
 
 @pytest.mark.system
 @pytest.mark.timeout(120)
+def test_a_signing_sitl_sends_telemetry_only_to_validly_signed_senders(tmp_path):
+    key_file = tmp_path / "fleet.key"
+    key_file.write_bytes(KEY)
+    os.chmod(key_file, 0o600)
+    port = free_port()
+    ap = sitl(tmp_path, write_scenario(tmp_path), [f"udpin:127.0.0.1:{port}"],
+              "--signing-key", str(key_file), "-v")
+    plain, wrong, genuine = SignedClient(port), SignedClient(port, OTHER_KEY), SignedClient(port)
+    heard = {}
+    try:
+        assert ap.wait_log(r"link 0: udpin", 30), ap.tail()
+        for _ in range(10):  # 2 s of unsigned and wrongly signed heartbeats
+            plain.send(unsigned(companion_heartbeat()))
+            wrong.genuine(companion_heartbeat())  # signed, with another key
+            plain.pump(0.1)
+            wrong.pump(0.1)
+        heard["before"] = (len(plain.frames), len(wrong.frames))
+        deadline = time.monotonic() + 10
+        while genuine.mode() is None:  # one validly signed heartbeat: telemetry follows
+            assert time.monotonic() < deadline and ap.alive(), ap.tail()
+            genuine.genuine(companion_heartbeat())
+            genuine.pump(0.3)
+        for _ in range(10):  # the others keep trying while the genuine one is served
+            plain.send(unsigned(companion_heartbeat()))
+            wrong.genuine(companion_heartbeat())
+            genuine.genuine(companion_heartbeat())
+            for c in (plain, wrong, genuine):
+                c.pump(0.05)
+        heard["after"] = (len(plain.frames), len(wrong.frames))
+        code, _ = ap.stop()
+        assert code == 0
+    finally:
+        for c in (plain, wrong, genuine):
+            c.close()
+        stop_all([ap])
+    assert heard == {"before": (0, 0), "after": (0, 0)}, heard
+    kinds = {m.get_type() for _, v, m in genuine.frames if v is Verdict.OK}
+    assert {"HEARTBEAT", "ATTITUDE", "GLOBAL_POSITION_INT"} <= kinds, kinds
+    counts = sitl_input_counters(ap.log())
+    assert counts["unsigned"] >= 20 and counts["bad_signature"] >= 20, counts
+    print(f"\nsigning SITL: {len(genuine.frames)} frames to the signed sender, 0 to the "
+          f"unsigned and the wrongly signed ones ({counts['unsigned']} unsigned, "
+          f"{counts['bad_signature']} wrongly signed frames refused)")
+
+
+@pytest.mark.system
+@pytest.mark.timeout(120)
 def test_timestamps_stay_monotonic_across_restarts_and_crashes(tmp_path):
     key_file = tmp_path / "fleet.key"
     key_file.write_bytes(KEY)
@@ -432,8 +479,8 @@ def test_companion_and_sitl_fly_signed_and_a_wrong_key_engages_nothing(tmp_path)
     relay = Relay(port)
     comp = companion(tmp_path, scenario, port, "--signing-key", str(key_a), "-v")
     ap = sitl(tmp_path, scenario, [relay.link], "--signing-key", str(key_a), "-v")
-    # The wrong key, with the companion sending first (udpout) so that both sides hear
-    # the other's frames and refuse them.
+    # The wrong key, with the companion sending first (udpout): relay-sitl refuses its
+    # frames and, as none of them was signed with its key, never answers it.
     wrong_port = free_port()
     bad_ap = sitl(tmp_path, scenario, [f"udpin:127.0.0.1:{wrong_port}"], "--signing-key",
                   str(key_a), "-v", name="sitl-wrong")
@@ -446,7 +493,7 @@ def test_companion_and_sitl_fly_signed_and_a_wrong_key_engages_nothing(tmp_path)
         assert relay.wait_for(lambda: relay.commands(since_s=t_guided).size >= 6, 10)
         up = [s for s in relay.snapshot() if s.up]
         assert up and all(s.msg.get_msgbuf()[2] & 0x01 for s in up)  # all signed
-        assert bad_comp.wait_log("MAVLink input: .* bad_signature", 30), bad_comp.tail()
+        assert bad_ap.wait_log("input: .* bad_signature", 30), bad_ap.tail()
         for p in procs:
             code, _ = p.stop()
             assert code == 0, p.tail()
@@ -457,7 +504,8 @@ def test_companion_and_sitl_fly_signed_and_a_wrong_key_engages_nothing(tmp_path)
     assert good.get("mavlink_bad_signature", 0) == 0 and good["commands_sent"] >= 6
     assert sitl_input_counters(ap.log())["bad_signature"] == 0
     bad = final_counters(bad_comp.log())
-    assert bad["mavlink_bad_signature"] > 0 and bad.get("commands_sent", 0) == 0
+    assert bad.get("mavlink_received", 0) == 0 and bad.get("mavlink_bad_signature", 0) == 0
+    assert bad.get("commands_sent", 0) == 0
     wrong = sitl_input_counters(bad_ap.log())
     assert wrong["bad_signature"] > 0 and wrong["handled"] == 0
     assert "GUIDED" not in bad_ap.log()  # never left its start mode
