@@ -6,13 +6,13 @@ loop `pop`s samples within its own budget of time and count per control period
 shed per key, so that one flooding key cannot starve the others:
 
 * **Per key, the newest samples.** A key (one vehicle's fixes, one peer's plans, one
-  liveliness token) holds at most ``depth`` samples and ``key_bytes`` bytes. A sample
-  beyond ``depth`` pushes out the same key's oldest one (shed ``superseded``): the
-  newest fix of a vehicle and the newest plan of a peer are what matter, an older one
-  is stale. Beyond ``key_bytes`` the key's largest sample goes first, the oldest of
-  equal ones (shed ``bytes``): a genuine fix (under 300 bytes) outlives the large
-  samples of a flood on its own key. Order within a key is kept, so the core's
-  sequence guard sees a sender's samples in the order they came.
+  liveliness token; one queue per lane and key) holds at most ``depth`` samples and
+  ``key_bytes`` bytes. A sample beyond ``depth`` pushes out the same key's oldest one
+  (shed ``superseded``): the newest fix of a vehicle and the newest plan of a peer are
+  what matter, an older one is stale. Beyond ``key_bytes`` the key's largest sample goes
+  first, the oldest of equal ones (shed ``bytes``): a genuine fix (under 300 bytes)
+  outlives the large samples of a flood on its own key. Order within a key is kept, so
+  the core's sequence guard sees a sender's samples in the order they came.
 * **Two classes of key.** ``known`` keys (the scenario's vehicles and UAVs) always
   have a place; at most ``max_keys`` other keys are held at once, and a sample of a
   new other key beyond that is refused (shed ``keys``). A flood of made-up keys
@@ -115,13 +115,15 @@ class Inbox:
             now = self._clock()
             cls = KNOWN if key in self.known else OTHER
             table = self._pending[cls]
-            q = table.get(key)
+            # One queue per lane and key: a put on a wildcard key reaches several
+            # subscribers (plans and states), each of which must see it as its own.
+            q = table.get((lane, key))
             if q is None:
                 if cls == OTHER and len(table) >= lim.max_keys:
                     name = f"shed_{lane}_{cls}_keys"
                     self._shed[name] = self._shed.get(name, 0) + 1
                     return
-                q = table[key] = _Queue(lane, cls)
+                q = table[(lane, key)] = _Queue(lane, cls)
             q.items.append((value, now, charge))
             q.bytes += charge
             self._bytes += charge
@@ -158,16 +160,16 @@ class Inbox:
                 table = self._pending[cls]
                 if not table:
                     continue
-                key, q = next(iter(table.items()))
+                slot, q = next(iter(table.items()))
                 value, received_s, charge = q.items.popleft()
                 q.bytes -= charge
                 self._bytes -= charge
                 self._count -= 1
                 if q.items:
-                    table.move_to_end(key)  # its next sample waits for the others' turn
+                    table.move_to_end(slot)  # its next sample waits for the others' turn
                 else:
-                    del table[key]
-                return q.lane, key, value, received_s
+                    del table[slot]
+                return q.lane, slot[1], value, received_s
         return None
 
     def shed(self) -> dict[str, int]:

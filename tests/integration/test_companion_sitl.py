@@ -95,8 +95,13 @@ def test_companion_flies_the_sitl_over_zenoh(tmp_path):
     got = [decode_as(Plan, p) for _, k, _, p in plans.snapshot()]
     assert len(got) >= 2 * OBSERVE_S - 4
     for plan in got:
-        assert plan.uav_id == 1 and len(plan.times_s) == n_points
-        assert len(plan.positions_m) == n_points and len(plan.commands_rad_s) == n_points - 1
+        # The shared ground track: the horizon points and every second between them.
+        horizon = plan.times_s[0] + np.concatenate(
+            [[0.0], np.cumsum(scenario.planner.horizon_steps_s)])
+        assert plan.uav_id == 1 and len(plan.commands_rad_s) == n_points - 1
+        assert len(plan.positions_m) == len(plan.times_s) >= n_points
+        assert all(np.min(np.abs(np.asarray(plan.times_s) - h)) < 1e-6 for h in horizon)
+        assert np.all(np.diff(plan.times_s) <= 1.0 + 1e-6)
         assert all(abs(u) <= scenario.fleet.max_turn_rate_rad_s + 1e-9
                    for u in plan.commands_rad_s)
     stamps = np.array([t for t, *_ in plans.snapshot()])

@@ -118,3 +118,13 @@ def test_concurrent_producers_lose_nothing_below_the_bounds():
 def test_limits_are_validated(field):
     with pytest.raises(ValueError, match=field):
         InboxLimits(**{field: 0})
+
+
+def test_a_wildcard_put_reaches_each_lane_as_its_own():
+    # A put on relay/v1/f/uav/** matches both the plan and the state subscriber.
+    inbox = Inbox(KNOWN)
+    key = "relay/v1/f/uav/**"
+    inbox.put("plan", key, b"p")
+    inbox.put("state", key, b"s")
+    got = sorted((lane, value) for lane, _, value, _ in iter(inbox.pop, None))
+    assert got == [("plan", b"p"), ("state", b"s")]
