@@ -10,7 +10,7 @@ positive with the right wing down, yaw and body yaw rate are positive clockwise 
 from above. A left turn (omega > 0) is therefore a negative roll and a negative body
 yaw rate; every helper here converts, so callers only ever see the ENU omega.
 
-Two turn-command styles, both in SET_ATTITUDE_TARGET:
+Turn commands in SET_ATTITUDE_TARGET (see also `protocol.px4_offboard` for PX4):
 
 ``bank`` (ArduPlane GUIDED). A coordinated turn at airspeed v and compass turn rate
 chi_dot needs the bank angle tan(phi) = v chi_dot / g, so with chi_dot = -omega
@@ -18,28 +18,28 @@ chi_dot needs the bank angle tan(phi) = v chi_dot / g, so with chi_dot = -omega
     phi = atan(-v omega / g),        omega = -g tan(phi) / v,        g = 9.80665 m/s^2.
 
 The roll goes into the quaternion (roll phi, pitch 0, yaw 0) with type_mask 198 =
-0b11000110. ArduPlane's handler (ArduPlane/GCS_Mavlink.cpp, SET_ATTITUDE_TARGET)
-inverts the mask, ``inverted = mask ^ 0xFF``, and keeps ``inverted & 0b10000111``
-to decide which Euler angles of the quaternion to force: roll if that value has bit 0
-or bit 7 set (or equals 0b10000000), pitch for bit 1, yaw for bit 2. For 198 the
-inverted mask is 0b00111001, so only bit 0 survives: ArduPlane takes the ROLL of
-the quaternion and nothing else ("roll only"), while TECS keeps pitch and throttle
-(throttle is forced only when bit 6 of the inverted mask is set, and it is not).
-ArduPlane ignores body rates entirely, so this is the only turn command it honours.
-It forces the roll only in GUIDED, and only for GUIDED_TIMEOUT after the last message.
+0b11000110. ArduPlane's handler (ArduPlane/GCS_MAVLink_Plane.cpp,
+handle_set_attitude_target) inverts the mask, ``inverted = mask ^ 0xFF``, and keeps
+``inverted & 0b10000111`` to decide which Euler angles of the quaternion to force: roll
+if that value has bit 0 or bit 7 set (or equals 0b10000000), pitch for bit 1, yaw for
+bit 2. For 198 the inverted mask is 0b00111001, so only bit 0 survives: ArduPlane takes
+the ROLL of the quaternion and nothing else ("roll only"), while TECS keeps pitch and
+throttle (throttle is forced only when bit 6 of the inverted mask is set, and it is
+not). ArduPlane ignores body rates entirely, so this is the only turn command it
+honours. It forces the roll only in GUIDED, and only for GUIDED_TIMEOUT after the last
+message.
 
-``body_rate`` (PX4 offboard). ATTITUDE_IGNORE | THROTTLE_IGNORE (type_mask 192 =
-0b11000000) with body roll and pitch rates 0 and body yaw rate -omega. PX4's receiver
-takes its rate branch only when the attitude is ignored and neither the roll nor the
-pitch rate is; with the throttle ignored its rate setpoint carries no thrust, so for a
-real PX4 fixed wing pass ``thrust`` (which clears the ignore bit). Never send this
-style to ArduPlane: its handler would read the three cleared rate bits as "force roll,
-pitch and yaw from the quaternion", i.e. wings level.
+``body_rate`` (the naive PX4 command): ATTITUDE_IGNORE | THROTTLE_IGNORE (type_mask 192
+= 0b11000000) with body roll and pitch rates 0 and body yaw rate -omega. It flies on
+neither autopilot. ArduPlane reads the three cleared rate bits as "force roll, pitch
+and yaw from the quaternion": with the identity quaternion, wings level.
+PX4's receiver takes its rate branch, pins roll and pitch rates at 0 and, with the
+throttle ignored, has no thrust (before PR #27627) or takes no setpoint at all (after
+it). `body_rate_command` still builds it (with an optional thrust) for the tests that
+show this.
 
-`decode_turn_fields` inverts both: a mask with ATTITUDE_IGNORE set and the yaw rate
-not ignored is read the PX4 way (omega = -body_yaw_rate); any other mask is read
-ArduPlane's way (roll from the quaternion when the rule above forces it). A mask that
-forces no roll carries no turn command and decodes to None.
+`decode_turn_fields` reads a mask the ArduPlane way: the roll of the quaternion when the
+rule above forces it (192 is a wings-level command), None when it forces no roll.
 
 Flight modes are ArduPlane's custom-mode numbers (`PlaneMode`), with pymavlink's
 names so that MAVProxy and these helpers agree.
@@ -327,7 +327,8 @@ def turn_command(
 def decode_turn_fields(
     type_mask: int, q, body_yaw_rate: float, airspeed_m_s: float
 ) -> TurnCommand | None:
-    """The turn command carried by SET_ATTITUDE_TARGET fields, or None if there is none.
+    """The turn command ArduPlane takes from SET_ATTITUDE_TARGET fields (module
+    docstring), or None if the mask forces no roll. ``body_yaw_rate`` is never used.
 
     Raises `MessageError` naming the field for non-finite values or a quaternion that
     is not of unit norm (when it is used).
@@ -335,12 +336,6 @@ def decode_turn_fields(
     if isinstance(type_mask, bool) or not isinstance(type_mask, int) or not 0 <= type_mask <= 255:
         raise MessageError("SET_ATTITUDE_TARGET.type_mask",
                            f"must be an integer in 0..255 (got {fmt_value(type_mask)})")
-    if type_mask & _ATTITUDE_IGNORE and not type_mask & _YAW_RATE_IGNORE:
-        r = float(body_yaw_rate)
-        if not math.isfinite(r):
-            raise MessageError("SET_ATTITUDE_TARGET.body_yaw_rate",
-                               f"must be finite (got {fmt_value(body_yaw_rate)})")
-        return TurnCommand(-r, "body_rate")
     used = (type_mask ^ 0xFF) & 0b10000111  # ArduPlane: inverted mask, q plus rpy bits
     if not (used & 0b10000001 or used == 0b10000000):
         return None

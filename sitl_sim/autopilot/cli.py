@@ -1,7 +1,7 @@
-"""`relay-sitl`: the I/O shell around the pure `Autopilot` state machine.
+"""`relay-sitl`: the I/O shell around the pure autopilot state machine of one profile.
 
-    relay-sitl --scenario FILE --uav-id N [--link URL ...] [--speedup K] [--tlog PATH]
-               [--signing-key FILE]
+    relay-sitl --scenario FILE --uav-id N [--profile ardupilot|px4] [--release R]
+               [--link URL ...] [--speedup K] [--tlog PATH] [--signing-key FILE]
 
 `main` maps the command line onto a `SitlConfig`, then `SitlServer(config).run()` does
 ``startup()`` (open the links and the tlog), ``main_loop()`` and ``shutdown()`` (close
@@ -49,7 +49,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from protocol.errors import ProtocolError
-from protocol.mavlink_commands import PlaneMode, mode_number
+from protocol.mavlink_commands import mode_number
 from protocol.mavlink_input import Frame, FrameReader, Verdict, WarnLimiter
 from protocol.signing import (
     SigningVerifier,
@@ -61,6 +61,7 @@ from protocol.signing import (
     timestamp_path,
     write_timestamp_file,
 )
+from sitl_sim.autopilot.param_sets import ARDUPILOT_RELEASES, PROFILES, PX4_RELEASES
 
 __all__ = ["SitlConfig", "SitlServer", "LinkError", "check_link_url", "build_parser", "main"]
 
@@ -153,16 +154,26 @@ def _uav_id(text: str) -> int:
     return n
 
 
-def _mode(text: str):
+def initial_mode(profile: str, text: str):
+    """The ``--mode`` of ``profile``: an ArduPlane mode flown here, or PX4's AUTO_LOITER /
+    AUTO_RTL. `ProtocolError` naming ``--mode`` otherwise."""
+    if profile == "px4":
+        from sitl_sim.autopilot.px4 import Px4Mode
+
+        key = text.strip().upper()
+        if key not in ("AUTO_LOITER", "AUTO_RTL"):
+            raise ProtocolError("--mode", f"{text!r}: the px4 profile starts in AUTO_LOITER or "
+                                          "AUTO_RTL")
+        return Px4Mode[key]
     from sitl_sim.autopilot.autopilot import SUPPORTED_MODES
 
     try:
         mode = mode_number(text)
     except ProtocolError as exc:
-        raise argparse.ArgumentTypeError(exc.message) from None
+        raise ProtocolError("--mode", exc.message) from None
     if mode not in SUPPORTED_MODES:
-        raise argparse.ArgumentTypeError(
-            f"{mode.name} is not simulated; use one of {sorted(m.name for m in SUPPORTED_MODES)}")
+        raise ProtocolError("--mode", f"{mode.name} is not simulated; use one of "
+                                      f"{sorted(m.name for m in SUPPORTED_MODES)}")
     return mode
 
 
@@ -177,12 +188,15 @@ def build_parser() -> argparse.ArgumentParser:
     p = _OneLineParser(
         prog="relay-sitl",
         description=(
-            "Fixed-wing autopilot stand-in that speaks MAVLink 2 like ArduPlane\n"
-            "(ardupilotmega dialect, system id = UAV id, component 1). It starts airborne\n"
-            "at the scenario UAV's position, heading and altitude, armed, in LOITER. In\n"
-            "GUIDED it obeys SET_ATTITUDE_TARGET turn commands (ArduPlane bank style or PX4\n"
-            "body-rate style) through Eq. 18's lag and limit, and switches to LOITER when\n"
-            "they stop for GUIDED_TIMEOUT. See docs/SITL.md."
+            "Fixed-wing autopilot stand-in that speaks MAVLink 2 like ArduPlane (--profile\n"
+            "ardupilot, default) or a PX4 fixed wing (--profile px4); system id = UAV id,\n"
+            "component 1. It starts airborne at the scenario UAV's position, heading and\n"
+            "altitude, armed, loitering. ardupilot: in GUIDED it obeys SET_ATTITUDE_TARGET\n"
+            "roll commands through Eq. 18's lag and limit; GUIDED_TIMEOUT after the last one\n"
+            "it loiters again about its guided point, still in GUIDED. px4: OFFBOARD with\n"
+            "attitude + thrust, body rates + thrust or position setpoints; COM_OF_LOSS_T\n"
+            "after they stop, COM_OBL_RC_ACT. Both take a geofence over the mission\n"
+            "protocol and stream the fence status. See docs/SITL.md."
         ),
         epilog=(
             "examples:\n"
@@ -210,8 +224,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help="write every packet sent and received to a telemetry log")
     p.add_argument("--wind", type=_wind, metavar="E,N",
                    help="steady wind (east, north) in m/s, overriding sitl.wind_enu_m_s")
-    p.add_argument("--mode", type=_mode, default=None, metavar="MODE",
-                   help="flight mode at start (default LOITER)")
+    p.add_argument("--profile", choices=PROFILES, default="ardupilot",
+                   help="which autopilot to behave as: ardupilot (ArduPlane, default) or px4 "
+                        "(PX4 fixed wing); see docs/SITL.md")
+    p.add_argument("--release", default=None, metavar="R",
+                   help=f"the autopilot release to follow: ardupilot {'|'.join(ARDUPILOT_RELEASES)}"
+                        f" (default {ARDUPILOT_RELEASES[0]}; 4.5 has no GUIDED_TIMEOUT), px4 "
+                        f"{'|'.join(PX4_RELEASES)} (default {PX4_RELEASES[0]}, after PX4 PR "
+                        "#27627; 1.16 takes setpoints without thrust)")
+    p.add_argument("--mode", default=None, metavar="MODE",
+                   help="flight mode at start (default LOITER; px4: AUTO_LOITER or AUTO_RTL)")
     p.add_argument("--signing-key", type=Path, metavar="FILE",
                    help="MAVLink 2 signing: a file with the shared 32-byte key (raw, or 64 "
                         "hex characters). Every frame sent is signed; unsigned, MAVLink 1, "
@@ -229,15 +251,24 @@ class SitlConfig:
     speedup: float = 1.0
     tlog_path: Path | None = None
     wind_enu_m_s: tuple[float, float] | None = None
-    initial_mode: PlaneMode | None = None  # None: LOITER
+    initial_mode: object = None  # None: the profile's default (LOITER, AUTO_LOITER)
     signing_key: Path | None = None  # MAVLink 2 signing key file
+    profile: str = "ardupilot"
+    release: str | None = None
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> SitlConfig:
+        """The config of parsed flags; `ProtocolError` naming a bad --mode or --release."""
         links = tuple(args.link) if args.link else (default_link(args.uav_id),)
+        releases = ARDUPILOT_RELEASES if args.profile == "ardupilot" else PX4_RELEASES
+        if args.release is not None and args.release not in releases:
+            raise ProtocolError("--release", f"{args.release!r}: the {args.profile} profile "
+                                             f"follows {' or '.join(releases)}")
+        mode = None if args.mode is None else initial_mode(args.profile, args.mode)
         return cls(scenario_path=args.scenario, uav_id=args.uav_id, links=links,
                    speedup=args.speedup, tlog_path=args.tlog, wind_enu_m_s=args.wind,
-                   initial_mode=args.mode, signing_key=args.signing_key)
+                   initial_mode=mode, signing_key=args.signing_key, profile=args.profile,
+                   release=args.release)
 
 
 class _Tlog:
@@ -281,7 +312,7 @@ class SitlServer:
 
     def startup(self) -> None:
         from protocol.scenario import load_scenario
-        from sitl_sim.autopilot.autopilot import Autopilot, AutopilotConfig
+        from sitl_sim.autopilot import AutopilotConfig, make_autopilot
 
         cfg = self.config
         for url in cfg.links:
@@ -293,10 +324,11 @@ class SitlServer:
                 log.warning("%s", warning)
         scenario = load_scenario(cfg.scenario_path)
         ap_config = AutopilotConfig.from_scenario(scenario, cfg.uav_id, n_links=len(cfg.links),
-                                                  wind_enu_m_s=cfg.wind_enu_m_s)
+                                                  wind_enu_m_s=cfg.wind_enu_m_s,
+                                                  profile=cfg.profile, release=cfg.release)
         if cfg.initial_mode is not None:
             ap_config = replace(ap_config, initial_mode=cfg.initial_mode)
-        self.autopilot = Autopilot(ap_config)
+        self.autopilot = make_autopilot(ap_config)
         verifier = self._signing(ap_config.component_id) if self._key is not None else None
         mavutil = _mavutil()
         for url in cfg.links:
@@ -490,8 +522,8 @@ def main(argv: list[str] | None = None) -> int:
         level={0: logging.WARNING, 1: logging.INFO}.get(args.verbose, logging.DEBUG),
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
-    server = SitlServer(SitlConfig.from_args(args))
     try:
+        server = SitlServer(SitlConfig.from_args(args))
         return server.run()
     except ProtocolError as exc:
         print(f"relay-sitl: error: {exc}", file=sys.stderr)

@@ -1,9 +1,12 @@
 """The stand-in's MAVLink parameters: names, types, defaults, validation, float32 values.
 
-Parameters travel as float32 in PARAM_VALUE / PARAM_SET (integer types are sent as the
-float of the integer, ArduPilot's "C cast" encoding), so every value is stored already
-rounded to float32: what a client sets is exactly what it reads back. The table is
-sorted by name; a parameter's index is its position, and ``count`` is fixed.
+Parameters travel as float32 in PARAM_VALUE / PARAM_SET, so every value is stored already
+rounded to float32: what a client sets is exactly what it reads back. Integer types are
+encoded as the autopilot does: ArduPilot sends the float of the integer ("C cast",
+GCS_Param.cpp), PX4 puts an INT32's four bytes into the float field ("bytewise",
+MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE); `ParamTable.wire_value` and
+`ParamTable.from_wire` convert. The table is sorted by name; a parameter's index is its
+position, and ``count`` is fixed. The profiles' sets are in `param_sets`.
 
 A set of an unknown name is not answered at all, as ArduPilot does (its
 ``handle_param_set`` returns when ``AP_Param::find`` fails); a rejected value (out of
@@ -20,14 +23,17 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from protocol.mavlink_commands import mavlink2
-from protocol.params import FleetParams, SitlParams
 
-__all__ = ["ParamSpec", "SetResult", "ParamTable", "float32", "default_specs",
-           "wind_enu_from_speed_dir", "wind_speed_dir_from_enu"]
+__all__ = ["ParamSpec", "SetResult", "ParamTable", "float32", "choices", "value_range",
+           "wind_enu_from_speed_dir", "wind_speed_dir_from_enu", "REAL32", "INT8", "INT16",
+           "INT32", "C_CAST", "BYTEWISE"]
 
 REAL32 = mavlink2.MAV_PARAM_TYPE_REAL32
 INT8 = mavlink2.MAV_PARAM_TYPE_INT8
 INT16 = mavlink2.MAV_PARAM_TYPE_INT16
+INT32 = mavlink2.MAV_PARAM_TYPE_INT32
+C_CAST = "c_cast"  # ArduPilot: an integer travels as the float of the integer
+BYTEWISE = "bytewise"  # PX4: an INT32 travels as its four bytes in the float field
 
 
 def float32(value: float) -> float:
@@ -35,14 +41,14 @@ def float32(value: float) -> float:
     return struct.unpack("<f", struct.pack("<f", value))[0]
 
 
-def _range(lo: float, hi: float, lo_open: bool = False) -> Callable[[float], str | None]:
+def value_range(lo: float, hi: float, lo_open: bool = False) -> Callable[[float], str | None]:
     def validate(x: float) -> str | None:
         ok = (x > lo if lo_open else x >= lo) and x <= hi
         return None if ok else f"must be in {'(' if lo_open else '['}{lo:g}, {hi:g}]"
     return validate
 
 
-def _choices(*allowed: int) -> Callable[[float], str | None]:
+def choices(*allowed: int) -> Callable[[float], str | None]:
     def validate(x: float) -> str | None:
         return None if x in allowed else f"must be one of {list(allowed)}"
     return validate
@@ -83,39 +89,13 @@ def wind_enu_from_speed_dir(speed_m_s: float, from_deg: float) -> tuple[float, f
     return (-speed_m_s * math.sin(a), -speed_m_s * math.cos(a))
 
 
-def default_specs(system_id: int, fleet: FleetParams, sitl: SitlParams) -> tuple[ParamSpec, ...]:
-    """The parameter set, with defaults from the scenario's fleet and SITL sections."""
-    wind_speed, wind_from = wind_speed_dir_from_enu(sitl.wind_enu_m_s)
-    return (
-        ParamSpec("AIRSPEED_CRUISE", REAL32, fleet.speed_m_s,
-                  "airspeed v (m/s), ArduPlane 4.5 name", _range(0.0, 100.0, lo_open=True)),
-        ParamSpec("FS_ACTION", INT8, 1.0 if sitl.failsafe_action == "rtl" else 0.0,
-                  "companion heartbeat failsafe action: 0 LOITER, 1 RTL", _choices(0, 1)),
-        ParamSpec("FS_GCS_ENABL", INT8, 1.0,
-                  "companion heartbeat failsafe: 0 off, 1 on (in GUIDED)", _choices(0, 1)),
-        ParamSpec("FS_GCS_TIMEOUT", REAL32, sitl.heartbeat_failsafe_s,
-                  "companion heartbeat loss before the failsafe (s)",
-                  _range(0.0, 3600.0, lo_open=True)),
-        ParamSpec("GUIDED_TIMEOUT", REAL32, sitl.guided_timeout_s,
-                  "age (s) after which a GUIDED turn command is stale -> LOITER",
-                  _range(0.0, 3600.0, lo_open=True)),
-        ParamSpec("SIM_WIND_DIR", REAL32, wind_from,
-                  "steady wind, compass direction it comes from (deg)", _range(0.0, 360.0)),
-        ParamSpec("SIM_WIND_SPD", REAL32, wind_speed, "steady wind speed (m/s)",
-                  _range(0.0, 50.0)),
-        ParamSpec("SYSID_THISMAV", INT16, float(system_id), "MAVLink system id (read-only)",
-                  _range(1.0, 255.0), read_only=True),
-        ParamSpec("TURN_RATE_MAX", REAL32, fleet.max_turn_rate_rad_s,
-                  "turn-rate limit omega_max (rad/s), Eq. 19", _range(0.0, 3.0, lo_open=True)),
-        ParamSpec("TURN_RATE_TAU", REAL32, fleet.tau_s,
-                  "turn-rate lag tau_omega (s), Eq. 18", _range(0.0, 10.0, lo_open=True)),
-    )
-
-
 class ParamTable:
     """Current values of a fixed, name-sorted parameter set."""
 
-    def __init__(self, specs: tuple[ParamSpec, ...]) -> None:
+    def __init__(self, specs: tuple[ParamSpec, ...], encoding: str = C_CAST) -> None:
+        if encoding not in (C_CAST, BYTEWISE):
+            raise ValueError(f"encoding: must be {C_CAST!r} or {BYTEWISE!r}, got {encoding!r}")
+        self.encoding = encoding
         self._specs = tuple(sorted(specs, key=lambda s: s.name))
         names = [s.name for s in self._specs]
         if len(set(names)) != len(names) or any(len(n) > 16 for n in names):
@@ -142,6 +122,24 @@ class ParamTable:
 
     def __getitem__(self, name: str) -> float:
         return self._values[self._index[name]]
+
+    def get(self, name: str, default: float | None = None) -> float | None:
+        i = self._index.get(name)
+        return default if i is None else self._values[i]
+
+    def wire_value(self, index: int) -> float:
+        """PARAM_VALUE.param_value of parameter ``index`` in the table's encoding."""
+        spec, value = self._specs[index], self._values[index]
+        if self.encoding == BYTEWISE and spec.param_type == INT32:
+            return struct.unpack("<f", struct.pack("<i", int(value)))[0]
+        return value
+
+    def from_wire(self, name: str, wire: float, wire_type: int | None = None) -> float:
+        """The value a PARAM_SET of ``name`` means (bytewise INT32s unpacked)."""
+        i = self._index.get(name)
+        if i is not None and self.encoding == BYTEWISE and self._specs[i].param_type == INT32:
+            return float(struct.unpack("<i", struct.pack("<f", float(wire)))[0])
+        return float(wire)
 
     def set(self, name: str, value: float) -> SetResult | None:
         """Try to set ``name``; None if there is no such parameter."""

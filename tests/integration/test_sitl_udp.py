@@ -131,53 +131,98 @@ def test_heartbeat_and_position_arrive_within_2_s(sitl):
     assert sitl.proc.poll() is None
 
 
-def test_guided_bank_commands_turn_at_the_commanded_rate_then_loiter(sitl):
-    c = sitl.client
-    assert c.recv("HEARTBEAT", 3.0) is not None
-    c.send(set_mode("GUIDED", target_system=1))
-    ack = c.recv("COMMAND_ACK", 2.0)
-    assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
-    omega = 0.1
-    yaw: list[tuple[float, float]] = []
-    hdg: list[tuple[float, float]] = []
-    t_end = time.monotonic() + 6.0
-    next_cmd = next_hb = 0.0
-    while time.monotonic() < t_end:
-        now = time.monotonic()
-        if now >= next_hb:
-            c.send(companion_heartbeat())
-            next_hb = now + 1.0
-        if now >= next_cmd:  # 10 Hz bank commands
-            c.send(bank_command(omega, 20.0, target_system=1))
-            last_cmd = time.monotonic()
-            next_cmd = now + 0.1
-        m = c.conn.recv_match(type=["ATTITUDE", "GLOBAL_POSITION_INT"], blocking=True,
-                              timeout=0.02)
-        if m is not None and m.get_type() == "ATTITUDE":
-            yaw.append((m.time_boot_ms / 1000.0, m.yaw))
-        elif m is not None:
-            hdg.append((m.time_boot_ms / 1000.0, math.radians(m.hdg / 100.0)))
-    # Steady state: the last 3 s (the lag tau = 1/3 s has long settled).
-    for series in (yaw, hdg):
-        t = np.array([s[0] for s in series])
-        keep = t > t[-1] - 3.0
-        compass = np.unwrap(np.array([s[1] for s in series])[keep])
-        rate_enu = -np.polyfit(t[keep], compass, 1)[0]  # compass is clockwise
-        assert rate_enu == pytest.approx(omega, rel=0.05)
-        assert rate_enu == pytest.approx(omega, rel=1e-3)  # what it really does
-    # Stop the stream: LOITER within GUIDED_TIMEOUT + 0.5 s of the last command.
-    texts = []
-    loiter = None
-    while loiter is None and time.monotonic() - last_cmd < 5.0:
-        m = c.conn.recv_match(type=["HEARTBEAT", "STATUSTEXT"], blocking=True, timeout=0.02)
-        if m is not None and m.get_type() == "STATUSTEXT":
-            texts.append(m.text)
-        elif m is not None and m.custom_mode == 12:
-            loiter = m
-    waited = time.monotonic() - last_cmd
-    assert loiter is not None
-    assert 3.0 - 0.1 <= waited <= 3.0 + 0.5
-    assert any("GUIDED timeout" in t for t in texts)
+def tlog_arrivals_sim_s(tlog: Path, msg_id: int) -> np.ndarray:
+    """Simulated times at which relay-sitl received messages ``msg_id``: its tlog stamps
+    are wall time at start + simulated time, and the first record is the banner at 0."""
+    from sitl_sim.harness.tlog import read_tlog
+
+    records = read_tlog(tlog)
+    t0 = records[0].stamp_s
+    return np.array([r.stamp_s - t0 for r in records if r.msg_id == msg_id])
+
+
+def test_a_client_without_heartbeat_is_obeyed_then_the_plane_loiters_at_its_guided_point(
+        tmp_path):
+    """Issue 12's acceptance: bank commands from a pymavlink client that never sends a
+    heartbeat are obeyed in GUIDED (turn rate within 5 %); when they stop the aircraft
+    stays in GUIDED (custom_mode 15) and, from GUIDED_TIMEOUT after the last command,
+    heads for and circles the point where GUIDED was entered, not where it is."""
+    speedup = 4.0
+    s = Sitl(tmp_path, extra_args=("--speedup", str(speedup)))
+    try:
+        c = s.client
+        assert c.recv("HEARTBEAT", 3.0) is not None
+        c.drain()
+        c.send(set_mode("GUIDED", target_system=1))
+        ack = c.recv("COMMAND_ACK", 2.0)
+        assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
+        entry = c.recv("GLOBAL_POSITION_INT", 2.0)  # within 0.1 s of entering GUIDED
+        track: list[tuple[float, float, float]] = []  # (sim t, lat, lon)
+        yaw: list[tuple[float, float]] = []
+        modes: list[int] = []
+        omega = 0.1
+
+        def pump(until_wall_s, command=None, period_s=0.1 / speedup):
+            next_cmd = 0.0
+            while time.monotonic() < until_wall_s:
+                now = time.monotonic()
+                if command is not None and now >= next_cmd:
+                    c.send(command)
+                    next_cmd = now + period_s
+                m = c.conn.recv_match(type=["ATTITUDE", "GLOBAL_POSITION_INT", "HEARTBEAT"],
+                                      blocking=True, timeout=0.01)
+                if m is None or m.get_srcSystem() != 1:
+                    continue
+                if m.get_type() == "ATTITUDE":
+                    yaw.append((m.time_boot_ms / 1000.0, m.yaw))
+                elif m.get_type() == "HEARTBEAT":
+                    modes.append(m.custom_mode)
+                else:
+                    track.append((m.time_boot_ms / 1000.0, m.lat * 1e-7, m.lon * 1e-7))
+
+        t = time.monotonic()
+        pump(t + 15.0 / speedup, bank_command(0.0, 20.0, target_system=1))  # straight out
+        pump(t + 23.0 / speedup, bank_command(omega, 20.0, target_system=1))  # a left turn
+        pump(t + 110.0 / speedup)  # and nothing more
+        rc, _ = s.stop()
+        assert rc == 0
+    finally:
+        s.close()
+    from protocol.geodesy import enu_from_geodetic
+    from protocol.scenario import Origin
+
+    origin = Origin(52.0, 4.36, 0.0)
+    tt = np.array([p[0] for p in track])
+    xy = np.array([enu_from_geodetic(p[1], p[2], 0.0, origin)[:2] for p in track])
+    e0 = np.array(enu_from_geodetic(entry.lat * 1e-7, entry.lon * 1e-7, 0.0, origin)[:2])
+    # The turn: the compass rate over the last 3 s of commands.
+    last_cmd = tlog_arrivals_sim_s(s.tlog, 82)[-1]
+    ty = np.array([y[0] for y in yaw])
+    keep = (ty > last_cmd - 3.0) & (ty <= last_cmd)
+    rate = -np.polyfit(ty[keep], np.unwrap(np.array([y[1] for y in yaw])[keep]), 1)[0]
+    print(f"\nturn rate {rate:.5f} rad/s for {omega} commanded; last command at "
+          f"t={last_cmd:.2f} s (simulated)")
+    assert rate == pytest.approx(omega, rel=0.05)
+    assert set(modes) == {15}  # GUIDED throughout, also after the commands stopped
+    lapse = xy[np.searchsorted(tt, last_cmd)]
+    assert np.hypot(*(lapse - e0)) > 250.0  # far from the guided point
+    # From GUIDED_TIMEOUT (3 s) after the last command, it turns for the guided point: the
+    # bearing error to it shrinks over the next 0.5 s.
+    def bearing_error(t_s):
+        i = np.searchsorted(tt, t_s)
+        course = np.arctan2(*(xy[i + 1] - xy[i - 1])[::-1])
+        to_entry = np.arctan2(*(e0 - xy[i])[::-1])
+        return abs(math.remainder(to_entry - course, 2 * math.pi))
+    t_lapse = last_cmd + 3.0
+    assert bearing_error(t_lapse + 0.5) < bearing_error(t_lapse) - 0.02
+    # And in the end it circles the guided point, at the loiter radius v / omega_max.
+    late = tt > tt[-1] - 32.0  # the last lap
+    d_entry = np.hypot(*(xy[late] - e0).T)
+    d_lapse = np.hypot(*(xy[late] - lapse).T)
+    print(f"last lap: {d_entry.min():.1f}..{d_entry.max():.1f} m from the guided point, "
+          f"{d_lapse.min():.1f}..{d_lapse.max():.1f} m from where the commands lapsed")
+    assert np.all(np.abs(d_entry - 100.0) < 10.0)
+    assert d_lapse.max() - d_lapse.min() > 100.0  # not circling the lapse position
 
 
 def test_parameters_list_read_and_set(sitl):
@@ -193,7 +238,10 @@ def test_parameters_list_read_and_set(sitl):
         values[m.param_index] = (m.param_id, m.param_value)
         count = m.param_count
     names = {name: value for name, value in values.values()}
-    assert names["GUIDED_TIMEOUT"] == 3.0 and "FS_ACTION" in names and "AIRSPEED_CRUISE" in names
+    # ArduPlane's names and defaults (ArduPlane/Parameters.cpp).
+    assert names["GUIDED_TIMEOUT"] == 3.0 and names["AIRSPEED_CRUISE"] == 20.0
+    assert names["FS_GCS_ENABL"] == 0.0 and names["FS_LONG_TIMEOUT"] == 5.0
+    assert names["FS_LONG_ACTN"] == 0.0 and names["MAV_GCS_SYSID"] == 255.0
     c.send(param_request_read("GUIDED_TIMEOUT", target_system=1))
     m = c.recv("PARAM_VALUE", 2.0, cond=lambda m: m.param_id == "GUIDED_TIMEOUT")
     assert m.param_value == 3.0 and m.param_count == count

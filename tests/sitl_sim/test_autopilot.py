@@ -212,34 +212,47 @@ def test_request_data_stream_sets_groups_on_its_link():
 
 
 # -- GUIDED turn commands --------------------------------------------------------------
-@pytest.mark.parametrize("make", [lambda w: bank(w), lambda w: body_rate_command(
-    w, target_system=1)], ids=["bank", "body_rate"])
 @pytest.mark.parametrize("omega", [0.1, -0.15])
-def test_guided_obeys_turn_commands_in_both_styles(make, omega):
+def test_guided_obeys_bank_commands(omega):
     h = Harness()
     guided(h)
-    h.run(8.0, 0.2, companion_heartbeat(), lambda: make(omega))
+    h.run(8.0, 0.2, companion_heartbeat(), lambda: bank(omega))
     assert h.ap.counters.turn_commands == 35
     assert heading_rate(h, since_s=6.0) == pytest.approx(omega, abs=1e-6)
     assert h.tel.turn_rate_rad_s == pytest.approx(omega, abs=1e-6)
     assert h.tel.roll_rad == pytest.approx(math.atan(-20.0 * omega / 9.80665), abs=1e-6)
 
 
+@pytest.mark.parametrize("thrust", [None, 0.6])
+def test_a_body_rate_mask_is_a_wings_level_command_for_arduplane(thrust):
+    """192 (or 128 with thrust): ArduPlane forces roll, pitch and yaw of the identity
+    quaternion, so the yaw rate is never a turn (GCS_MAVLink_Plane.cpp)."""
+    h = Harness()
+    guided(h)
+    h.run(6.0, 0.2, lambda: bank(0.15))
+    assert heading_rate(h, since_s=5.0) == pytest.approx(0.15, abs=1e-4)
+    h.run(12.0, 0.2, lambda: body_rate_command(0.15, target_system=1, thrust=thrust))
+    assert h.ap.counters.turn_commands == 55
+    assert heading_rate(h, since_s=10.0) == pytest.approx(0.0, abs=1e-6)
+    assert h.ap.turn_command.turn_rate_rad_s == 0.0
+
+
 def test_turn_commands_are_limited_and_lagged():
     h = Harness()
     guided(h)
-    h.send(companion_heartbeat())
     h.send(bank(0.0))
     h.advance(3.0)
     w0 = h.ap.state.turn_rate_rad_s
     assert w0 == pytest.approx(0.0, abs=1e-3)
+    w_max = h.ap.aircraft.max_turn_rate_rad_s  # g tan(ROLL_LIMIT_DEG) / v
+    assert w_max == pytest.approx(0.2, abs=1e-6)
     h.send(bank(0.5))  # above omega_max = 0.2
     t0 = h.ap.now_s
     h.advance(t0 + 1.0 / 3.0 + 1e-9)
-    expected = 0.2 + (w0 - 0.2) * math.exp(-(h.ap.now_s - t0) / (1.0 / 3.0))
+    expected = w_max + (w0 - w_max) * math.exp(-(h.ap.now_s - t0) / h.ap.aircraft.tau_s)
     assert h.ap.state.turn_rate_rad_s == pytest.approx(expected, abs=1e-9)
-    h.run(t0 + 5.0, 0.5, companion_heartbeat(), bank(0.5))
-    assert h.ap.state.turn_rate_rad_s == pytest.approx(0.2, abs=1e-6)
+    h.run(t0 + 5.0, 0.5, bank(0.5))
+    assert h.ap.state.turn_rate_rad_s == pytest.approx(w_max, abs=1e-6)
 
 
 def test_turn_commands_outside_guided_are_ignored():
@@ -262,31 +275,33 @@ def test_bad_turn_command_is_counted_and_the_previous_one_kept():
     assert h.ap.turn_command.turn_rate_rad_s == pytest.approx(0.1, abs=1e-6)
 
 
-# -- failsafes (exact timeouts) --------------------------------------------------------
-def test_guided_timeout_switches_to_loiter_exactly_and_announces_it():
+# -- the GUIDED timeout: no event, back to the guided loiter ----------------------------
+def test_guided_timeout_stays_in_guided_and_loiters_about_the_entry_point():
     h = Harness()
     guided(h, t=1.0)
-    h.send(companion_heartbeat())
-    h.send(bank(0.1))
-    h.advance(4.0)  # exactly GUIDED_TIMEOUT = 3 s after the command: still fresh
-    assert h.ap.mode == PlaneMode.GUIDED
-    h.advance(4.0 + 0.02)  # the next physics step
-    assert h.ap.mode == PlaneMode.LOITER
-    assert "GUIDED timeout" in h.of_type("STATUSTEXT", 4.0)[0].text
-    hb = h.of_type("HEARTBEAT", 4.0)[0]  # sent at once, not at the next 1 Hz slot
-    assert hb.custom_mode == PlaneMode.LOITER and h.tel.mode_name == "LOITER"
-    s = h.ap.state
-    assert h.ap.orbit_centre_enu_m == (s.x_m, s.y_m)  # circles where it was
-    assert h.ap.turn_command is None
+    entry = (h.ap.state.x_m, h.ap.state.y_m)
+    h.run(20.0, 0.2, lambda: bank(0.1))  # a long left turn, far from the entry point
+    t_last = h.ap.now_s - 0.2
+    h.advance(t_last + 3.0)  # exactly GUIDED_TIMEOUT = 3 s after the command: still fresh
+    assert h.ap.turn_command is not None
+    h.advance(t_last + 3.0 + 0.02)  # the next physics step: the command has lapsed
+    assert h.ap.turn_command is None and h.ap.mode == PlaneMode.GUIDED
+    assert h.ap.orbit_centre_enu_m == entry  # the guided point, not where it is now
+    assert h.of_type("STATUSTEXT", 1.5) == []  # ArduPlane says nothing
+    h.advance(200.0)
+    assert h.ap.mode == PlaneMode.GUIDED and h.tel.mode_number == 15
+    d = math.hypot(h.ap.state.x_m - entry[0], h.ap.state.y_m - entry[1])
+    assert d == pytest.approx(h.ap.aircraft.loiter_radius_m, abs=0.5)
 
 
-def test_guided_without_any_command_times_out_from_entry():
+def test_guided_without_any_command_loiters_about_the_entry_point():
     h = Harness()
     guided(h, t=2.0)
-    h.run(5.0, 0.5, companion_heartbeat())
-    assert h.ap.mode == PlaneMode.GUIDED
-    h.advance(5.02)
-    assert h.ap.mode == PlaneMode.LOITER
+    entry = (h.ap.state.x_m, h.ap.state.y_m)
+    h.advance(120.0)
+    assert h.ap.mode == PlaneMode.GUIDED and h.ap.orbit_centre_enu_m == entry
+    d = math.hypot(h.ap.state.x_m - entry[0], h.ap.state.y_m - entry[1])
+    assert d == pytest.approx(h.ap.aircraft.loiter_radius_m, abs=0.5)
 
 
 def test_custom_guided_timeout_is_applied_live():
@@ -296,50 +311,97 @@ def test_custom_guided_timeout_is_applied_live():
     guided(h, t=1.0)
     h.send(bank(0.1))
     h.advance(2.5)
-    assert h.ap.mode == PlaneMode.GUIDED
+    assert h.ap.turn_command is not None
     h.advance(2.52)
-    assert h.ap.mode == PlaneMode.LOITER
+    assert h.ap.turn_command is None and h.ap.mode == PlaneMode.GUIDED
 
 
-@pytest.mark.parametrize("action, mode", [(0, PlaneMode.LOITER), (1, PlaneMode.RTL)])
-def test_heartbeat_failsafe_takes_the_action_exactly(action, mode):
-    h = Harness()
-    h.send(param_set("FS_ACTION", action, target_system=1, param_type=M.MAV_PARAM_TYPE_INT8))
+def test_release_4_5_has_no_guided_timeout_and_lapses_after_3_s():
+    h = Harness(release="4.5")
+    names = {v.param_id for v in h.send(param_request_list(target_system=1))}
+    assert "GUIDED_TIMEOUT" not in names and "SYSID_MYGCS" in names
+    assert "MAV_GCS_SYSID" not in names
+    assert h.send(param_set("GUIDED_TIMEOUT", 1.5, target_system=1)) == []  # unanswered
     guided(h, t=1.0)
-    h.send(companion_heartbeat())  # the last one, at t = 1.0
-    h.run(6.0, 0.5, lambda: bank(0.05))  # commands keep coming, heartbeats do not
-    assert h.ap.mode == PlaneMode.GUIDED
-    h.send(bank(0.05))
-    h.advance(6.02)  # FS_GCS_TIMEOUT = 5 s after the heartbeat, plus one step
+    h.send(bank(0.1))
+    h.advance(4.0)
+    assert h.ap.turn_command is not None
+    h.advance(4.02)
+    assert h.ap.turn_command is None and h.ap.mode == PlaneMode.GUIDED
+
+
+# -- the GCS failsafe: only the ground station's heartbeats, only when enabled ---------
+GCS_ID = (255, 190)
+
+
+def enable_gcs_failsafe(h, action):
+    for name, value in (("FS_GCS_ENABL", 1), ("FS_LONG_ACTN", action)):
+        (reply,) = h.send(param_set(name, value, target_system=1,
+                                    param_type=M.MAV_PARAM_TYPE_INT8))
+        assert reply.param_value == value
+
+
+def gcs_heartbeat():
+    return M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 4, 3)
+
+
+def test_gcs_failsafe_is_off_by_default_and_never_for_a_companion():
+    h = Harness()
+    assert h.ap.params["FS_GCS_ENABL"] == 0 and h.ap.params["FS_LONG_TIMEOUT"] == 5.0
+    guided(h)
+    h.send(gcs_heartbeat(), src=GCS_ID)
+    h.run(30.0, 0.5, lambda: bank(0.05))  # the GCS is gone, FS_GCS_ENABL is 0
+    assert h.ap.mode == PlaneMode.GUIDED and h.of_type("STATUSTEXT", 1.0) == []
+
+
+@pytest.mark.parametrize("action, mode", [(0, PlaneMode.GUIDED), (1, PlaneMode.RTL)])
+def test_gcs_failsafe_fires_for_a_gcs_seen_then_lost(action, mode):
+    h = Harness()
+    enable_gcs_failsafe(h, action)
+    guided(h, t=1.0)
+    for t in np.arange(1.5, 14.51, 0.5):
+        h.send(bank(0.05))
+        if t <= 10.0:  # the GCS heard until t = 9.5
+            h.send(gcs_heartbeat(), src=GCS_ID)
+        h.send(companion_heartbeat(), src=(1, 191))
+        h.advance(t)
+    assert h.ap.mode == PlaneMode.GUIDED and h.of_type("STATUSTEXT", 1.0) == []
+    h.advance(14.52)  # FS_LONG_TIMEOUT = 5 s after the last GCS heartbeat, plus one step
     assert h.ap.mode == mode
-    assert "Failsafe" in h.of_type("STATUSTEXT", 6.0)[0].text
+    assert "GCS Failsafe On" in h.of_type("STATUSTEXT", 14.0)[0].text
     if mode == PlaneMode.RTL:
         assert h.ap.orbit_centre_enu_m == h.ap.home_enu_m[:2]
+    h.send(gcs_heartbeat(), src=GCS_ID)
+    h.advance(15.0)
+    assert any("Cleared" in m.text for m in h.of_type("STATUSTEXT", 14.5))
+    assert h.ap.mode == mode  # ArduPlane does not switch back
 
 
-def test_no_failsafe_while_heartbeats_and_commands_flow_or_when_disabled():
+def test_gcs_failsafe_ignores_other_systems_and_the_vehicles_own_id():
     h = Harness()
-    guided(h)
-    h.run(30.0, 0.5, companion_heartbeat(), lambda: bank(0.05))
-    assert h.ap.mode == PlaneMode.GUIDED and h.of_type("STATUSTEXT", 1.0) == []
-    h2 = Harness()
-    h2.send(param_set("FS_GCS_ENABL", 0, target_system=1))
-    guided(h2)
-    h2.run(20.0, 0.5, lambda: bank(0.05))  # no heartbeat at all
-    assert h2.ap.mode == PlaneMode.GUIDED
-
-
-def test_heartbeats_from_itself_do_not_count():
-    h = Harness()
+    enable_gcs_failsafe(h, 1)
+    h.advance(1.0)
+    h.send(gcs_heartbeat(), src=GCS_ID)  # the last one, at t = 1
     guided(h, t=1.0)
-    own = M.MAVLink_heartbeat_message(1, 3, 0, 0, 4, 3)
     for t in np.arange(1.5, 6.5, 0.5):
         h.send(bank(0.05))
-        h.send(own, src=(1, 1))
+        h.send(gcs_heartbeat(), src=(250, 190))  # another ground station's id
+        h.send(companion_heartbeat(), src=(1, 191))  # the companion: the vehicle's own id
         h.advance(t)
     assert h.ap.mode == PlaneMode.GUIDED
     h.advance(6.02)
-    assert h.ap.mode == PlaneMode.LOITER  # failsafe at t = 1 + 5 from GUIDED entry
+    assert h.ap.mode == PlaneMode.RTL  # 5 s after the GCS's own last heartbeat
+
+
+def test_gcs_failsafe_counts_boot_as_seen_as_arduplane_does():
+    """system.cpp seeds the GCS timer at boot: enabling the failsafe with no GCS ever
+    heard fires it FS_LONG_TIMEOUT after boot."""
+    h = Harness()
+    guided(h, t=1.0)
+    h.run(8.0, 0.5, lambda: bank(0.05))
+    enable_gcs_failsafe(h, 1)
+    h.advance(8.02)
+    assert h.ap.mode == PlaneMode.RTL
 
 
 def test_rtl_flies_home_and_circles_it():
@@ -385,7 +447,7 @@ def test_mode_commands():
         (ack,) = h.send(do_set_mode(mode, target_system=1))
         assert ack.result == M.MAV_RESULT_FAILED and h.ap.mode == PlaneMode.GUIDED
     (ack,) = h.send(command_long(176, (0.0, 12.0), target_system=1))  # no custom-mode flag
-    assert ack.result == M.MAV_RESULT_FAILED
+    assert ack.result == M.MAV_RESULT_DENIED
     (ack,) = h.send(command_long(176, (1.0, 9.0), target_system=1))  # no mode 9
     assert ack.result == M.MAV_RESULT_FAILED
     (ack,) = h.send(command_long(M.MAV_CMD_NAV_LOITER_UNLIM, target_system=1))
@@ -480,17 +542,24 @@ def test_parameter_list_and_read():
     h = Harness()
     values = h.send(param_request_list(target_system=1))
     n = len(values)
-    assert n == h.ap.params.count == 10
+    assert n == h.ap.params.count == 22
     assert sorted(v.param_index for v in values) == list(range(n))
     assert {v.param_count for v in values} == {n}
     got = {v.param_id: v.param_value for v in values}
-    assert got["GUIDED_TIMEOUT"] == 3.0 and got["FS_GCS_TIMEOUT"] == 5.0
-    assert got["AIRSPEED_CRUISE"] == 20.0 and got["FS_ACTION"] == 0.0
-    assert got["TURN_RATE_MAX"] == float32(0.2) and got["TURN_RATE_TAU"] == float32(1 / 3)
+    # ArduPlane's names and defaults (ArduPlane/Parameters.cpp, AC_Fence.cpp).
+    assert got["GUIDED_TIMEOUT"] == 3.0 and got["FS_LONG_TIMEOUT"] == 5.0
+    assert got["FS_GCS_ENABL"] == 0.0 and got["FS_LONG_ACTN"] == 0.0
+    assert got["MAV_GCS_SYSID"] == 255.0
+    assert got["FENCE_ENABLE"] == 0.0 and got["FENCE_ACTION"] == 1.0
+    assert got["FENCE_TYPE"] == 4.0 and got["FENCE_ALT_MAX"] == 100.0
+    assert got["FENCE_ALT_MIN"] == -10.0
+    assert got["AIRSPEED_CRUISE"] == 20.0 and got["RLL2SRV_TCONST"] == float32(1 / 3)
+    assert got["ROLL_LIMIT_DEG"] == float32(math.degrees(math.atan(20 * 0.2 / 9.80665)))
     assert got["SYSID_THISMAV"] == 1.0 and got["SIM_WIND_SPD"] == 0.0
-    (by_name,) = h.send(param_request_read("FS_GCS_TIMEOUT", target_system=1))
+    assert not {"FS_ACTION", "FS_GCS_TIMEOUT", "TURN_RATE_MAX"} & set(got)
+    (by_name,) = h.send(param_request_read("FS_LONG_TIMEOUT", target_system=1))
     (by_index,) = h.send(param_request_read(by_name.param_index, target_system=1))
-    assert by_index.param_id == "FS_GCS_TIMEOUT" and by_index.param_value == 5.0
+    assert by_index.param_id == "FS_LONG_TIMEOUT" and by_index.param_value == 5.0
     assert h.send(param_request_read("NO_SUCH_PARAM", target_system=1)) == []
     assert h.send(param_request_read(n, target_system=1)) == []
 
@@ -513,11 +582,14 @@ def test_parameter_set_is_broadcast_and_applied_live():
     replies = h.ap.handle(h.wire(param_set("AIRSPEED_CRUISE", 25.0, target_system=1)), 1)
     assert [o.link for o in replies] == [None]  # to every link
     h._collect(replies)
-    assert h.ap.aircraft.loiter_radius_m == pytest.approx(125.0)
+    # The bank limit stays: omega_max = g tan(ROLL_LIMIT_DEG) / v, radius v / omega_max.
+    assert h.ap.aircraft.max_turn_rate_rad_s == pytest.approx(0.2 * 20 / 25, rel=1e-6)
+    assert h.ap.aircraft.loiter_radius_m == pytest.approx(25.0 ** 2 / 20 / 0.2, rel=1e-6)
     h.advance(60.0)
     assert h.of_type("VFR_HUD")[-1].airspeed == 25.0
     assert h.tel.ground_speed_m_s == pytest.approx(25.0, abs=0.02)
-    h.send(param_set("TURN_RATE_MAX", 0.1, target_system=1))
+    bank_deg = math.degrees(math.atan(25.0 * 0.1 / 9.80665))  # 0.1 rad/s at 25 m/s
+    h.send(param_set("ROLL_LIMIT_DEG", bank_deg, target_system=1))
     h.advance(200.0)
     assert h.tel.turn_rate_rad_s == pytest.approx(-0.1, abs=1e-6)
 
@@ -545,8 +617,8 @@ def test_wind_from_the_config_is_exposed_as_parameters():
 
 @pytest.mark.parametrize("name, value, reason", [
     ("AIRSPEED_CRUISE", -5.0, "must be in"),
-    ("FS_ACTION", 0.5, "integer"),
-    ("FS_ACTION", 2.0, "one of"),
+    ("FS_LONG_ACTN", 0.5, "integer"),
+    ("FS_LONG_ACTN", 2.0, "one of"),
     ("SYSID_THISMAV", 7.0, "read-only"),
     ("SIM_WIND_DIR", 361.0, "must be in"),
 ])
