@@ -367,6 +367,7 @@ class AutopilotBase:
             replies = []
         if self.counters.outcomes == before:  # the handler counted no other fate
             self.counters.handled += 1
+        self._fence_announcements()
         return replies + self._take_pending()
 
     def _for_us(self, target_system: int, target_component: int | None = None) -> bool:

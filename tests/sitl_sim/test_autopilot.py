@@ -31,7 +31,7 @@ from protocol.mavlink_commands import (
 )
 from protocol.scenario import Origin
 from protocol.telemetry import AircraftTelemetry
-from sitl_sim.autopilot import Autopilot, AutopilotConfig
+from sitl_sim.autopilot import AutopilotConfig, make_autopilot
 from sitl_sim.autopilot.parameters import float32
 
 M = mavlink2
@@ -45,9 +45,11 @@ class Harness:
     """An autopilot, a client-side MAVLink packer/parser and the decoded telemetry."""
 
     def __init__(self, n_links=1, **config):
-        self.config = AutopilotConfig(system_id=1, origin=ORIGIN, start_enu_m=START,
-                                      start_heading_rad=HEADING, n_links=n_links, **config)
-        self.ap = Autopilot(self.config)
+        kwargs = dict(system_id=1, origin=ORIGIN, start_enu_m=START, start_heading_rad=HEADING,
+                      n_links=n_links)
+        kwargs.update(config)
+        self.config = AutopilotConfig(**kwargs)
+        self.ap = make_autopilot(self.config)
         self._ap_side = M.MAVLink(None, srcSystem=1, srcComponent=1)
         self._client_parser = M.MAVLink(None)
         self._senders = {}
