@@ -3,7 +3,8 @@
     relay-companion --scenario FILE --uav-id N [--config FILE.toml] [--mavlink URL]
                     [--fleet NAME] [--zenoh-connect EP] [--zenoh-listen EP]
                     [--zenoh-config FILE] [--planner ga|exhaustive|random|loiter|none]
-                    [--command-style bank|body_rate] [--seed S] [--signing-key FILE]
+                    [--autopilot ardupilot|px4] [--command-style bank|attitude|body_rate]
+                    [--no-fence-upload] [--seed S] [--signing-key FILE]
                     [-v] [--log-level LEVEL]
 
 `main` maps the command line onto a `CompanionConfig` (TOML file first, flags on top),
@@ -24,11 +25,11 @@ import sys
 from pathlib import Path
 
 from companion.daemon.autopilot_link import check_mavlink_url
+from companion.daemon.autopilot_setup import AUTOPILOTS, STYLES
 from companion.daemon.bus import zenoh_config
 from companion.daemon.config import LOG_LEVELS, build_config, load_toml
 from companion.planners import PLANNERS
 from protocol.errors import ProtocolError
-from protocol.mavlink_commands import TURN_STYLES
 from protocol.signing import load_key
 
 __all__ = ["build_parser", "config_from_args", "parse_fault", "main"]
@@ -96,8 +97,11 @@ def build_parser() -> argparse.ArgumentParser:
             "The companion of one relay UAV: tracks the ground vehicles from their GPS\n"
             "fixes over Zenoh, plans its turn-rate commands with the GA-NMPC around its\n"
             "peers' shared trajectories, shares its own plan, and commands its autopilot\n"
-            "over MAVLink (ArduPlane GUIDED with --command-style bank, PX4 offboard with\n"
-            "body_rate). See docs/COMPANION.md."
+            "over MAVLink: ArduPlane in GUIDED (--autopilot ardupilot, roll commands) or\n"
+            "PX4 in OFFBOARD (--autopilot px4, attitude + thrust setpoints at 20 Hz). On\n"
+            "connecting it uploads the scenario's airspace as the autopilot's geofence,\n"
+            "reads it back, and asks for GUIDED / OFFBOARD only once it is confirmed.\n"
+            "See docs/COMPANION.md."
         ),
         epilog=(
             "examples:\n"
@@ -128,9 +132,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--zenoh-config", type=Path, metavar="FILE",
                    help="Zenoh JSON5 configuration; the endpoint flags are inserted on top")
     p.add_argument("--planner", choices=sorted(PLANNERS), help="planner (default ga)")
-    p.add_argument("--command-style", choices=TURN_STYLES,
-                   help="turn-command style: bank (ArduPlane GUIDED, default) or body_rate "
-                        "(PX4 offboard)")
+    p.add_argument("--autopilot", choices=AUTOPILOTS,
+                   help="the autopilot flown: ardupilot (ArduPlane, GUIDED; default) or px4 "
+                        "(PX4 fixed wing, OFFBOARD)")
+    p.add_argument("--command-style", choices=STYLES,
+                   help="how turns are commanded: ardupilot takes bank (roll only, the "
+                        "default); px4 takes attitude (roll, pitch, thrust; the default) or "
+                        "body_rate (rates and thrust from the companion's attitude loop)")
+    p.add_argument("--no-fence-upload", action="store_true",
+                   help="do not upload the scenario's airspace as the autopilot's geofence "
+                        "(and do not wait for it before asking for GUIDED / OFFBOARD)")
     p.add_argument("--seed", type=_seed, metavar="S",
                    help="planner random seed (default: the UAV id)")
     p.add_argument("--signing-key", type=Path, metavar="FILE",
@@ -155,7 +166,9 @@ def config_from_args(args: argparse.Namespace):
         "zenoh_listen": tuple(args.zenoh_listen) if args.zenoh_listen else None,
         "zenoh_config": args.zenoh_config,
         "planner": args.planner,
+        "autopilot": args.autopilot,
         "command_style": args.command_style,
+        "fence_upload": False if args.no_fence_upload else None,
         "seed": args.seed,
         "signing_key": args.signing_key,
         "log_level": "DEBUG" if args.verbose else args.log_level,

@@ -27,14 +27,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from companion.daemon.autopilot_setup import AUTOPILOTS, profile_of
 from companion.planners import PLANNERS
 from companion.tracker import TrackerParams
 from protocol import keys
 from protocol.errors import ProtocolError, fmt_value
 from protocol.fields import params_from_mapping
-from protocol.mavlink_commands import TURN_STYLES, PlaneMode
+from protocol.mavlink_commands import PlaneMode
+from protocol.px4_offboard import OFFBOARD_CUSTOM_MODE
 
 __all__ = [
+    "VALID_STYLES",
     "ConfigError",
     "CompanionConfig",
     "default_mavlink_url",
@@ -90,6 +93,8 @@ def _endpoints(name: str, value: object) -> None:
 
 
 LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR")
+# The command styles that fly each autopilot, its default first.
+VALID_STYLES = {a: profile_of(a).styles for a in AUTOPILOTS}
 
 
 @dataclass(frozen=True)
@@ -105,9 +110,17 @@ class CompanionConfig:
     zenoh_config: Path | None = None  # Zenoh JSON5 config, the endpoints go on top
     signing_key: Path | None = None  # MAVLink 2 signing key file (protocol.signing)
     planner: str = "ga"  # registry name (companion.planners)
-    command_style: str = "bank"  # "bank" (ArduPlane GUIDED) or "body_rate" (PX4 offboard)
-    # PX4 body-rate setpoints carry no thrust unless one is given (0..1).
-    body_rate_thrust: float | None = None
+    # The autopilot flown: "ardupilot" (ArduPlane, GUIDED) or "px4" (PX4 fixed wing,
+    # OFFBOARD); companion.daemon.autopilot_setup says what each gets.
+    autopilot: str = "ardupilot"
+    # None: the autopilot's default. ardupilot: "bank" only; px4: "attitude" (default)
+    # or "body_rate" (rates + thrust from the companion's own attitude loop).
+    command_style: str | None = None
+    setpoint_rate_hz: float = 20.0  # px4: setpoints streamed between ticks (>= 10 Hz)
+    # ardupilot: GUIDED_TIMEOUT to set on the autopilot; None reads it. A release without
+    # the parameter answers neither and hard-codes 3 s.
+    guided_timeout_s: float | None = None
+    fence_upload: bool = True  # upload and verify the scenario's airspace as the fence
     seed: int | None = None  # planner RNG seed; None: the UAV id
     # Control loop (the period itself is the scenario's planner.control_period_s).
     planning_fraction: float = 0.6  # planner deadline, as a fraction of the period
@@ -125,9 +138,9 @@ class CompanionConfig:
     heartbeat_timeout_s: float = 3.0  # autopilot heartbeat silence that stops commanding
     heartbeat_period_s: float = 1.0  # our own HEARTBEAT
     guided_retry_s: float = 1.0  # re-send the GUIDED request this often until it takes
-    # HEARTBEAT.custom_mode of the mode that obeys our commands (and that we request):
-    # ArduPlane GUIDED = 15; PX4 OFFBOARD = 6 << 16 = 393216.
-    guided_custom_mode: int = int(PlaneMode.GUIDED)
+    # HEARTBEAT.custom_mode of the mode that obeys our commands (and that we request);
+    # None: the autopilot's, ArduPlane GUIDED = 15, PX4 OFFBOARD = 6 << 16 = 393216.
+    guided_custom_mode: int | None = None
     target_component: int = 1  # the autopilot's MAVLink component id
     source_component: int = MAV_COMP_ID_ONBOARD_COMPUTER  # ours
     position_rate_hz: float = 10.0  # GLOBAL_POSITION_INT
@@ -162,13 +175,28 @@ class CompanionConfig:
         if self.planner not in PLANNERS:
             raise ConfigError("planner", f"must be one of {sorted(PLANNERS)}, got "
                                          f"{fmt_value(self.planner)}")
-        if self.command_style not in TURN_STYLES:
-            raise ConfigError("command_style", f"must be one of {list(TURN_STYLES)}, got "
-                                               f"{fmt_value(self.command_style)}")
-        if self.body_rate_thrust is not None:
-            thrust = _number("body_rate_thrust", self.body_rate_thrust)
-            if not 0.0 <= thrust <= 1.0:
-                raise ConfigError("body_rate_thrust", f"must be in [0, 1], got {thrust:g}")
+        if self.autopilot not in AUTOPILOTS:
+            raise ConfigError("autopilot", f"must be one of {list(AUTOPILOTS)}, got "
+                                           f"{fmt_value(self.autopilot)}")
+        if self.command_style is not None:
+            valid = VALID_STYLES[self.autopilot]
+            if self.command_style not in valid:
+                why = {"body_rate": "ArduPlane reads a body-rate mask as wings level",
+                       "bank": "PX4 takes no roll-only setpoint: it needs thrust",
+                       "attitude": "ArduPlane is steered by its roll only (bank)"}.get(
+                    self.command_style, f"expected one of {list(valid)}")
+                raise ConfigError("command_style", f"{fmt_value(self.command_style)} does "
+                                  f"not fly {self.autopilot} ({why}); use "
+                                  f"{' or '.join(valid)}")
+        if _number("setpoint_rate_hz", self.setpoint_rate_hz) < 10.0:
+            raise ConfigError("setpoint_rate_hz", f"must be >= 10 (PX4 leaves OFFBOARD "
+                              f"COM_OF_LOSS_T after the last setpoint), got "
+                              f"{self.setpoint_rate_hz:g}")
+        if self.guided_timeout_s is not None:
+            _positive("guided_timeout_s", self.guided_timeout_s)
+        if not isinstance(self.fence_upload, bool):
+            raise ConfigError("fence_upload", f"expected true or false, got "
+                                              f"{fmt_value(self.fence_upload)}")
         if self.seed is not None:
             _integer("seed", self.seed, 0, 2**63 - 1)
         for name in ("planning_fraction", "late_tick_fraction"):
@@ -181,7 +209,8 @@ class CompanionConfig:
                      "attitude_rate_hz", "vfr_hud_rate_hz", "stream_retry_s",
                      "telemetry_timeout_s", "counters_period_s", "invalid_log_interval_s"):
             _positive(name, getattr(self, name))
-        _integer("guided_custom_mode", self.guided_custom_mode, 0, 2**32 - 1)
+        if self.guided_custom_mode is not None:
+            _integer("guided_custom_mode", self.guided_custom_mode, 0, 2**32 - 1)
         _integer("target_component", self.target_component, 0, 255)
         _integer("source_component", self.source_component, 1, 255)
         if self.log_level not in LOG_LEVELS:
@@ -193,6 +222,18 @@ class CompanionConfig:
     @property
     def mavlink_url(self) -> str:
         return self.mavlink if self.mavlink is not None else default_mavlink_url(self.uav_id)
+
+    @property
+    def style(self) -> str:
+        """The command style flown: the one given, or the autopilot's default."""
+        return self.command_style or VALID_STYLES[self.autopilot][0]
+
+    @property
+    def guided_mode(self) -> int:
+        """The custom mode that obeys the commands: the one given, or the autopilot's."""
+        if self.guided_custom_mode is not None:
+            return self.guided_custom_mode
+        return OFFBOARD_CUSTOM_MODE if self.autopilot == "px4" else int(PlaneMode.GUIDED)
 
     @property
     def rng_seed(self) -> int:
@@ -211,7 +252,9 @@ FLAGS: dict[str, str] = {
     "zenoh_config": "--zenoh-config",
     "signing_key": "--signing-key",
     "planner": "--planner",
+    "autopilot": "--autopilot",
     "command_style": "--command-style",
+    "fence_upload": "--no-fence-upload",
     "seed": "--seed",
     "log_level": "--log-level",
 }

@@ -114,6 +114,7 @@ from functools import cached_property
 import numpy as np
 
 from companion.command_grid import CommandGrid
+from companion.daemon.autopilot_setup import AutopilotSetup, CommandEncoder, profile_of
 from companion.daemon.bus import Oversized
 from companion.daemon.config import CompanionConfig
 from companion.fixed_wing import advance
@@ -126,11 +127,9 @@ from protocol.errors import MessageError, fmt_value
 from protocol.geodesy import enu_from_geodetic
 from protocol.mavlink_commands import (
     PlaneMode,
-    body_rate_command,
     mavlink2,
     set_message_interval,
     set_mode,
-    turn_command,
 )
 from protocol.messages import MAX_COORD_M, GroundFix, Plan, UavState, decode_as, encode
 from protocol.params import FleetParams
@@ -198,6 +197,8 @@ class Counters:
     plan_errors: int = 0
     mode_requests: int = 0
     stream_requests: int = 0
+    setpoints_streamed: int = 0  # px4: setpoints between ticks
+    repositions: int = 0  # ardupilot: the guided point moved to here after a lapse
 
     def as_dict(self) -> dict[str, int]:
         return {f.name: getattr(self, f.name) for f in fields(self)}
@@ -269,6 +270,7 @@ class _Warnings:
 
 
 _LOG_CHARS = 160  # longest key or error text quoted in one log line
+_OUTBOX_MAX = 64  # answers to the autopilot waiting for the next poll
 
 
 def _short(value: object) -> str:
@@ -299,11 +301,18 @@ class LinkSupervisor:
     """The autopilot link's state machine (module docstring); pure, time passed in."""
 
     REQUEST_GUIDED, REQUEST_STREAMS = "request_guided", "request_streams"
+    REQUEST_SETUP = "request_setup"
 
     def __init__(self, *, guided_mode: int, heartbeat_timeout_s: float, guided_retry_s: float,
                  stream_retry_s: float, telemetry_timeout_s: float,
-                 own_silence_s: float | None = None) -> None:
+                 own_silence_s: float | None = None,
+                 mode_name: Callable[[int | None], str] | None = None,
+                 guided_name: str = "GUIDED") -> None:
         self.guided_mode = int(guided_mode)
+        self.guided_name = guided_name
+        self._mode_name_of = mode_name
+        self.ready = True  # the autopilot's setup (its fence) allows commanding
+        self._lapsed = False  # our commands stopped longer than the autopilot's timeout
         self.heartbeat_timeout_s = heartbeat_timeout_s
         # Our commands stopped longer than this: a mode change is the autopilot's answer.
         self.own_silence_s = heartbeat_timeout_s if own_silence_s is None else own_silence_s
@@ -319,9 +328,22 @@ class LinkSupervisor:
 
     @property
     def commanding(self) -> bool:
-        return self.state in _COMMANDING
+        return self.state in _COMMANDING and self.ready
+
+    @property
+    def lapsed(self) -> bool:
+        """Our commands lapsed in GUIDED: the autopilot loiters about an old guided point."""
+        return self._lapsed and self.state is LinkState.ENGAGED
+
+    def resume(self) -> None:
+        """The guided point was moved to here: commanding goes on from a fresh point."""
+        if self._lapsed:
+            log.info("commanding again: the guided point moved to here first")
+        self._lapsed = False
 
     def _mode_name(self, number: int | None) -> str:
+        if self._mode_name_of is not None:
+            return self._mode_name_of(number)
         if number is None:
             return "unknown"
         try:
@@ -337,13 +359,19 @@ class LinkSupervisor:
         self.state = state
 
     def update(self, t: AircraftTelemetry, now_s: float, last_command_s: float | None,
-               can_command: bool = True) -> list[str]:
+               can_command: bool = True, ready: bool = True,
+               lapse_s: float | None = None) -> list[str]:
         """Advance the state machine at ``now_s``; the requests to send now.
 
         ``can_command`` False (no command could follow at the next tick) holds back the
-        GUIDED request of ENGAGING.
+        GUIDED request of ENGAGING. ``ready`` False (the autopilot's fence is not
+        confirmed yet) holds back GUIDED and every command. ``lapse_s`` (ArduPlane's
+        GUIDED timeout): our commands silent longer than that while in GUIDED is a lapse
+        (`lapsed`), after which ArduPlane loiters about its old guided point; the core
+        moves that point to here before its next command (`resume`).
         """
         actions: list[str] = []
+        self.ready = bool(ready)
         fresh = t.heartbeat_age_s(now_s) <= self.heartbeat_timeout_s
         guided = t.mode_number == self.guided_mode
         mode = self._mode_name(t.mode_number)
@@ -352,7 +380,7 @@ class LinkSupervisor:
             if fresh:
                 log.info("autopilot heartbeat: system %d, mode %s", t.system_id, mode)
                 self._enter(LinkState.ENGAGED if guided else LinkState.ENGAGING, now_s)
-                actions.append(self.REQUEST_STREAMS)
+                actions += [self.REQUEST_STREAMS, self.REQUEST_SETUP]
         elif state is LinkState.LOST:
             if fresh:
                 if self._before_loss is LinkState.YIELDED and not guided:
@@ -363,7 +391,7 @@ class LinkSupervisor:
                             "commanding again" if nxt in _COMMANDING else
                             "still not in GUIDED, hands off")
                 self._enter(nxt, now_s)
-                actions.append(self.REQUEST_STREAMS)
+                actions += [self.REQUEST_STREAMS, self.REQUEST_SETUP]
         elif not fresh:
             log.warning("autopilot heartbeat lost for %.1f s: commanding stopped",
                         t.heartbeat_age_s(now_s))
@@ -371,18 +399,20 @@ class LinkSupervisor:
             self._enter(LinkState.LOST, now_s)
         elif state is LinkState.ENGAGING and guided:
             log.info("autopilot in %s: commanding", mode)
+            self._lapsed = False  # entering GUIDED set its guided point here
             self._enter(LinkState.ENGAGED, now_s)
         elif state is LinkState.ENGAGED and not guided:
             silent_s = math.inf if last_command_s is None else now_s - last_command_s
             if silent_s > self.own_silence_s:
-                log.warning("autopilot left GUIDED for %s after %.1f s without our commands: "
-                            "GUIDED is requested again %s", mode, silent_s,
+                log.warning("autopilot left %s for %s after %.1f s without our commands: "
+                            "%s is requested again %s", self.guided_name, mode, silent_s,
+                            self.guided_name,
                             "now" if can_command else "once a fresh plan is ready")
                 self._enter(LinkState.ENGAGING, now_s)
             else:
-                log.warning("autopilot left GUIDED for %s on its own: commanding stopped; "
-                            "GUIDED is not re-requested until the autopilot is put back in "
-                            "it", mode)
+                log.warning("autopilot left %s for %s on its own: commanding stopped; "
+                            "%s is not re-requested until the autopilot is put back in it",
+                            self.guided_name, mode, self.guided_name)
                 self._enter(LinkState.YIELDED, now_s)
         elif state is LinkState.YIELDED and guided:
             log.info("autopilot back in %s: commanding", mode)
@@ -390,7 +420,15 @@ class LinkSupervisor:
         if self._last_mode is not None and t.mode_number != self._last_mode and fresh:
             log.info("autopilot mode %s -> %s", self._mode_name(self._last_mode), mode)
         self._last_mode = t.mode_number
-        if self.state is LinkState.ENGAGING and now_s >= self._next_guided_s and can_command:
+        if self.state is LinkState.ENGAGED and lapse_s is not None and not self._lapsed:
+            silent_s = math.inf if last_command_s is None else now_s - last_command_s
+            if last_command_s is not None and silent_s > lapse_s:
+                self._lapsed = True
+                log.warning("our commands stopped %.1f s ago (the autopilot's timeout is "
+                            "%.1f s): it loiters about its guided point again", silent_s,
+                            lapse_s)
+        if self.state is LinkState.ENGAGING and now_s >= self._next_guided_s and can_command \
+                and self.ready:
             actions.append(self.REQUEST_GUIDED)
             self._last_guided_s = now_s
             self._next_guided_s = now_s + self.guided_retry_s
@@ -538,6 +576,8 @@ class TickCommand:
     message: object | None  # the SET_ATTITUDE_TARGET, or None
     link_state: LinkState
     plan: PlanOutput | None = None  # the plan behind a "plan" or "fallback" command
+    # Sent just before ``message``: after a lapse, ArduPlane's guided point moved to here.
+    before: tuple = ()
 
 
 @dataclass(frozen=True, eq=False)
@@ -628,11 +668,22 @@ class CompanionCore:
         self.tracker = Tracker(config.tracker)
         self.telemetry = AircraftTelemetry(scenario.origin, self.uav_id,
                                            config.target_component or 1)
+        self.profile = profile_of(config.autopilot)
         self.supervisor = LinkSupervisor(
-            guided_mode=config.guided_custom_mode,
+            guided_mode=config.guided_mode,
             heartbeat_timeout_s=config.heartbeat_timeout_s,
             guided_retry_s=config.guided_retry_s, stream_retry_s=config.stream_retry_s,
-            telemetry_timeout_s=config.telemetry_timeout_s, own_silence_s=1.5 * self.period_s)
+            telemetry_timeout_s=config.telemetry_timeout_s, own_silence_s=1.5 * self.period_s,
+            mode_name=self.profile.mode_name, guided_name=self.profile.guided_name)
+        self.setup = AutopilotSetup(scenario, self.uav_id, config.autopilot,
+                                    target_component=config.target_component,
+                                    fence_upload=config.fence_upload,
+                                    guided_timeout_s=config.guided_timeout_s)
+        self.commands = CommandEncoder(scenario, self.uav_id, config.autopilot, config.style,
+                                       target_component=config.target_component)
+        self._outbox: list = []  # answers to the autopilot's messages, sent by poll
+        self._stream: tuple[float, float] | None = None  # (tick, u) being streamed (px4)
+        self._next_setpoint_s = math.inf
         self.counters = Counters()
         self._warn = _Warnings(config.invalid_log_interval_s)
         self._fix_seq = SequenceGuard()
@@ -845,6 +896,9 @@ class CompanionCore:
         except MessageError as exc:
             self.counters.telemetry_invalid += 1
             self._warn.warn("telemetry", now_s, "bad autopilot telemetry dropped: %s", exc)
+        replies = self.setup.on_message(msg, now_s)
+        if replies and len(self._outbox) < _OUTBOX_MAX:
+            self._outbox += replies
 
     # -- time-driven ----------------------------------------------------------------
     def _expire_peers(self, now_s: float) -> None:
@@ -862,33 +916,74 @@ class CompanionCore:
         return {i: p.track for i, p in sorted(self._peers.items()) if p.track is not None}
 
     def poll(self, now_s: float) -> list:
-        """MAVLink requests due at ``now_s`` (GUIDED, stream intervals)."""
+        """MAVLink messages due at ``now_s``: GUIDED / OFFBOARD and stream requests, the
+        autopilot setup (fence, parameters, the reposition after a lapse), answers to
+        the autopilot's messages, and (px4) the setpoints between ticks."""
         self._expire_peers(now_s)
         last = self._sent.last
-        actions = self.supervisor.update(self.telemetry, now_s, None if last is None else
-                                         last[0], self.can_command(now_s))
-        out = []
+        t = self.telemetry
+        lapse = self.setup.guided_timeout_s if self.profile.name == "ardupilot" else None
+        actions = self.supervisor.update(t, now_s, None if last is None else last[0],
+                                         self.can_command(now_s), ready=self.setup.ready,
+                                         lapse_s=lapse)
+        out, self._outbox = self._outbox, []
         cfg = self.config
         target = dict(target_system=self.uav_id, target_component=cfg.target_component)
         for action in actions:
             if action == LinkSupervisor.REQUEST_GUIDED:
                 self.counters.mode_requests += 1
-                out.append(self._mode_request(cfg.guided_custom_mode))
+                out.append(self._mode_request(cfg.guided_mode))
             elif action == LinkSupervisor.REQUEST_STREAMS:
                 self.counters.stream_requests += 1
+                vfr_hz = max(cfg.vfr_hud_rate_hz, 10.0) if self.profile.streams else \
+                    cfg.vfr_hud_rate_hz  # the energy loop differentiates the airspeed
                 for mid, rate in ((mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
                                    cfg.position_rate_hz),
                                   (mavlink2.MAVLINK_MSG_ID_ATTITUDE, cfg.attitude_rate_hz),
-                                  (mavlink2.MAVLINK_MSG_ID_VFR_HUD, cfg.vfr_hud_rate_hz)):
+                                  (mavlink2.MAVLINK_MSG_ID_VFR_HUD, vfr_hz)):
                     out.append(set_message_interval(mid, rate, **target))
+            elif action == LinkSupervisor.REQUEST_SETUP:
+                out += self.setup.restart(now_s)
+        out += self.setup.poll(t, now_s)
+        for line in self.setup.take_events():
+            log.info("%s", line)
+        out += self._stream_setpoint(now_s)
         return out
+
+    def _stream_setpoint(self, now_s: float) -> list:
+        """PX4: the setpoint of the tick's command again, from fresh telemetry, on a grid
+        of 1 / setpoint_rate_hz after the tick, until the next tick."""
+        if self._stream is None or not self.profile.streams or \
+                not self.supervisor.commanding:
+            return []
+        tick_s, u = self._stream
+        if now_s - tick_s > 1.25 * self.period_s:  # the next tick sent nothing
+            self._stream = None
+            return []
+        if now_s < self._next_setpoint_s:
+            return []
+        step = 1.0 / self.config.setpoint_rate_hz
+        self._next_setpoint_s += step * (math.floor((now_s - self._next_setpoint_s) / step) + 1)
+        if abs(now_s - (tick_s + self.period_s)) < 0.5 * step:
+            return []  # the next tick is due: it sends the new command
+        self.counters.setpoints_streamed += 1
+        return [self._turn_message(u, now_s)]
+
+    @property
+    def next_setpoint_s(self) -> float:
+        """When `poll` next streams a setpoint (inf when it does not stream)."""
+        if self._stream is None or not self.profile.streams or not self.supervisor.commanding:
+            return math.inf
+        return self._next_setpoint_s
 
     def _mode_request(self, mode: int):
         try:
-            return set_mode(PlaneMode(mode), target_system=self.uav_id)
-        except ValueError:  # not an ArduPlane mode number (e.g. PX4's OFFBOARD)
-            return mavlink2.MAVLink_set_mode_message(
-                self.uav_id, mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode)
+            if self.profile.name == "ardupilot":
+                return set_mode(PlaneMode(mode), target_system=self.uav_id)
+        except ValueError:  # not an ArduPlane mode number
+            pass
+        return mavlink2.MAVLink_set_mode_message(
+            self.uav_id, mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode)
 
     def _fallback_ok(self, at_s: float) -> bool:
         latest = self._latest
@@ -914,25 +1009,15 @@ class CompanionCore:
             return False
         return now_s - t.position_stamp_s <= self.config.telemetry_timeout_s
 
-    def _airspeed_m_s(self) -> float:
-        v = self.telemetry.airspeed_m_s
-        return float(v) if v is not None and v > 1.0 else self.scenario.fleet.speed_m_s
-
-    def _turn_message(self, u: float, tick_s: float):
-        cfg = self.config
-        boot_ms = max(0, int(round((tick_s - self.start_s) * 1e3)))
-        if cfg.command_style == "body_rate" and cfg.body_rate_thrust is not None:
-            return body_rate_command(u, target_system=self.uav_id,
-                                     target_component=cfg.target_component,
-                                     time_boot_ms=boot_ms, thrust=cfg.body_rate_thrust)
-        return turn_command(cfg.command_style, u, self._airspeed_m_s(),
-                            target_system=self.uav_id, target_component=cfg.target_component,
-                            time_boot_ms=boot_ms)
+    def _turn_message(self, u: float, at_s: float):
+        boot_ms = max(0, int(round((at_s - self.start_s) * 1e3)))
+        return self.commands.message(u, self.telemetry, at_s, boot_ms)
 
     def begin_tick(self, tick_s: float) -> TickCommand:
         """The one command of the tick at ``tick_s`` (send it at once)."""
         self.counters.ticks += 1
         self._last_tick_s = tick_s
+        streaming, self._stream = self._stream, None
         pending, self._pending = self._pending, None
         state = self.supervisor.state
         if not self.supervisor.commanding:
@@ -963,7 +1048,18 @@ class CompanionCore:
                                 " s old")
                 return TickCommand(tick_s, None, "withheld", None, state)
             return TickCommand(tick_s, None, "none", None, state)
+        if streaming is None:  # commanding (re)starts: a bumpless energy loop (px4)
+            self.commands.engage(self.setup.thrust_trim)
+        before = ()
+        if self.supervisor.lapsed:  # ArduPlane loiters far away: its guided point to here
+            reposition = self.setup.reposition_here(self.telemetry)
+            if reposition is not None:
+                self.counters.repositions += 1
+                before = (reposition,)
+            self.supervisor.resume()
         msg = self._turn_message(u, tick_s)
+        self._stream = (tick_s, u)
+        self._next_setpoint_s = tick_s + 1.0 / self.config.setpoint_rate_hz
         self._sent.add(tick_s, u)
         c = self.counters
         c.commands_sent += 1
@@ -973,7 +1069,7 @@ class CompanionCore:
             c.commands_fallback += 1
         else:
             c.commands_hold += 1
-        return TickCommand(tick_s, u, source, msg, state, plan)
+        return TickCommand(tick_s, u, source, msg, state, plan, before)
 
     def prepare_plan(self, plan_for_s: float, now_s: float) -> PlanRequest | None:
         """The inputs of the plan for the tick at ``plan_for_s``; None without telemetry."""
@@ -1050,7 +1146,8 @@ class CompanionCore:
         msg = UavState(uav_id=self.uav_id, position_m=tuple(float(c) for c in t.pos_enu_m),
                        heading_rad=wrap_pi(float(t.heading_rad)),
                        turn_rate_rad_s=float(t.turn_rate_rad_s or 0.0),
-                       speed_m_s=float(speed), mode=t.mode_name or "UNKNOWN",
+                       speed_m_s=float(speed),
+                       mode=self.profile.mode_name(t.mode_number).upper().replace(" ", "_"),
                        seq=self._state_seq_out, stamp_s=float(now_s))
         try:
             return encode(msg)

@@ -322,7 +322,8 @@ class CompanionService:
         gc.freeze()
         self._started = True
         log.info("relay-companion UAV %d ready: fleet %r, MAVLink %s, command style %s, "
-                 "token %s", cfg.uav_id, cfg.fleet, cfg.mavlink_url, cfg.command_style,
+                 "token %s", cfg.uav_id, cfg.fleet, cfg.mavlink_url,
+                 f"{cfg.autopilot} {cfg.style}",
                  core.token_key)
 
     def _enqueue(self, kind: str, key: str, value: object) -> None:
@@ -372,12 +373,15 @@ class CompanionService:
             if now >= next_counters:
                 self.log_counters()
                 next_counters = now + self.config.counters_period_s
-            self.link.wait(min(_MAX_WAIT_S, max(0.0, next_tick - self._clock())))
+            wake = min(next_tick, core.next_setpoint_s - self._unix_offset_s)  # px4 stream
+            self.link.wait(min(_MAX_WAIT_S, max(0.0, wake - self._clock())))
 
     def _tick(self, tick_mono: float, period: float) -> None:
         core = self.core
         tick_unix = self.unix(tick_mono)
         cmd = core.begin_tick(tick_unix)
+        for msg in cmd.before:
+            self.link.send(msg)
         if cmd.message is not None:
             self.link.send(cmd.message)
         self._log_tick(cmd)

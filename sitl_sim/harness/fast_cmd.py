@@ -1,5 +1,5 @@
-"""`relay-sim fast [SCENARIO] [--duration S] [--out DIR] [--seed S] [--planner P]`: the
-mission of `relay-sim run`, in fast time, in one process.
+"""`relay-sim fast [SCENARIO] [--duration S] [--out DIR] [--seed S] [--planner P]
+[--autopilot ardupilot|px4]`: the mission of `relay-sim run`, in fast time, in one process.
 
 The same ground traffic, autopilot state machine and aircraft model, and companion cores
 as the real-time mission, wired in memory (`sitl_sim.harness.fast_time`); the same
@@ -8,7 +8,10 @@ map.png and metrics.png in DIR. Deterministic for a seed: the planners get no wa
 budget. Experiment options: --metric (J_z of Eq. 30), --horizon (a Table 3 row),
 --speed and --max-turn-rate (fleet, Table 2), --uavs N (the first N UAVs), and
 --aircraft-start S to replay a real-time run's start (its autopilots boot S seconds
-after the traffic).
+after the traffic). --autopilot px4 flies relay-sitl's PX4 profile (OFFBOARD, streamed
+attitude and thrust setpoints) instead of its ArduPlane profile. The scenario's airspace
+is uploaded as each autopilot's geofence and verified before GUIDED / OFFBOARD, as
+relay-companion does.
 """
 
 from __future__ import annotations
@@ -63,7 +66,8 @@ def run(args: argparse.Namespace) -> int:
     result = run_fast(scenario, args.duration, args.seed, args.planner, metric=args.metric,
                       horizon_s=args.horizon, speed_m_s=args.speed,
                       max_turn_rate_rad_s=args.max_turn_rate, n_uavs=args.uavs,
-                      aircraft_start_s=args.aircraft_start, progress=not args.quiet)
+                      aircraft_start_s=args.aircraft_start, progress=not args.quiet,
+                      autopilot=args.autopilot)
     out = Path(args.out or default_out_dir("fast"))
     summ = write_outputs(result, out, plots=not args.no_plots)
     if not args.quiet:

@@ -6,11 +6,11 @@ mission runs as separate processes:
 - ground traffic: `sitl_sim.ground.publisher.GroundPublisher` over `Traffic` (seeded as
   relay-ground seeds it), its payloads caught by a `MemorySink`: GPS fixes at the GPS
   rate, truth at 1 / T_s;
-- one autopilot per UAV: the pure `sitl_sim.autopilot.autopilot.Autopilot` state machine
-  relay-sitl wraps, stepped on its physics grid (``sitl.rate_hz``) through
-  `sitl_sim.autopilot.aircraft` with the commanded turn rate. It starts in LOITER,
-  like the process, and obeys SET_ATTITUDE_TARGET only in GUIDED, decoding the bank
-  style (phi = atan(-v omega / g), so omega = -g tan(phi) / v);
+- one autopilot per UAV: the pure state machine relay-sitl wraps, of the profile
+  ``autopilot`` names (`sitl_sim.autopilot.make_autopilot`: ArduPlane's `Autopilot`,
+  which starts in LOITER and obeys SET_ATTITUDE_TARGET's roll only in GUIDED, or
+  `Px4Autopilot`, which starts in AUTO_LOITER and flies offboard attitude setpoints in
+  OFFBOARD), stepped on its physics grid (``sitl.rate_hz``), like the process;
 - one `companion.daemon.core.CompanionCore` per UAV, the pure core of relay-companion:
   tracker, planner, link supervision. Every message between an autopilot and its
   companion is packed into MAVLink 2 bytes and parsed back, as over UDP, so float32
@@ -32,7 +32,10 @@ One control period [t_k, t_(k+1)) of T_s:
        reaches the companions with the simulated time it was produced at. A HEARTBEAT
        (or a reply) is handed over at once and the companion's link supervision runs
        (`CompanionCore.poll`), as the service polls after every read of its link, so
-       GUIDED is requested as soon as the first heartbeat arrives. Positions, attitudes
+       GUIDED is requested as soon as the first heartbeat arrives, and the fence upload
+       (`companion.fence_upload`) runs its whole exchange at once. A PX4 companion's
+       setpoints between ticks go out when they are due (`CompanionCore.next_setpoint_s`),
+       on the physics grid. Positions, attitudes
        and speeds wait until the companion next reads its snapshot, and only the latest
        of each kind is handed over (`FastWorld._flush`): the snapshot keeps only the
        latest of each anyway, so the companion plans from exactly what it would hold.
@@ -77,12 +80,15 @@ log = logging.getLogger(__name__)
 FAST_EPOCH_UNIX_S = 1.7e9  # UNIX time of mission time 0 in fast time (any fixed value)
 # What a companion reads from its autopilot; the rest of the stream is not delivered.
 TELEMETRY_TYPES = frozenset({"HEARTBEAT", "GLOBAL_POSITION_INT", "ATTITUDE", "VFR_HUD",
-                             "COMMAND_ACK", "STATUSTEXT"})
+                             "COMMAND_ACK", "STATUSTEXT", "PARAM_VALUE", "WIND",
+                             "MISSION_COUNT", "MISSION_REQUEST", "MISSION_REQUEST_INT",
+                             "MISSION_ITEM_INT", "MISSION_ACK"})
 _GCS_SYSTEM, _GCS_COMPONENT = 255, 190  # a ground station's MAVLink ids
 # Kinds a companion's telemetry snapshot keeps only the latest of (`_Uav.pending`).
 _LATEST_ONLY = frozenset({"GLOBAL_POSITION_INT", "ATTITUDE", "VFR_HUD"})
 _UNREAD_STREAMS = ("SYS_STATUS", "GPS_RAW_INT", "HOME_POSITION", "EXTENDED_SYS_STATE")
 _EPS_S = 1e-9
+_EXCHANGE_MAX = 10_000  # messages of one exchange at one instant (a runaway guard)
 
 
 def apply_overrides(
@@ -156,13 +162,14 @@ class FastWorld:
 
     def __init__(self, scenario: Scenario, *, seed: int = 0, planner: str = "ga",
                  city=None, obstruction=None, fleet_name: str | None = None,
-                 aircraft_start_s: float | Mapping[int, float] = 0.0) -> None:
+                 aircraft_start_s: float | Mapping[int, float] = 0.0,
+                 autopilot: str = "ardupilot") -> None:
         from companion.daemon.config import CompanionConfig
         from companion.daemon.core import CompanionCore
         from companion.obstruction import Obstruction
         from protocol import keys
         from protocol.buildings import load_city
-        from sitl_sim.autopilot.autopilot import Autopilot, AutopilotConfig
+        from sitl_sim.autopilot import AutopilotConfig, make_autopilot
         from sitl_sim.ground.publisher import GroundPublisher, MemorySink
         from sitl_sim.ground.traffic import Traffic
         from sitl_sim.harness.mission import planner_seed
@@ -185,6 +192,7 @@ class FastWorld:
         self.t_s = 0.0  # simulated mission time
         self.aircraft_start_s = starts  # UAV id -> mission time its autopilot boots
         self.k = 0  # next control period
+        self.autopilot = autopilot  # "ardupilot" | "px4"
 
         self.traffic = Traffic.from_scenario(scenario, np.random.default_rng(self.seed))
         self.sink = MemorySink()
@@ -200,10 +208,11 @@ class FastWorld:
                                         scenario.desired_weight)
         self.uavs: list[_Uav] = []
         for u in scenario.uavs:
-            ap = Autopilot(AutopilotConfig.from_scenario(scenario, u.id))
+            ap = make_autopilot(AutopilotConfig.from_scenario(scenario, u.id,
+                                                              profile=autopilot))
             config = CompanionConfig(scenario=Path(scenario.source), uav_id=u.id,
                                      fleet=self.fleet_name, planner=planner,
-                                     seed=planner_seed(self.seed, u.id))
+                                     seed=planner_seed(self.seed, u.id), autopilot=autopilot)
             core = CompanionCore(scenario, config, rng=np.random.default_rng(config.seed),
                                  obstruction=self.obstruction, start_s=self.epoch_s)
             ap_mav = mavlink2.MAVLink(None, srcSystem=u.id, srcComponent=ap.component_id)
@@ -221,6 +230,10 @@ class FastWorld:
             if uav.start_s == 0.0:
                 self._boot(uav, 0.0)
         self.heartbeat_period_s = float(self.uavs[0].core.config.heartbeat_period_s)
+        cfg = self.uavs[0].core.config
+        # PX4 setpoints stream between the ticks; ArduPlane gets one command per tick.
+        self.command_period_s = 1.0 / cfg.setpoint_rate_hz if autopilot == "px4" else \
+            self.period_s
 
     def _boot(self, uav: _Uav, t_s: float) -> None:
         uav.booted = True
@@ -231,9 +244,24 @@ class FastWorld:
         supervision asks for at once (GUIDED, stream rates), as the service polls after
         every read of its link."""
         if self._to_companion(uav, outgoing, t_s):
-            self._flush(uav)
-            for msg in uav.core.poll(self.epoch_s + t_s):
-                self._to_autopilot(uav, msg, t_s)
+            self._exchange(uav, [], t_s)
+
+    def _exchange(self, uav: _Uav, messages, t_s: float) -> None:
+        """``messages`` to the autopilot, and the conversation that follows at ``t_s``:
+        after every reply the companion polls (as the service does after every read)
+        and what it asks goes out too, until neither side has more to say."""
+        queue = list(messages)
+        poll = not queue
+        for _ in range(_EXCHANGE_MAX):
+            if poll:
+                self._flush(uav)
+                queue += uav.core.poll(self.epoch_s + t_s)
+                poll = False
+            if not queue:
+                return
+            poll = self._to_autopilot(uav, queue.pop(0), t_s)
+        raise RuntimeError(f"UAV {uav.id}: the companion and its autopilot did not stop "
+                           f"talking at t = {t_s:.3f} s")
 
     # -- links -----------------------------------------------------------------------
     def _to_companion(self, uav: _Uav, outgoing, t_s: float) -> bool:
@@ -261,17 +289,19 @@ class FastWorld:
         for t_s, _, msg in items:
             uav.core.on_telemetry(_wire(uav.ap_mav, msg), self.epoch_s + t_s)
 
-    def _to_autopilot(self, uav: _Uav, msg, t_s: float) -> None:
+    def _to_autopilot(self, uav: _Uav, msg, t_s: float) -> bool:
+        """One message to the autopilot; True if its replies want the companion to poll."""
         if not uav.booted:
-            return  # nobody listens yet: the datagram is lost, as over UDP
+            return False  # nobody listens yet: the datagram is lost, as over UDP
         wire = _wire(uav.co_mav, msg)
         replies = uav.autopilot.handle(wire)
         kind = wire.get_type()
         if kind == "SET_ATTITUDE_TARGET":
             uav.arrivals_s.append(t_s)
-        self._to_companion(uav, replies, t_s)
+        urgent = self._to_companion(uav, replies, t_s)
         if kind == "COMMAND_LONG" and wire.command == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL:
             self._telemetry_plan(uav)
+        return urgent
 
     def _telemetry_plan(self, uav: _Uav) -> None:
         """Switch off the streams no companion reads, as a ground station would."""
@@ -311,10 +341,10 @@ class FastWorld:
         for uav in self.uavs:
             self._flush(uav)
             out = uav.core.step(now)
-            for msg in out.requests:
-                self._to_autopilot(uav, msg, t)
+            sent = [*out.requests, *out.tick.before]
             if out.tick.message is not None:
-                self._to_autopilot(uav, out.tick.message, t)
+                sent.append(out.tick.message)
+            self._exchange(uav, sent, t)
             if out.plan is not None and out.plan.payload is not None:
                 plans.append((uav, out.plan.key, out.plan.payload))
                 uav.peers_seen.update(out.plan.request.peer_ids)
@@ -340,6 +370,8 @@ class FastWorld:
                         continue
                     self._boot(uav, t)
                 self._deliver(uav, uav.autopilot.advance(t - uav.start_s), t)
+                if uav.core.next_setpoint_s <= self.epoch_s + t + _EPS_S:  # PX4's stream
+                    self._exchange(uav, [], t)
 
 
 def _aircraft_starts(value: float | Mapping[int, float], uav_ids: list[int]
@@ -400,6 +432,7 @@ def run_fast(
     obstruction=None,
     on_period: Callable | None = None,
     progress: bool = False,
+    autopilot: str = "ardupilot",
 ):
     """A whole mission in fast time; returns its `MissionResult` (writes nothing).
 
@@ -408,20 +441,24 @@ def run_fast(
     (one value, or one per UAV id) boots the autopilots that long after the traffic
     starts, holding the UAVs at their start positions until then: a real-time run
     starts them once relay-ground publishes, and `replay_aircraft_starts` of its
-    summary replays that start.
+    summary replays that start. ``autopilot`` picks the stand-in's profile and the
+    companions' autopilot type ("ardupilot" or "px4").
     """
-    from sitl_sim.harness.mission import PLANNER_CHOICES, MissionResult
+    from sitl_sim.harness.mission import AUTOPILOT_CHOICES, PLANNER_CHOICES, MissionResult
 
     if not (math.isfinite(duration_s) and duration_s > 0):
         raise ProtocolError("--duration", f"must be a finite number > 0, got {duration_s!r}")
     if planner not in PLANNER_CHOICES:
         raise ProtocolError("--planner", f"must be one of {list(PLANNER_CHOICES)}, got "
                                          f"{planner!r}")
+    if autopilot not in AUTOPILOT_CHOICES:
+        raise ProtocolError("--autopilot", f"must be one of {list(AUTOPILOT_CHOICES)}, got "
+                                           f"{autopilot!r}")
     sc = apply_overrides(scenario, metric=metric, horizon_s=horizon_s, speed_m_s=speed_m_s,
                          max_turn_rate_rad_s=max_turn_rate_rad_s, n_uavs=n_uavs)
     wall0 = time.perf_counter()
     world = FastWorld(sc, seed=seed, planner=planner, city=city, obstruction=obstruction,
-                      aircraft_start_s=aircraft_start_s)
+                      aircraft_start_s=aircraft_start_s, autopilot=autopilot)
     n_periods = max(1, int(math.floor(duration_s / world.period_s + 1e-9)))
     bar = None
     if progress:
@@ -445,10 +482,13 @@ def run_fast(
         "companion_counters": {str(u.id): u.core.counters.as_dict() for u in world.uavs},
         "final_modes": {str(u.id): u.autopilot.mode.name for u in world.uavs},
         "aircraft_start_s": {str(u.id): u.start_s for u in world.uavs},
+        "autopilot": autopilot,
+        "fence": {str(u.id): u.core.setup.fence_state for u in world.uavs},
     }
     log.info("fast mission: %d periods in %.2f s of wall time", n_periods, wall)
     return MissionResult(
         mode="fast", scenario=sc, duration_s=float(duration_s), seed=int(seed), planner=planner,
         records=list(world.recorder.records),
         command_arrivals_s={u.id: np.asarray(u.arrivals_s) for u in world.uavs},
-        final_network=world.recorder.last_network, extras=extras)
+        final_network=world.recorder.last_network, extras=extras,
+        command_period_s=world.command_period_s)

@@ -39,6 +39,7 @@ if TYPE_CHECKING:
     from protocol.scenario import Scenario
 
 __all__ = [
+    "AUTOPILOT_CHOICES",
     "MissionResult",
     "summary",
     "timeseries_rows",
@@ -54,6 +55,7 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 PLANNER_CHOICES = ("ga", "exhaustive", "random", "loiter", "none")
+AUTOPILOT_CHOICES = ("ardupilot", "px4")  # relay-sitl --profile, relay-companion --autopilot
 
 _METRIC_FIELDS = ("gmc", "wcc", "mgmc", "beta", "weak_links")
 
@@ -71,6 +73,9 @@ class MissionResult:
     command_arrivals_s: dict[int, np.ndarray]  # UAV id -> arrival times, mission clock
     final_network: NetworkEval | None = None
     extras: dict[str, Any] = field(default_factory=dict)
+    # The expected interval between commands: the control period (ArduPlane, one per
+    # tick), or the setpoint period (PX4, streamed between ticks).
+    command_period_s: float | None = None
 
     @property
     def uav_ids(self) -> tuple[int, ...]:
@@ -88,9 +93,13 @@ class MissionResult:
     def control_period_s(self) -> float:
         return self.scenario.planner.control_period_s
 
+    @property
+    def command_interval_s(self) -> float:
+        return self.command_period_s or self.control_period_s
+
     def command_stats(self) -> dict[int, CommandStats]:
-        return {uid: command_stats(self.command_arrivals_s.get(uid, ()), self.control_period_s)
-                for uid in self.uav_ids}
+        return {uid: command_stats(self.command_arrivals_s.get(uid, ()),
+                                   self.command_interval_s) for uid in self.uav_ids}
 
     def means(self) -> dict[str, float]:
         return series_means(self.records)
@@ -103,7 +112,7 @@ def _finite_or_none(x: float) -> float | None:
 def summary(result: MissionResult) -> dict[str, Any]:
     """The summary.json object of ``result``."""
     stats = result.command_stats()
-    period = result.control_period_s
+    period = result.command_interval_s
     jitters = []
     for uid in result.uav_ids:
         t = np.sort(np.asarray(result.command_arrivals_s.get(uid, ()), dtype=float))
@@ -119,7 +128,8 @@ def summary(result: MissionResult) -> dict[str, Any]:
         "metric": result.scenario.planner.metric,
         "horizon_steps_s": list(result.scenario.planner.horizon_steps_s),
         "desired_weight": result.scenario.desired_weight,
-        "control_period_s": period,
+        "control_period_s": result.control_period_s,
+        "command_period_s": period,
         "duration_s": result.duration_s,
         "periods": len(result.records),
         "uavs": [{"id": uid, **stats[uid].to_json()} for uid in result.uav_ids],
@@ -235,7 +245,7 @@ def _positive_seconds(text: str) -> float:
 
 
 def add_common_arguments(p: argparse.ArgumentParser, *, default_duration_s: float) -> None:
-    """SCENARIO --duration --out --seed --planner, shared by `run` and `fast`."""
+    """SCENARIO --duration --out --seed --planner --autopilot, shared by `run` and `fast`."""
     p.add_argument("scenario", nargs="?", default=str(DEFAULT_SCENARIO),
                    help=f"scenario file (default: the built-in {DEFAULT_SCENARIO.name})")
     p.add_argument("--duration", type=_positive_seconds, default=default_duration_s,
@@ -246,3 +256,7 @@ def add_common_arguments(p: argparse.ArgumentParser, *, default_duration_s: floa
                    help="seed of the ground traffic and the planners (default 0)")
     p.add_argument("--planner", choices=PLANNER_CHOICES, default="ga",
                    help="trajectory planner of every UAV (default ga)")
+    p.add_argument("--autopilot", choices=AUTOPILOT_CHOICES, default="ardupilot",
+                   help="the autopilot flown: relay-sitl's ArduPlane profile (GUIDED, roll "
+                        "commands) or its PX4 profile (OFFBOARD, attitude and thrust "
+                        "setpoints streamed at 20 Hz); default ardupilot")

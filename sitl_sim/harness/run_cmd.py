@@ -1,5 +1,5 @@
-"""`relay-sim run [SCENARIO] [--duration S] [--out DIR] [--seed S] [--planner P]`: a whole
-mission over localhost, as real processes.
+"""`relay-sim run [SCENARIO] [--duration S] [--out DIR] [--seed S] [--planner P]
+[--autopilot ardupilot|px4]`: a whole mission over localhost, as real processes.
 
 Theory of operation. `LiveMission(config).run()` does ``startup()``, ``main_loop()`` and
 ``shutdown()``, the shape of every service in this project:
@@ -10,13 +10,14 @@ startup
     sockets, then the children, each the console script a user would type, logging to
     ``DIR/logs/<name>.log``:
 
-    - one ``relay-companion`` per UAV (Zenoh client of a router; with several routers the
-      companions are dealt round-robin across them), listening for its autopilot on a
-      free UDP port;
+    - one ``relay-companion --autopilot A`` per UAV (Zenoh client of a router; with
+      several routers the companions are dealt round-robin across them), listening for
+      its autopilot on a free UDP port;
     - once every companion's liveliness token is up (it declares it after its planner
       has warmed up) or ``token_wait_s`` has passed, ``relay-ground`` with the mission
       seed and its truth rate set to 1 / T_s; its first truth epoch is mission time 0;
-    - then one ``relay-sitl`` per UAV, with ``--link udpout`` to its companion, a SECOND
+    - then one ``relay-sitl --profile A`` per UAV (A: ``--autopilot``, ardupilot or
+      px4), with ``--link udpout`` to its companion, a SECOND
       ``--link udpout`` to the recorder, and ``--tlog DIR/uav<N>.tlog``. So every
       companion has ground tracks by the time its aircraft talks to it, as in fast
       time; the aircraft boot a fraction of a second after mission time 0 (measured
@@ -85,6 +86,7 @@ class RunConfig:
     duration_s: float = 60.0
     seed: int = 0
     planner: str = "ga"
+    autopilot: str = "ardupilot"  # relay-sitl --profile and relay-companion --autopilot
     fleet: str = keys.DEFAULT_FLEET
     zenoh_routers: tuple[str, ...] = ()  # external routers; empty: an embedded one
     companion_args: tuple[str, ...] = ()  # extra flags for every relay-companion
@@ -95,7 +97,7 @@ class RunConfig:
     plots: bool = True
 
     def __post_init__(self) -> None:
-        from sitl_sim.harness.mission import PLANNER_CHOICES
+        from sitl_sim.harness.mission import AUTOPILOT_CHOICES, PLANNER_CHOICES
         from sitl_sim.harness.router import check_endpoint
 
         if not (math.isfinite(self.duration_s) and self.duration_s > 0):
@@ -104,6 +106,9 @@ class RunConfig:
         if self.planner not in PLANNER_CHOICES:
             raise ProtocolError("--planner", f"must be one of {list(PLANNER_CHOICES)}, got "
                                              f"{self.planner!r}")
+        if self.autopilot not in AUTOPILOT_CHOICES:
+            raise ProtocolError("--autopilot", f"must be one of {list(AUTOPILOT_CHOICES)}, "
+                                               f"got {self.autopilot!r}")
         keys.check_name(self.fleet, "--fleet")
         for ep in self.zenoh_routers:
             check_endpoint(ep)
@@ -217,7 +222,7 @@ class LiveMission:
                 "--mavlink", f"udpin:127.0.0.1:{port}", "--fleet", cfg.fleet,
                 "--zenoh-config", str(client_cfgs[i % len(client_cfgs)]),
                 "--planner", cfg.planner, "--seed", str(planner_seed(cfg.seed, u.id)),
-                *cfg.companion_args)))
+                "--autopilot", cfg.autopilot, *cfg.companion_args)))
         self._wait_for_tokens()
 
         self.processes.start(ChildSpec("ground", (
@@ -230,6 +235,7 @@ class LiveMission:
             tlog = out / f"uav{u.id}.tlog"
             self.processes.start(ChildSpec(f"sitl-{u.id}", (
                 sitl, "--scenario", scenario_arg, "--uav-id", str(u.id),
+                "--profile", cfg.autopilot,
                 "--link", f"udpout:127.0.0.1:{self._uav_ports[u.id]}",
                 "--link", self.aircraft.link_url(u.id), "--tlog", str(tlog), "-v")))
             self._tlog_followers[u.id] = TlogFollower(tlog)
@@ -358,7 +364,7 @@ class LiveMission:
             mode="run", scenario=sc, duration_s=self.config.duration_s, seed=self.config.seed,
             planner=self.config.planner, records=list(self.recorder.records),
             command_arrivals_s=arrivals, final_network=self.recorder.last_network,
-            extras=self._extras(codes))
+            extras=self._extras(codes), command_period_s=self.command_period_s)
         if self.recorder.records:
             summ = write_outputs(result, self.config.out_dir, self.city,
                                  plots=self.config.plots)
@@ -405,11 +411,22 @@ class LiveMission:
         return np.array([mission_s(r.stamp_s) for r in records
                          if r.msg_id == SET_ATTITUDE_TARGET_ID])
 
+    @property
+    def command_period_s(self) -> float:
+        """The expected interval between commands: one per control period (ArduPlane), or
+        the companion's setpoint period (PX4, streamed between ticks)."""
+        from companion.daemon.config import CompanionConfig
+
+        if self.config.autopilot == "px4":
+            return 1.0 / CompanionConfig.__dataclass_fields__["setpoint_rate_hz"].default
+        return self.scenario.planner.control_period_s
+
     def mode_changes(self, uav_id: int) -> list[tuple[float, str]]:
         """(mission time, mode name) of every mode the recorder link saw UAV ``uav_id`` in."""
-        from protocol.mavlink_commands import mode_name
+        from companion.daemon.autopilot_setup import profile_of
 
-        return [(self.to_mission_time(m.recv_unix_s), mode_name(m.mode_number))
+        name = profile_of(self.config.autopilot).mode_name
+        return [(self.to_mission_time(m.recv_unix_s), name(m.mode_number))
                 for m in self.aircraft.modes(uav_id)]
 
     def companion_log(self, uav_id: int) -> CompanionLog:
@@ -424,6 +441,7 @@ class LiveMission:
             "zenoh_routers": self.endpoints,
             "embedded_router": bool(self.routers),
             "fleet": self.config.fleet,
+            "autopilot": self.config.autopilot,
             "wall_time_s": time.monotonic() - self._t_start,
             "epoch0_unix_s": self.epoch0_unix_s,
             "plans_seen": {str(k): v for k, v in sorted(self.truth.plans.items())},
@@ -523,8 +541,8 @@ def run(args: argparse.Namespace) -> int:
     out = args.out or default_out_dir("run")
     config = RunConfig(scenario_path=Path(args.scenario), out_dir=Path(out),
                        duration_s=args.duration, seed=args.seed, planner=args.planner,
-                       fleet=args.fleet, zenoh_routers=tuple(args.zenoh_router),
-                       plots=not args.no_plots)
+                       autopilot=args.autopilot, fleet=args.fleet,
+                       zenoh_routers=tuple(args.zenoh_router), plots=not args.no_plots)
     result = run_mission(config)
     if result is None or not result.records:
         return 1

@@ -38,8 +38,19 @@ SCENARIO_JSON = {
 }
 
 
-def scenario():
-    return parse_scenario(json.loads(json.dumps(SCENARIO_JSON)))
+# A keep-in square, a no-fly zone and a band around the test scenario's UAVs.
+AIRSPACE_JSON = {
+    "keep_in_m": [[-1500.0, -1500.0], [1500.0, -1500.0], [1500.0, 1500.0], [-1500.0, 1500.0]],
+    "altitude_band_m": [40.0, 160.0],
+    "no_fly_m": [[[600.0, 600.0], [900.0, 600.0], [900.0, 900.0]]],
+}
+
+
+def scenario(airspace: dict | None = None):
+    raw = json.loads(json.dumps(SCENARIO_JSON))
+    if airspace is not None:
+        raw["airspace"] = airspace
+    return parse_scenario(raw)
 
 
 def write_scenario(directory: Path) -> Path:
@@ -92,6 +103,9 @@ class IdealAutopilot:
     silent: list = field(default_factory=list)
     boot_s: float = 0.0  # first heartbeat and telemetry
     received: list = field(default_factory=list)  # (time_s, msg)
+    # Parameters it answers PARAM_SET / PARAM_REQUEST_READ of; others get no answer.
+    params: dict = field(default_factory=dict)
+    obeys_mode: int = int(PlaneMode.GUIDED)  # the mode it takes turn commands in
 
     def __post_init__(self) -> None:
         self._next_stream_s = self.boot_s
@@ -99,7 +113,7 @@ class IdealAutopilot:
         self._outbox: list = []
 
     def _u(self) -> float:
-        if self.mode == PlaneMode.GUIDED and self.command is not None:
+        if self.mode == self.obeys_mode and self.command is not None:
             return self.command
         return float(self.state[3])
 
@@ -160,12 +174,18 @@ class IdealAutopilot:
         """A message from the companion, at the current time."""
         self.received.append((self.now_s, msg))
         kind = msg.get_type()
-        if kind == "SET_ATTITUDE_TARGET" and self.mode == PlaneMode.GUIDED:
+        if kind == "SET_ATTITUDE_TARGET" and self.mode == self.obeys_mode:
             cmd = decode_turn_command(msg, self.fleet.speed_m_s)
             if cmd is not None:
                 self.command = cmd.turn_rate_rad_s
         elif kind == "SET_MODE" and msg.target_system == self.system_id:
             self.set_mode(int(msg.custom_mode))
+        elif kind in ("PARAM_SET", "PARAM_REQUEST_READ") and msg.param_id in self.params:
+            if kind == "PARAM_SET":
+                self.params[msg.param_id] = float(msg.param_value)
+            self._emit(wire(M.MAVLink_param_value_message(
+                msg.param_id.encode(), self.params[msg.param_id], M.MAV_PARAM_TYPE_REAL32,
+                len(self.params), 0), self.system_id))
 
     def set_mode(self, mode: int) -> None:
         if mode != self.mode:

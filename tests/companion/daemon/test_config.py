@@ -29,8 +29,10 @@ def test_defaults_follow_the_uav_id():
     c = CompanionConfig(scenario=Path("s.json"), uav_id=3)
     assert c.mavlink_url == "udpin:127.0.0.1:14542" == default_mavlink_url(3)
     assert c.rng_seed == 3 and CompanionConfig(Path("s"), 3, seed=11).rng_seed == 11
-    assert (c.planner, c.command_style, c.fleet) == ("ga", "bank", "default")
-    assert c.guided_custom_mode == 15 and c.source_component == 191
+    assert (c.planner, c.autopilot, c.style, c.fleet) == ("ga", "ardupilot", "bank", "default")
+    assert c.guided_mode == 15 and c.source_component == 191 and c.fence_upload
+    px4 = CompanionConfig(scenario=Path("s.json"), uav_id=3, autopilot="px4")
+    assert (px4.style, px4.guided_mode, px4.setpoint_rate_hz) == ("attitude", 393216, 20.0)
 
 
 def test_example_toml_loads_and_documents_every_key():
@@ -62,14 +64,18 @@ def test_toml_values_paths_and_tracker_table(tmp_path):
 def test_cli_overrides_toml(tmp_path):
     f = tmp_path / "c.toml"
     f.write_text('scenario = "a.json"\nuav_id = 2\nplanner = "exhaustive"\nfleet = "blue"\n'
-                 'command_style = "body_rate"\nseed = 5\nmavlink = "udpin:0.0.0.0:15000"\n'
+                 'autopilot = "px4"\ncommand_style = "body_rate"\nseed = 5\n'
+                 'mavlink = "udpin:0.0.0.0:15000"\n'
                  'zenoh_listen = ["tcp/0.0.0.0:7447"]\n')
     c = parse(["--config", str(f)])
     assert (c.planner, c.fleet, c.seed, c.uav_id) == ("exhaustive", "blue", 5, 2)
+    assert (c.autopilot, c.style, c.fence_upload) == ("px4", "body_rate", True)
     c = parse(["--config", str(f), "--planner", "random", "--uav-id", "4", "--seed", "9",
-               "--scenario", "b.json", "--command-style", "bank", "--mavlink",
+               "--scenario", "b.json", "--autopilot", "ardupilot", "--command-style", "bank",
+               "--no-fence-upload", "--mavlink",
                "udpout:127.0.0.1:16000", "--zenoh-listen", "tcp/127.0.0.1:7448", "-v"])
     assert (c.planner, c.uav_id, c.seed, c.command_style) == ("random", 4, 9, "bank")
+    assert c.autopilot == "ardupilot" and not c.fence_upload
     assert c.scenario == Path("b.json") and c.mavlink == "udpout:127.0.0.1:16000"
     assert c.zenoh_listen == ("tcp/127.0.0.1:7448",) and c.log_level == "DEBUG"
     assert c.fleet == "blue"  # no flag: the file's value stays
@@ -96,7 +102,12 @@ def test_the_flag_wins_whenever_given(file_planner, flag_planner, timeout, uav):
     ("uav_id = 0", "c.toml: uav_id"),
     ("uav_id = 1.5", "c.toml: uav_id"),
     ('fleet = "a/b"', "c.toml: fleet"),
-    ("body_rate_thrust = 2.0", "c.toml: body_rate_thrust"),
+    ('autopilot = "inav"', "c.toml: autopilot"),
+    ('command_style = "body_rate"', "c.toml: command_style"),  # ArduPlane: wings level
+    ('autopilot = "px4"\ncommand_style = "bank"', "c.toml: command_style"),
+    ("setpoint_rate_hz = 5", "c.toml: setpoint_rate_hz"),
+    ("guided_timeout_s = 0", "c.toml: guided_timeout_s"),
+    ('fence_upload = "no"', "c.toml: fence_upload"),
     ("zenoh_connect = [1]", "c.toml: zenoh_connect"),
     ('log_level = "LOUD"', "c.toml: log_level"),
     ("heartbeat_timeout_s = nan", "c.toml: heartbeat_timeout_s"),
@@ -157,6 +168,11 @@ def test_bad_flags_and_urls_exit_2_with_one_line(tmp_path, capsys):
          "--config"),
         (["--scenario", str(scen), "--uav-id", "1"], "version"),  # the scenario is empty
         (["--scenario", str(tmp_path / "gone.json"), "--uav-id", "1"], "gone.json"),
+        # a style that does not fly the autopilot: ArduPlane reads body rates as level
+        (["--scenario", str(scen), "--uav-id", "1", "--command-style", "body_rate"],
+         "--command-style"),
+        (["--scenario", str(scen), "--uav-id", "1", "--autopilot", "px4", "--command-style",
+          "bank"], "--command-style"),
     ]
     for argv, needle in cases:
         code, err = _main(argv, capsys)

@@ -361,9 +361,10 @@ def test_supervisor_engages_yields_loses_and_resumes(caplog):
                          guided_retry_s=1.0, stream_retry_s=5.0, telemetry_timeout_s=2.0)
     t = AircraftTelemetry(scenario().origin, 1)
     G, L = LinkSupervisor.REQUEST_GUIDED, LinkSupervisor.REQUEST_STREAMS
+    S = LinkSupervisor.REQUEST_SETUP  # the autopilot's setup (fence, parameters)
     assert sup.update(t, 0.0, None) == [] and sup.state is LinkState.WAITING
     t = t.apply(_hb(PlaneMode.LOITER), 0.5)
-    assert sup.update(t, 0.5, None) == [L, G] and sup.state is LinkState.ENGAGING
+    assert sup.update(t, 0.5, None) == [L, S, G] and sup.state is LinkState.ENGAGING
     assert sup.update(t, 1.0, None) == []  # the retry waits guided_retry_s
     t = t.apply(_hb(PlaneMode.LOITER), 1.5)
     assert sup.update(t, 1.5, None) == [G]
@@ -388,7 +389,12 @@ def test_supervisor_engages_yields_loses_and_resumes(caplog):
     assert sum("heartbeat lost" in r.getMessage() for r in caplog.records) == 1
     # It returns in LOITER (its failsafe answered the outage): GUIDED is re-requested.
     t = t.apply(_hb(PlaneMode.LOITER), 10.5)
-    assert sup.update(t, 10.5, 8.0) == [L, G] and sup.state is LinkState.ENGAGING
+    assert sup.update(t, 10.5, 8.0) == [L, S, G] and sup.state is LinkState.ENGAGING
+    # Until the setup is ready (the fence confirmed) GUIDED waits, and nothing commands.
+    t = t.apply(_hb(PlaneMode.LOITER), 11.5)
+    assert sup.update(t, 11.5, 8.0, ready=False) == [] and not sup.commanding
+    t = t.apply(_hb(PlaneMode.LOITER), 12.5)
+    assert sup.update(t, 12.5, 8.0, ready=True) == [G]
 
 
 def test_leaving_guided_after_our_own_silence_re_requests_it():
@@ -397,7 +403,8 @@ def test_leaving_guided_after_our_own_silence_re_requests_it():
     t = AircraftTelemetry(scenario().origin, 1).apply(_hb(PlaneMode.GUIDED), 0.0)
     sup.update(t, 0.0, None)
     assert sup.state is LinkState.ENGAGED
-    # Our process stalled 4 s; the autopilot's GUIDED timeout put it in LOITER.
+    # Our process stalled 4 s, and the autopilot went to LOITER meanwhile (a GCS, a
+    # failsafe, or a release that leaves GUIDED on its timeout).
     t = t.apply(_hb(PlaneMode.LOITER), 4.2)
     assert LinkSupervisor.REQUEST_GUIDED in sup.update(t, 4.2, 0.0)
     assert sup.state is LinkState.ENGAGING
@@ -550,25 +557,6 @@ def test_commands_stop_when_the_heartbeat_is_lost_and_resume_with_guided():
     assert ap.mode == PlaneMode.GUIDED
     assert outs[-1].tick.source == "plan"
     assert len(outs) * period == 16.0
-
-
-def test_body_rate_style_and_thrust():
-    core = make_core(command_style="body_rate", body_rate_thrust=0.6)
-    ap = make_autopilot(core)
-    outs = run_loop(core, ap, 4)
-    msg = wire(outs[-1].tick.message, 1, 191)
-    assert msg.type_mask == 128 and msg.thrust == pytest.approx(0.6)
-    assert decode_turn_command(msg, 20.0).style == "body_rate"
-
-
-def test_px4_offboard_mode_is_requested_by_its_custom_mode():
-    offboard = 6 << 16
-    core = make_core(guided_custom_mode=offboard)
-    ap = make_autopilot(core)
-    run_loop(core, ap, 4)
-    requests = ap.sent_of("SET_MODE")
-    assert requests and all(m.custom_mode == offboard for _, m in requests)
-    assert ap.mode == offboard and core.link_state is LinkState.ENGAGED
 
 
 def test_two_companions_plan_around_each_other():

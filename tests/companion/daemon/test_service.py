@@ -239,3 +239,17 @@ def test_signal_handlers_only_set_flags():
     finally:
         for s, handler in old.items():
             signal.signal(s, handler)
+
+
+def test_px4_setpoints_stream_between_ticks_on_their_own_grid(tmp_path):
+    h = Harness(tmp_path, duration_s=8.0, autopilot="px4")
+    h.run()
+    assert h.autopilot.mode == 6 << 16  # OFFBOARD, entered once the setpoints flowed
+    cmds = np.array(h.commands())
+    late = cmds[cmds >= 3.0]
+    # The service wakes for each setpoint: 20 Hz on the grid of the ticks, no gap.
+    assert len(late) / (late[-1] - late[0]) == pytest.approx(20.0, rel=0.05)
+    off = np.remainder(late + 0.025, 0.05) - 0.025  # UNIX-time floats: 1e-6 s apart
+    assert np.abs(off).max() < 1e-5 and np.diff(late).max() <= 0.05 + 1e-5
+    c = h.service.core.counters
+    assert c.setpoints_streamed > 9 * c.commands_sent * 0.9
