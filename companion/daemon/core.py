@@ -271,6 +271,7 @@ class _Warnings:
 
 _LOG_CHARS = 160  # longest key or error text quoted in one log line
 _OUTBOX_MAX = 64  # answers to the autopilot waiting for the next poll
+_STREAM_BEFORE_MODE_S = 0.2  # px4: setpoints streamed this long before OFFBOARD is asked
 
 
 def _short(value: object) -> str:
@@ -313,6 +314,7 @@ class LinkSupervisor:
         self._mode_name_of = mode_name
         self.ready = True  # the autopilot's setup (its fence) allows commanding
         self._lapsed = False  # our commands stopped longer than the autopilot's timeout
+        self._lapse_s: float | None = None
         self.heartbeat_timeout_s = heartbeat_timeout_s
         # Our commands stopped longer than this: a mode change is the autopilot's answer.
         self.own_silence_s = heartbeat_timeout_s if own_silence_s is None else own_silence_s
@@ -333,7 +335,7 @@ class LinkSupervisor:
     @property
     def lapsed(self) -> bool:
         """Our commands lapsed in GUIDED: the autopilot loiters about an old guided point."""
-        return self._lapsed and self.state is LinkState.ENGAGED
+        return self._lapsed and self.state is LinkState.ENGAGED and self._lapse_s is not None
 
     def resume(self) -> None:
         """The guided point was moved to here: commanding goes on from a fresh point."""
@@ -360,11 +362,12 @@ class LinkSupervisor:
 
     def update(self, t: AircraftTelemetry, now_s: float, last_command_s: float | None,
                can_command: bool = True, ready: bool = True,
-               lapse_s: float | None = None) -> list[str]:
+               lapse_s: float | None = None, can_request: bool = True) -> list[str]:
         """Advance the state machine at ``now_s``; the requests to send now.
 
         ``can_command`` False (no command could follow at the next tick) holds back the
-        GUIDED request of ENGAGING. ``ready`` False (the autopilot's fence is not
+        GUIDED request of ENGAGING, and so does ``can_request`` False (PX4 enters OFFBOARD
+        only once setpoints stream). ``ready`` False (the autopilot's fence is not
         confirmed yet) holds back GUIDED and every command. ``lapse_s`` (ArduPlane's
         GUIDED timeout): our commands silent longer than that while in GUIDED is a lapse
         (`lapsed`), after which ArduPlane loiters about its old guided point; the core
@@ -372,6 +375,7 @@ class LinkSupervisor:
         """
         actions: list[str] = []
         self.ready = bool(ready)
+        self._lapse_s = lapse_s
         fresh = t.heartbeat_age_s(now_s) <= self.heartbeat_timeout_s
         guided = t.mode_number == self.guided_mode
         mode = self._mode_name(t.mode_number)
@@ -380,6 +384,7 @@ class LinkSupervisor:
             if fresh:
                 log.info("autopilot heartbeat: system %d, mode %s", t.system_id, mode)
                 self._enter(LinkState.ENGAGED if guided else LinkState.ENGAGING, now_s)
+                self._lapsed = guided  # found in GUIDED: its guided point is not ours
                 actions += [self.REQUEST_STREAMS, self.REQUEST_SETUP]
         elif state is LinkState.LOST:
             if fresh:
@@ -428,7 +433,7 @@ class LinkSupervisor:
                             "%.1f s): it loiters about its guided point again", silent_s,
                             lapse_s)
         if self.state is LinkState.ENGAGING and now_s >= self._next_guided_s and can_command \
-                and self.ready:
+                and self.ready and can_request:
             actions.append(self.REQUEST_GUIDED)
             self._last_guided_s = now_s
             self._next_guided_s = now_s + self.guided_retry_s
@@ -684,6 +689,7 @@ class CompanionCore:
         self._outbox: list = []  # answers to the autopilot's messages, sent by poll
         self._stream: tuple[float, float] | None = None  # (tick, u) being streamed (px4)
         self._next_setpoint_s = math.inf
+        self._stream_since_s = math.inf  # when the current run of setpoints began
         self.counters = Counters()
         self._warn = _Warnings(config.invalid_log_interval_s)
         self._fix_seq = SequenceGuard()
@@ -923,9 +929,13 @@ class CompanionCore:
         last = self._sent.last
         t = self.telemetry
         lapse = self.setup.guided_timeout_s if self.profile.name == "ardupilot" else None
+        # PX4 takes OFFBOARD only from a vehicle already receiving setpoints (offboard.md):
+        # ask once they have streamed for _STREAM_BEFORE_MODE_S.
+        can_request = not self.profile.streams or (
+            self._stream is not None and now_s - self._stream_since_s >= _STREAM_BEFORE_MODE_S)
         actions = self.supervisor.update(t, now_s, None if last is None else last[0],
                                          self.can_command(now_s), ready=self.setup.ready,
-                                         lapse_s=lapse)
+                                         lapse_s=lapse, can_request=can_request)
         out, self._outbox = self._outbox, []
         cfg = self.config
         target = dict(target_system=self.uav_id, target_component=cfg.target_component)
@@ -1050,6 +1060,7 @@ class CompanionCore:
             return TickCommand(tick_s, None, "none", None, state)
         if streaming is None:  # commanding (re)starts: a bumpless energy loop (px4)
             self.commands.engage(self.setup.thrust_trim)
+            self._stream_since_s = tick_s
         before = ()
         if self.supervisor.lapsed:  # ArduPlane loiters far away: its guided point to here
             reposition = self.setup.reposition_here(self.telemetry)

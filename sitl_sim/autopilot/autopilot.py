@@ -106,6 +106,7 @@ class Autopilot(AutopilotBase):
             self._orbit_centre = self.home_enu_m[:2]
         self._turn = None  # the latest turn command (TurnCommand)
         self._turn_s = -math.inf  # when it came
+        self._released = True  # the GUIDED timeout released the latest command (logged)
         self._guided_since_s = 0.0 if self.mode == PlaneMode.GUIDED else -math.inf
         self._gcs_seen_s = 0.0  # boot counts as seen (ArduPlane/system.cpp)
         self._gcs_failsafe = False
@@ -164,6 +165,14 @@ class Autopilot(AutopilotBase):
         return AircraftCommand(u, self.target_alt_m, motor_on=self.armed)
 
     def _after_step(self) -> None:
+        if not self._released and self.mode == PlaneMode.GUIDED and \
+                self.now_s - self._turn_s > self.guided_timeout_s + 1e-9:
+            # No MAVLink event (ArduPlane sends none): the log says it, for diagnosis.
+            self._released = True
+            log.info("sysid %d: GUIDED: no attitude command for %.2f s (GUIDED_TIMEOUT "
+                     "%g s): loitering about the guided point ENU (%.1f, %.1f)",
+                     self.system_id, self.now_s - self._turn_s, self.guided_timeout_s,
+                     *self._orbit_centre)
         self._check_gcs_failsafe()
         self._check_fence()
 
@@ -267,7 +276,7 @@ class Autopilot(AutopilotBase):
         elif mode in (PlaneMode.RTL, PlaneMode.AUTO):
             self._orbit_centre = self.home_enu_m[:2]
         if mode == PlaneMode.GUIDED:
-            self._turn, self._turn_s = None, -math.inf
+            self._turn, self._turn_s, self._released = None, -math.inf, True
             self._guided_since_s = now
         log.info("sysid %d: mode %s -> %s (%s) at t=%.2f s", self.system_id, self.mode.name,
                  mode.name, reason, now)
@@ -286,7 +295,7 @@ class Autopilot(AutopilotBase):
         if cmd is None:
             self.counters.ignored += 1
             return []
-        self._turn, self._turn_s = cmd, self.now_s
+        self._turn, self._turn_s, self._released = cmd, self.now_s, False
         self.counters.turn_commands += 1
         return []
 

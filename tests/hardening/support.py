@@ -60,10 +60,12 @@ SCENARIO: dict = {
 
 
 def write_scenario(directory: Path, name: str = "scenario.json", *, sitl: dict | None = None,
-                   planner: dict | None = None) -> Path:
+                   planner: dict | None = None, airspace: dict | None = None) -> Path:
     data = copy.deepcopy(SCENARIO)
     if sitl:
         data["sitl"] = dict(sitl)
+    if airspace:
+        data["airspace"] = copy.deepcopy(airspace)
     if planner:
         data["planner"] = dict(planner)
     path = Path(directory) / name
@@ -224,6 +226,7 @@ class Relay:
         self.sitl_addr: tuple[str, int] | None = None
         self.forward_up = True
         self.forward_down = True
+        self.block_up: set[str] = set()  # message kinds never forwarded to the autopilot
         self.seen: list[Seen] = []
         self.datagrams = {"up": 0, "down": 0}
         self._readers = {True: FrameReader(None), False: FrameReader(None)}
@@ -241,8 +244,8 @@ class Relay:
         """The relay-sitl ``--link`` towards this relay."""
         return f"udpout:127.0.0.1:{self.sitl_port}"
 
-    def _record(self, data: bytes, up: bool, forwarded: bool, now: float) -> None:
-        for frame in self._readers[up].feed(data):
+    def _record(self, frames, up: bool, forwarded: bool, now: float) -> None:
+        for frame in frames:
             msg = frame.msg
             if msg is None:
                 continue
@@ -266,13 +269,16 @@ class Relay:
                         fwd = self.forward_down
                         if fwd:
                             self.comp_sock.sendto(data, self.companion_addr)
-                        self._record(data, False, fwd, now)
+                        self._record(self._readers[False].feed(data), False, fwd, now)
                     else:
                         self.datagrams["up"] += 1
-                        fwd = self.forward_up and self.sitl_addr is not None
+                        frames = self._readers[True].feed(data)
+                        blocked = any(f.msg is not None and f.msg.get_type() in self.block_up
+                                      for f in frames)
+                        fwd = self.forward_up and self.sitl_addr is not None and not blocked
                         if fwd:
                             self.sitl_sock.sendto(data, self.sitl_addr)
-                        self._record(data, True, fwd, now)
+                        self._record(frames, True, fwd, now)
 
     def inject_down(self, data: bytes) -> None:
         """Send ``data`` to the companion from the relay's address (the autopilot's)."""

@@ -7,7 +7,9 @@
   ``guided_retry_s`` however the autopilot's mode flaps.
 * The link pins the autopilot's address, drops other senders unread, follows an
   autopilot that comes back elsewhere once the pin lapses; signing round-trips.
-* relay-sitl's companion-heartbeat failsafe counts from GUIDED entry after a silence.
+
+relay-sitl's GCS failsafe (ArduPlane's FS_GCS_ENABL / FS_LONG_TIMEOUT / FS_LONG_ACTN, for
+the ground station's heartbeats only) is tested in tests/sitl_sim/test_autopilot.py.
 """
 
 from __future__ import annotations
@@ -34,7 +36,6 @@ from protocol.mavlink_input import FrameReader
 from protocol.scenario import parse_scenario
 from protocol.signing import SigningVerifier, TimestampClock, enable_outgoing
 from protocol.telemetry import AircraftTelemetry
-from sitl_sim.autopilot import Autopilot, AutopilotConfig
 from tests.companion.daemon.fakes import IdealAutopilot, scenario, wire
 from tests.hardening.support import SCENARIO
 
@@ -185,22 +186,6 @@ def test_the_link_signs_and_accepts_only_signed_frames():
                                                                       T0)
     assert [f.verdict.value for f in frames] == ["ok"]
     assert "LinkSigning(" in repr(link.signing) and KEY.hex() not in repr(link.signing)
-
-
-def test_sitl_heartbeat_failsafe_counts_from_guided_entry_after_a_silence():
-    s = parse_scenario(SCENARIO)
-    ap = Autopilot(AutopilotConfig.from_scenario(s, 1))
-    fs = ap.params["FS_GCS_TIMEOUT"]
-    ap.handle(wire(companion_heartbeat(), 1, 191))
-    ap.advance(20.0)  # the old companion went silent long ago, in LOITER
-    ap.handle(wire(set_mode(PlaneMode.GUIDED, target_system=1), 1, 191))
-    t_guided = ap.now_s
-    while ap.mode == PlaneMode.GUIDED and ap.now_s < 40.0:
-        ap.handle(wire(bank_command(0.0, 20.0, target_system=1), 1, 191))  # commands only
-        ap.advance(ap.now_s + 0.1)
-    assert ap.mode == PlaneMode.LOITER  # FS_ACTION 0 (the scenario's default)
-    assert ap.now_s - t_guided == pytest.approx(fs, abs=0.1 + 1e-9)
-    assert math.isclose(ap.params["FS_ACTION"], 0.0)
 
 
 def test_the_fault_hook_is_hidden_and_its_windows_are_exact():

@@ -7,7 +7,10 @@ started again with the same arguments. From its start, within 5 s, it must have
 rebuilt its tracks from fresh fixes, picked up its peer's plans, and commanded its
 autopilot from a fresh plan ("tracks 3, peers 1, link engaged"); its peer must plan
 around it again (peers 1). The numba cache is warm after the first start, so the
-restart is the cost of a warm start.
+restart is the cost of a warm start. On both relay-sitl profiles: ArduPlane stays in
+GUIDED meanwhile, and the restarted companion first moves its guided point to where the
+aircraft is (MAV_CMD_DO_REPOSITION); PX4 gets its setpoints back before COM_OF_LOSS_T or
+is put back in OFFBOARD.
 """
 
 from __future__ import annotations
@@ -44,7 +47,12 @@ def _first(text: str, pattern: str, since_s: float) -> float | None:
     return hits[0] if hits else None
 
 
-def test_a_restarted_companion_rejoins_within_5_s(tmp_path):
+PROFILES = {"ardupilot": ((), ()), "px4": (("--profile", "px4"), ("--autopilot", "px4"))}
+
+
+@pytest.mark.parametrize("profile", list(PROFILES))
+def test_a_restarted_companion_rejoins_within_5_s(tmp_path, profile):
+    sitl_args, companion_args = PROFILES[profile]
     scenario = write_scenario(tmp_path)
     endpoint = zenoh_listen()
     session = zenoh_session(endpoint)
@@ -56,10 +64,10 @@ def test_a_restarted_companion_rejoins_within_5_s(tmp_path):
     zenoh = ("--zenoh-config", str(client_config(tmp_path, endpoint)))
     ports = {1: free_port(), 2: free_port()}
     relays = {u: Relay(ports[u]) for u in (1, 2)}
-    comps = {u: companion(tmp_path, scenario, ports[u], uav_id=u, zenoh=zenoh,
-                          name=f"companion-{u}") for u in (1, 2)}
-    aps = {u: sitl(tmp_path, scenario, [relays[u].link], uav_id=u, name=f"sitl-{u}")
-           for u in (1, 2)}
+    comps = {u: companion(tmp_path, scenario, ports[u], *companion_args, uav_id=u,
+                          zenoh=zenoh, name=f"companion-{u}") for u in (1, 2)}
+    aps = {u: sitl(tmp_path, scenario, [relays[u].link], *sitl_args, uav_id=u,
+                   name=f"sitl-{u}") for u in (1, 2)}
     restarted = None
     try:
         procs = [*comps.values(), *aps.values()]
@@ -69,8 +77,8 @@ def test_a_restarted_companion_rejoins_within_5_s(tmp_path):
         comps[1].kill()
         t_kill = time.time()
         time.sleep(1.0)
-        restarted = companion(tmp_path, scenario, ports[1], uav_id=1, zenoh=zenoh,
-                              name="companion-1-restarted")
+        restarted = companion(tmp_path, scenario, ports[1], *companion_args, uav_id=1,
+                              zenoh=zenoh, name="companion-1-restarted")
         t_start = restarted.started_s
         procs = [restarted, comps[2], *aps.values()]
         assert restarted.wait_log(_JOINED, 30), restarted.tail()
@@ -92,14 +100,21 @@ def test_a_restarted_companion_rejoins_within_5_s(tmp_path):
     warm = re.search(r"planner warmed up in ([\d.]+) s", log)
     peer_gone = _first(comps[2].log(), r"tick \d+: u=.*peers 0,", t_kill)
     own_plans = [t for t, k in plans if k.endswith("/uav/1/plan") and t >= t_start]
-    print(f"\nrestart: ready {t_ready - t_start:.2f} s after the start (planner warm-up "
-          f"{warm.group(1)} s), first command {t_cmd - t_start:.2f} s, tracks 3 + peers 1 + "
+    print(f"\n[{profile}] restart: ready {t_ready - t_start:.2f} s after the start (planner "
+          f"warm-up {warm.group(1)} s), first command {t_cmd - t_start:.2f} s, tracks 3 + peers "
+          f"1 + "
           f"planned command {t_joined - t_start:.2f} s, peer plans around it again "
           f"{peer_back - t_start:.2f} s, first plan published {own_plans[0] - t_start:.2f} s")
     assert peer_gone is not None and peer_gone < t_start  # its peer had let it go
     assert t_joined - t_start <= REJOIN_S
     assert peer_back - t_start <= REJOIN_S
     assert own_plans and own_plans[0] - t_start <= REJOIN_S
-    # Commanding resumed at 2 Hz.
+    # Commanding resumed at 2 Hz (ArduPlane) or 20 Hz (PX4).
     resumed = relays[1].commands(since_s=t_joined)
     assert resumed.size >= 2 and np.all(np.diff(resumed) < 0.65)
+    if profile == "ardupilot":
+        reposition = [x.t_s for x in relays[1].snapshot() if x.up and x.kind == "COMMAND_INT"
+                      and x.msg.command == 192 and x.t_s >= t_start]
+        assert reposition and reposition[0] <= t_cmd  # the guided point to here, first
+    else:
+        assert np.diff(relays[1].commands(since_s=t_joined + 1.0)).max() < 0.15

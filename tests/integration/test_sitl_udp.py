@@ -82,9 +82,9 @@ class Client:
 
 
 class Sitl:
-    def __init__(self, tmp_path: Path, extra_args=()) -> None:
+    def __init__(self, tmp_path: Path, extra_args=(), scenario_json: dict | None = None) -> None:
         scenario = tmp_path / "scenario.json"
-        scenario.write_text(json.dumps(SCENARIO))
+        scenario.write_text(json.dumps(SCENARIO if scenario_json is None else scenario_json))
         self.client = Client("udpin:127.0.0.1:0")
         self.gcs_port = free_udp_port()
         self.tlog = tmp_path / "uav1.tlog"

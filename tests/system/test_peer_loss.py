@@ -1,16 +1,25 @@
-"""Peer loss: one companion is SIGKILLed in the middle of a real-time mission.
+"""Peer loss: one companion is SIGKILLed in the middle of a real-time mission, on both
+relay-sitl profiles.
 
-Its autopilot must fall back to LOITER within GUIDED_TIMEOUT + 0.5 s (seen on the
-recorder's MAVLink link, HEARTBEAT.custom_mode), the other companions must drop it
-within the Zenoh lease + 1 s (their logs) and keep commanding their own aircraft.
+Its autopilot takes over within its timeout + 0.5 s: ArduPlane stays in GUIDED (the
+recorder's MAVLink link, HEARTBEAT.custom_mode 15) and, GUIDED_TIMEOUT after the last
+command, loiters about its guided point, the point where GUIDED was entered, not where
+the aircraft is (relay-sitl's log; ArduPlane sends nothing); PX4 leaves OFFBOARD
+COM_OF_LOSS_T after the last setpoint. The other companions drop the victim within the
+Zenoh lease + 1 s (their logs) and keep commanding their own aircraft.
 """
 
+import math
+import re
 import signal
 import time
+from datetime import datetime
 
+import numpy as np
 import pytest
 
 from protocol.mavlink_commands import PlaneMode
+from protocol.px4_offboard import OFFBOARD_CUSTOM_MODE
 from protocol.scenario import load_scenario
 from sitl_sim.harness.router import LEASE_S
 from sitl_sim.harness.run_cmd import LiveMission, RunConfig
@@ -21,44 +30,78 @@ pytestmark = pytest.mark.system
 DURATION_S = 20.0
 KILL_AT_S = 8.0
 VICTIM = 2
+COM_OF_LOSS_T_S = 1.0
+RELEASED = re.compile(r"^(\S+ \S+) .*GUIDED: no attitude command for [\d.]+ s .*guided point "
+                      r"ENU \((-?[\d.]+), (-?[\d.]+)\)")
 
 
-def test_killed_companion(tmp_path):
-    guided_timeout_s = load_scenario(DEFAULT_SCENARIO).sitl.guided_timeout_s
+def _released(log_text: str) -> list[tuple[float, float, float]]:
+    out = []
+    for line in log_text.splitlines():
+        m = RELEASED.match(line)
+        if m:
+            t = datetime.strptime(m.group(1), "%Y-%m-%d %H:%M:%S,%f").timestamp()
+            out.append((t, float(m.group(2)), float(m.group(3))))
+    return out
+
+
+@pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
+def test_killed_companion(tmp_path, autopilot):
+    scenario = load_scenario(DEFAULT_SCENARIO)
+    guided = OFFBOARD_CUSTOM_MODE if autopilot == "px4" else int(PlaneMode.GUIDED)
+    timeout_s = COM_OF_LOSS_T_S if autopilot == "px4" else scenario.sitl.guided_timeout_s
     state: dict = {}
 
     def kill_victim(mission: LiveMission, record) -> None:
         if record.t_s >= KILL_AT_S and "kill_unix" not in state:
-            assert mission.aircraft.mode_number(VICTIM) == PlaneMode.GUIDED
+            assert mission.aircraft.mode_number(VICTIM) == guided
             child = mission.processes.get(f"companion-{VICTIM}")
             mission.processes.signal(child, signal.SIGKILL)
             state["kill_unix"] = time.time()
             state["kill_t"] = record.t_s
+            state["kill_pos"] = mission._uav_position(scenario.uav(VICTIM), state["kill_unix"])
 
     config = RunConfig(scenario_path=DEFAULT_SCENARIO, out_dir=tmp_path, duration_s=DURATION_S,
-                       progress=False, plots=False)
+                       progress=False, plots=False, autopilot=autopilot)
     mission = LiveMission(config, on_period=kill_victim)
     result = mission.run()
     kill_unix = state["kill_unix"]
     codes = result.extras["exit_codes"]
     assert codes.pop(f"companion-{VICTIM}") == -signal.SIGKILL
     assert all(c == 0 for c in codes.values()), codes
-
-    # The victim's autopilot: GUIDED until the kill, LOITER within GUIDED_TIMEOUT + 0.5 s.
-    modes = mission.aircraft.modes(VICTIM)
-    before = [m for m in modes if m.recv_unix_s < kill_unix]
-    assert before[-1].mode_number == PlaneMode.GUIDED
-    after = [m for m in modes if m.recv_unix_s >= kill_unix]
-    assert after and after[0].mode_number == PlaneMode.LOITER, after
-    loiter_s = after[0].recv_unix_s - kill_unix
-    print(f"UAV {VICTIM} in LOITER {loiter_s:.3f} s after the kill "
-          f"(GUIDED_TIMEOUT {guided_timeout_s:g} s)")
-    assert loiter_s <= guided_timeout_s + 0.5
-    # Its commands stopped with the kill.
     victim_cmds = result.command_arrivals_s[VICTIM]
     kill_t = mission.to_mission_time(kill_unix)
-    assert victim_cmds.max() <= kill_t + 0.05
+    assert victim_cmds.max() <= kill_t + 0.05  # its commands stopped with the kill
 
+    modes = mission.aircraft.modes(VICTIM)
+    before = [m for m in modes if m.recv_unix_s < kill_unix]
+    after = [m for m in modes if m.recv_unix_s >= kill_unix]
+    assert before[-1].mode_number == guided and after
+    if autopilot == "ardupilot":
+        # Still GUIDED; the log says when the roll was let go and which point it circles.
+        assert all(m.mode_number == guided for m in after), after
+        released = [r for r in _released((tmp_path / "logs" / f"sitl-{VICTIM}.log")
+                                         .read_text()) if r[0] >= kill_unix - 1.0]
+        assert released, "relay-sitl never let go of the last roll"
+        t_rel, cx, cy = released[0]
+        start = scenario.uav(VICTIM).position_m
+        here = state["kill_pos"]
+        print(f"UAV {VICTIM} loiters about ({cx:.0f}, {cy:.0f}) {t_rel - kill_unix:.3f} s after "
+              f"the kill (GUIDED_TIMEOUT {timeout_s:g} s); it entered GUIDED near "
+              f"({start[0]:.0f}, {start[1]:.0f}) and was at ({here[0]:.0f}, {here[1]:.0f})")
+        assert t_rel - kill_unix <= timeout_s + 0.5
+        # the guided-entry point (GUIDED came within ~1 s of the start, at 20 m/s)...
+        assert math.hypot(cx - start[0], cy - start[1]) < 40.0
+        # ... not where the aircraft was when its companion died (8 s of flight away)
+        assert math.hypot(cx - here[0], cy - here[1]) > 80.0
+    else:
+        left = after[0]
+        assert left.mode_number != guided, after
+        print(f"UAV {VICTIM} left OFFBOARD {left.recv_unix_s - kill_unix:.3f} s after the kill "
+              f"(COM_OF_LOSS_T {timeout_s:g} s)")
+        assert left.recv_unix_s - kill_unix <= timeout_s + 0.5
+
+    period = result.command_interval_s
     for uid in (1, 3):
         log = mission.companion_log(uid)
         drop = log.first_drop_after(VICTIM, kill_unix - 0.01)
@@ -68,10 +111,10 @@ def test_killed_companion(tmp_path):
         assert drop.unix_s - kill_unix <= LEASE_S + 1.0
         # ... and kept commanding its own aircraft, without a gap, to the end.
         arrivals = result.command_arrivals_s[uid]
-        later = arrivals[arrivals > kill_t - 1.0]
+        later = np.sort(arrivals[arrivals > kill_t - 1.0])
         assert later.max() >= DURATION_S - 1.0
-        assert (later[1:] - later[:-1]).max() <= 0.75
-        assert mission.aircraft.mode_number(uid) == PlaneMode.GUIDED
+        assert np.diff(later).max() <= 1.5 * period + 0.05
+        assert mission.aircraft.mode_number(uid) == guided
         # After the drop it plans around the one peer left.
         peers_after = [p for t, p in log.tick_peers if t > drop.unix_s + 0.6]
         assert peers_after and set(peers_after) == {1}

@@ -80,6 +80,9 @@ def test_px4_streams_attitude_and_thrust_at_the_setpoint_rate_in_offboard():
     modes = ap.sent_of("SET_MODE")
     assert modes and all(m.custom_mode == OFFBOARD_CUSTOM_MODE == 393216 for _, m in modes)
     assert ap.mode == OFFBOARD_CUSTOM_MODE and core.link_state is LinkState.ENGAGED
+    # OFFBOARD asked for once the setpoints have streamed 0.2 s (PX4 wants them first)
+    first_setpoint = ap.sent_of("SET_ATTITUDE_TARGET")[0][0]
+    assert modes[0][0] >= first_setpoint + 0.2 - 1e-9 and len(modes) == 1
     cmds = [(t, m) for t, m in ap.sent_of("SET_ATTITUDE_TARGET") if t >= 2.0]
     assert all(m.type_mask == 7 and 0.0 <= m.thrust <= 1.0 for _, m in cmds)
     rate_hz = len(cmds) / 4.0
@@ -204,3 +207,18 @@ def test_fence_plan_per_autopilot():
     items4, params4 = fence_plan(s, "px4", home_height_m=10.0)
     assert items4 == items and {p.name: p.value for p in params4} == {"GF_MAX_VER_DIST": 150.0}
     assert fence_plan(scenario(), "ardupilot", 0.0) == ((), ())
+
+
+@pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
+def test_found_in_guided_the_guided_point_moves_to_here_first(autopilot):
+    core, ap = make(autopilot=autopilot)
+    ap.mode = ap.obeys_mode  # already in GUIDED / OFFBOARD: another companion put it there
+    fly(core, ap, 0.0, 3.0)
+    first_cmd = ap.sent_of("SET_ATTITUDE_TARGET")[0]
+    reposition = [(t, m) for t, m in ap.received if m.get_type() == "COMMAND_INT"]
+    if autopilot == "px4":  # PX4's DO_REPOSITION would leave OFFBOARD: never sent
+        assert reposition == [] and core.counters.repositions == 0
+        return
+    assert len(reposition) == 1 and reposition[0][1].command == 192
+    assert ap.received.index(reposition[0]) < ap.received.index(first_cmd)
+    assert not ap.sent_of("SET_MODE")  # it was in GUIDED already
