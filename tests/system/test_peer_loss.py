@@ -76,10 +76,11 @@ def test_killed_companion(tmp_path, autopilot):
     modes = mission.aircraft.modes(VICTIM)
     before = [m for m in modes if m.recv_unix_s < kill_unix]
     after = [m for m in modes if m.recv_unix_s >= kill_unix]
-    assert before[-1].mode_number == guided and after
+    assert before[-1].mode_number == guided
     if autopilot == "ardupilot":
-        # Still GUIDED; the log says when the roll was let go and which point it circles.
-        assert all(m.mode_number == guided for m in after), after
+        # Still GUIDED (no mode change at all); the log says when the roll was let go
+        # and which point it circles.
+        assert after == [] and mission.aircraft.mode_number(VICTIM) == guided, after
         released = [r for r in _released((tmp_path / "logs" / f"sitl-{VICTIM}.log")
                                          .read_text()) if r[0] >= kill_unix - 1.0]
         assert released, "relay-sitl never let go of the last roll"
@@ -95,6 +96,7 @@ def test_killed_companion(tmp_path, autopilot):
         # ... not where the aircraft was when its companion died (8 s of flight away)
         assert math.hypot(cx - here[0], cy - here[1]) > 80.0
     else:
+        assert after, "the victim never left OFFBOARD"
         left = after[0]
         assert left.mode_number != guided, after
         print(f"UAV {VICTIM} left OFFBOARD {left.recv_unix_s - kill_unix:.3f} s after the kill "
