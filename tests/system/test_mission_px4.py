@@ -61,6 +61,20 @@ def test_offboard_setpoints_stream_at_20_hz_without_a_loss(mission):
         assert all(m == "OFFBOARD" for _, m in changes[first:]), (uid, changes)
 
 
+def test_the_energy_hold_keeps_height_in_offboard(mission):
+    """The companion's pitch and thrust keep the start height (100 m) within 10 m, all
+    mission long, although PX4's TECS is off in OFFBOARD (the recorder's positions)."""
+    rows = (mission.out / "timeseries.csv").read_text().splitlines()
+    header = rows[0].split(",")
+    worst = 0.0
+    for uid in (1, 2, 3):
+        col = header.index(f"uav{uid}_z_m")
+        z = [float(r.split(",")[col]) for r in rows[1:]]
+        worst = max(worst, max(abs(h - 100.0) for h in z))
+    print(f"\npx4 mission: worst height error {worst:.2f} m")
+    assert worst <= 10.0
+
+
 def test_relays_improve_the_true_network_on_px4(mission):
     s = mission.summary
     print(f"\npx4 mission: mGMC {s['mean_mgmc_with_uavs']:.1f} with the relays, "
