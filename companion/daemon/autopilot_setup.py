@@ -49,6 +49,7 @@ from protocol.scenario import Scenario
 from protocol.telemetry import AircraftTelemetry, ned_yaw_from_enu_heading
 
 __all__ = ["AUTOPILOTS", "STYLES", "AutopilotProfile", "profile_of", "fence_plan",
+           "ardupilot_mode_name",
            "AutopilotSetup", "CommandEncoder", "RELEASE_GUIDED_TIMEOUT_S"]
 
 log = logging.getLogger(__name__)
@@ -58,7 +59,8 @@ STYLES = ("bank", "attitude", "body_rate")
 RELEASE_GUIDED_TIMEOUT_S = 3.0  # ArduPlane releases without GUIDED_TIMEOUT hard-code 3 s
 
 
-def _ardupilot_mode_name(number: int | None) -> str:
+def ardupilot_mode_name(number: int | None) -> str:
+    """ArduPlane's name of a custom mode (e.g. 15 -> "GUIDED")."""
     if number is None:
         return "unknown"
     try:
@@ -80,7 +82,7 @@ class AutopilotProfile:
     streams: bool  # setpoints are streamed between ticks
 
     def mode_name(self, number: int | None) -> str:
-        return (_px4_mode_name if self.name == "px4" else _ardupilot_mode_name)(number)
+        return (_px4_mode_name if self.name == "px4" else ardupilot_mode_name)(number)
 
 
 _PROFILES = {

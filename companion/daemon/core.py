@@ -114,7 +114,12 @@ from functools import cached_property
 import numpy as np
 
 from companion.command_grid import CommandGrid
-from companion.daemon.autopilot_setup import AutopilotSetup, CommandEncoder, profile_of
+from companion.daemon.autopilot_setup import (
+    AutopilotSetup,
+    CommandEncoder,
+    ardupilot_mode_name,
+    profile_of,
+)
 from companion.daemon.bus import Oversized
 from companion.daemon.config import CompanionConfig
 from companion.fixed_wing import advance
@@ -344,14 +349,7 @@ class LinkSupervisor:
         self._lapsed = False
 
     def _mode_name(self, number: int | None) -> str:
-        if self._mode_name_of is not None:
-            return self._mode_name_of(number)
-        if number is None:
-            return "unknown"
-        try:
-            return PlaneMode(number).name
-        except ValueError:
-            return f"custom mode {number}"
+        return (self._mode_name_of or ardupilot_mode_name)(number)
 
     def _enter(self, state: LinkState, now_s: float) -> None:
         if state is LinkState.ENGAGING:

@@ -278,10 +278,7 @@ class Autopilot(AutopilotBase):
         if mode == PlaneMode.GUIDED:
             self._turn, self._turn_s, self._released = None, -math.inf, True
             self._guided_since_s = now
-        log.info("sysid %d: mode %s -> %s (%s) at t=%.2f s", self.system_id, self.mode.name,
-                 mode.name, reason, now)
-        self.mode = mode
-        self._heartbeat_now()
+        self._switch_mode(mode, reason)
         return True
 
     # -- input ---------------------------------------------------------------------------

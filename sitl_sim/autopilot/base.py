@@ -310,6 +310,13 @@ class AutopilotBase:
         out, self._pending = self._pending, []
         return out
 
+    def _switch_mode(self, mode, reason: str) -> None:
+        """Enter ``mode`` (already checked): logged, and announced at once by a HEARTBEAT."""
+        log.info("sysid %d: mode %s -> %s (%s) at t=%.2f s", self.system_id, self.mode.name,
+                 mode.name, reason, self.now_s)
+        self.mode = mode
+        self._heartbeat_now()
+
     def _heartbeat_now(self) -> None:
         self._pending.append(Outgoing(streams.build(streams.HEARTBEAT, self.snapshot())))
 

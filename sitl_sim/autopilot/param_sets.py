@@ -104,10 +104,12 @@ def ardupilot_specs(system_id: int, fleet: FleetParams, sitl: SitlParams,
         ParamSpec("FENCE_ACTION", INT8, 1.0,
                   "breach action: 0 report, 1 RTL, 6 GUIDED, 7 GUIDED throttle pass, 8 AUTOLAND "
                   "or RTL", choices(0, 1, 6, 7, 8)),
+        # ArduPilot documents 10..1000 and -100..100 but, like any parameter, takes what
+        # a PARAM_SET sends; the stand-in takes any height a scenario's band can need.
         ParamSpec("FENCE_ALT_MAX", REAL32, 100.0, "fence ceiling above home (m)",
-                  value_range(10.0, 1000.0)),
+                  value_range(0.0, 10000.0, lo_open=True)),
         ParamSpec("FENCE_ALT_MIN", REAL32, -10.0, "fence floor above home (m)",
-                  value_range(-100.0, 100.0)),
+                  value_range(-100.0, 10000.0)),
         ParamSpec("FENCE_RADIUS", REAL32, 300.0, "circle fence radius about home (m)",
                   value_range(30.0, 10000.0)),
         ParamSpec("FENCE_MARGIN", REAL32, 2.0, "fence margin (m)", value_range(1.0, 10.0)),

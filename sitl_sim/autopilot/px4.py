@@ -293,10 +293,7 @@ class Px4Autopilot(AutopilotBase):
             self._orbit_centre = self.home_enu_m[:2]
         if self.mode == Px4Mode.OFFBOARD:
             self.target_alt_m = self.state.z_m
-        log.info("sysid %d: mode %s -> %s (%s) at t=%.2f s", self.system_id, self.mode.name,
-                 mode.name, reason, self.now_s)
-        self.mode = mode
-        self._heartbeat_now()
+        self._switch_mode(mode, reason)
         return True
 
     # -- input ----------------------------------------------------------------------------

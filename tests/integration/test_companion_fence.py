@@ -7,6 +7,7 @@ for GUIDED / OFFBOARD: real processes, real UDP, through the hardening tests' re
 * The relay holds back MISSION_ITEM_INT: the upload never completes, and the companion
   never asks for GUIDED and never commands, while it keeps trying.
 * ``--no-fence-upload``: no mission-protocol message at all, GUIDED at once.
+* An ArduPlane release without GUIDED_TIMEOUT (relay-sitl ``--release 4.5``) is flown too.
 """
 
 from __future__ import annotations
@@ -117,3 +118,26 @@ def test_no_fence_upload_commands_without_a_fence(tmp_path):
         stop_all([comp, ap])
         relay.close()
     assert not [s for s in seen if s.up and s.kind.startswith("MISSION")]
+
+
+def test_a_release_without_guided_timeout_is_flown_with_its_3_s(tmp_path):
+    """ArduPlane 4.5 has no GUIDED_TIMEOUT: the companion's read goes unanswered (as
+    ArduPilot answers an unknown name: not at all), it assumes the hard-coded 3 s, and
+    flies all the same."""
+    scenario = write_scenario(tmp_path)
+    port = free_port()
+    relay = Relay(port)
+    comp = companion(tmp_path, scenario, port)
+    ap = sitl(tmp_path, scenario, [relay.link], "--release", "4.5")
+    try:
+        assert comp.wait_log(READY, 120), comp.tail()
+        assert relay.wait_for(lambda: relay.mode_after(0.0, GUIDED), 30, [ap, comp])
+        assert comp.wait_log("the autopilot has no parameter GUIDED_TIMEOUT", 10), comp.tail()
+        assert relay.wait_for(lambda: relay.commands().size >= 6, 10, [comp])
+        seen = relay.snapshot()
+    finally:
+        stop_all([comp, ap])
+        relay.close()
+    reads = [s for s in seen if s.up and s.kind == "PARAM_REQUEST_READ"]
+    assert len(reads) == 3 and all(s.msg.param_id == "GUIDED_TIMEOUT" for s in reads)
+    assert not [s for s in seen if not s.up and s.kind == "PARAM_VALUE"]
