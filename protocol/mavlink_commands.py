@@ -58,7 +58,6 @@ from protocol.errors import MessageError, ProtocolError, fmt_value
 __all__ = [
     "mavlink2",
     "STANDARD_GRAVITY_M_S2",
-    "TURN_STYLES",
     "BANK_TYPE_MASK",
     "BODY_RATE_TYPE_MASK",
     "FORCE_ARM_DISARM_MAGIC",
@@ -72,7 +71,6 @@ __all__ = [
     "TurnCommand",
     "bank_command",
     "body_rate_command",
-    "turn_command",
     "decode_turn_fields",
     "decode_turn_command",
     "set_mode",
@@ -88,7 +86,6 @@ __all__ = [
 ]
 
 STANDARD_GRAVITY_M_S2 = 9.80665  # g, the conventional standard value (CGPM 1901)
-TURN_STYLES = ("bank", "body_rate")
 
 _ROLL_RATE_IGNORE = mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE  # bit 0
 _PITCH_RATE_IGNORE = mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE  # bit 1
@@ -303,25 +300,6 @@ def body_rate_command(
         -omega,  # FRD body yaw rate: clockwise positive
         thrust_value,
     )
-
-
-def turn_command(
-    style: str,
-    turn_rate_rad_s: float,
-    airspeed_m_s: float,
-    *,
-    target_system: int,
-    target_component: int = 1,
-    time_boot_ms: int = 0,
-):
-    """The SET_ATTITUDE_TARGET of ``style`` ("bank" or "body_rate") for ENU rate omega."""
-    if style == "bank":
-        return bank_command(turn_rate_rad_s, airspeed_m_s, target_system=target_system,
-                            target_component=target_component, time_boot_ms=time_boot_ms)
-    if style == "body_rate":
-        return body_rate_command(turn_rate_rad_s, target_system=target_system,
-                                 target_component=target_component, time_boot_ms=time_boot_ms)
-    raise ProtocolError("style", f"must be one of {list(TURN_STYLES)} (got {fmt_value(style)})")
 
 
 def decode_turn_fields(

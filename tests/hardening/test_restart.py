@@ -117,4 +117,5 @@ def test_a_restarted_companion_rejoins_within_5_s(tmp_path, profile):
                       and x.msg.command == 192 and x.t_s >= t_start]
         assert reposition and reposition[0] <= t_cmd  # the guided point to here, first
     else:
-        assert np.diff(relays[1].commands(since_s=t_joined + 1.0)).max() < 0.15
+        streamed = relays[1].commands(since_s=t_joined)  # 20 Hz setpoints
+        assert streamed.size >= 10 and np.diff(streamed).max() < 0.15

@@ -33,7 +33,6 @@ from protocol.mavlink_commands import (
     request_message,
     set_message_interval,
     set_mode,
-    turn_command,
     turn_rate_from_bank_rad_s,
 )
 
@@ -84,13 +83,11 @@ def test_body_rate_mask_ignores_attitude_and_throttle_but_no_rate():
 
 
 @pytest.mark.parametrize("mask", range(256))
-def test_decoder_follows_arduplane_for_every_mask_without_px4_rates(mask):
-    px4_rates = bool(mask & 128) and not mask & 4
+def test_decoder_follows_arduplane_for_every_mask(mask):
+    # Body rates never count: ArduPlane takes the quaternion's roll whenever its rule
+    # forces the roll (the PX4 body-rate mask 192 included), and nothing otherwise.
     cmd = decode_turn_fields(mask, quaternion_from_euler(-0.2, 0.0, 0.0), 0.05, 20.0)
-    if px4_rates:
-        assert cmd is not None and cmd.style == "body_rate"
-        assert cmd.turn_rate_rad_s == pytest.approx(-0.05)
-    elif arduplane_forced(mask)["roll"]:
+    if arduplane_forced(mask)["roll"]:
         assert cmd is not None and cmd.style == "bank"
         assert cmd.turn_rate_rad_s == pytest.approx(G * math.tan(0.2) / 20.0)
     else:
@@ -125,7 +122,6 @@ def test_bank_angle_and_turn_rate_are_inverse(omega, v):
     (lambda: bank_command(0.1, float("inf"), target_system=1), "airspeed_m_s"),
     (lambda: bank_command(0.1, 20.0, target_system=256), "target_system"),
     (lambda: body_rate_command(0.1, target_system=1, thrust=1.5), "thrust"),
-    (lambda: turn_command("yaw", 0.1, 20.0, target_system=1), "style"),
 ])
 def test_bad_parameters_name_the_field(call, field):
     with pytest.raises(ProtocolError) as err:
@@ -150,25 +146,20 @@ def test_bank_command_round_trips_through_the_wire(omega, v):
 
 @settings(max_examples=200, deadline=None)
 @given(st.floats(-1.0, 1.0))
-def test_body_rate_command_round_trips_through_the_wire(omega):
+def test_the_naive_body_rate_command_is_wings_level_to_arduplane(omega):
     msg = wire(body_rate_command(omega, target_system=2))
     assert msg.type_mask == 192
     assert msg.body_yaw_rate == pytest.approx(-omega, abs=1e-7)  # FRD: clockwise positive
     assert (msg.body_roll_rate, msg.body_pitch_rate) == (0.0, 0.0)
     cmd = decode_turn_command(msg, airspeed_m_s=20.0)
-    assert cmd.style == "body_rate"
-    assert cmd.turn_rate_rad_s == pytest.approx(omega, abs=1e-7)
+    # roll, pitch and yaw forced from the identity quaternion: no turn, whatever omega
+    assert cmd.style == "bank" and cmd.turn_rate_rad_s == 0.0
 
 
 def test_body_rate_with_thrust_clears_the_throttle_ignore_bit():
     msg = wire(body_rate_command(0.1, target_system=1, thrust=0.6))
     assert msg.type_mask == 128 and msg.thrust == pytest.approx(0.6)
-    assert decode_turn_command(msg, 20.0).turn_rate_rad_s == pytest.approx(0.1, abs=1e-7)
-
-
-def test_turn_command_dispatches_by_style():
-    assert turn_command("bank", 0.1, 20.0, target_system=1).type_mask == 198
-    assert turn_command("body_rate", 0.1, 20.0, target_system=1).type_mask == 192
+    assert decode_turn_command(msg, 20.0).turn_rate_rad_s == 0.0  # ArduPlane: wings level
 
 
 def test_right_turn_is_positive_roll_and_negative_enu_rate():
@@ -188,9 +179,9 @@ def test_decoder_rejects_bad_quaternions(q, where):
     assert err.value.path == where
 
 
-def test_decoder_rejects_non_finite_yaw_rate_and_bad_mask():
-    with pytest.raises(MessageError, match="body_yaw_rate"):
-        decode_turn_fields(192, [1, 0, 0, 0], float("inf"), 20.0)
+def test_decoder_ignores_the_yaw_rate_and_rejects_a_bad_mask():
+    cmd = decode_turn_fields(192, [1, 0, 0, 0], float("inf"), 20.0)  # rates never read
+    assert cmd is not None and cmd.turn_rate_rad_s == 0.0
     with pytest.raises(MessageError, match="type_mask"):
         decode_turn_fields(300, [1, 0, 0, 0], 0.0, 20.0)
 

@@ -93,12 +93,14 @@ def test_both_profiles_beat_ground_only_on_mgmc(missions, autopilot):
     assert m["mean_weak_links_with_uavs"] <= m["mean_weak_links_ground_only"]
 
 
-def test_ardupilot_flies_guided_one_command_per_tick(missions):
+def test_ardupilot_flies_guided_one_command_per_tick(missions, scenario):
     r, _ = missions["ardupilot"]
     assert set(r.extras["final_modes"].values()) == {"GUIDED"}
     for stats in r.command_stats().values():
         assert stats.max_command_gap_s == pytest.approx(0.5)
-    assert r.extras["fence"] == {"1": "none", "2": "none", "3": "none"}  # no airspace
+    fence = "none" if scenario.airspace is None else "confirmed"  # nothing to upload, or
+    for autopilot in ("ardupilot", "px4"):  # the scenario's airspace confirmed first
+        assert set(missions[autopilot][0].extras["fence"].values()) == {fence}
 
 
 @pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
