@@ -544,56 +544,48 @@ class AutopilotBase:
         return [self._param_value(result.index, None)]  # PARAM_VALUE to every link
 
     # -- mission protocol: the fence is stored, missions and rally points are empty -------
-    def _on_mission_request_list(self, msg, link, src):
+    def _mission(self, msg, link, src, fence, empty_result: int | None):
+        """The fence transfer's replies (``fence()``) for MAV_MISSION_TYPE_FENCE; missions
+        and rally points are always empty: MISSION_ACK ``empty_result`` (None: a count 0)."""
         if not self._for_us(msg.target_system, msg.target_component):
             return []
         if msg.mission_type == M.MAV_MISSION_TYPE_FENCE:
-            return [Outgoing(r.msg, r.link) for r in
-                    self.fence.transfer.on_request_list(msg, link, src)]
-        return [Outgoing(M.MAVLink_mission_count_message(src[0], src[1], 0, msg.mission_type),
-                         link)]
+            return [Outgoing(r.msg, r.link) for r in fence()]
+        if empty_result is None:
+            return [Outgoing(M.MAVLink_mission_count_message(src[0], src[1], 0,
+                                                             msg.mission_type), link)]
+        return [Outgoing(M.MAVLink_mission_ack_message(src[0], src[1], empty_result,
+                                                       msg.mission_type), link)]
+
+    def _on_mission_request_list(self, msg, link, src):
+        t = self.fence.transfer
+        return self._mission(msg, link, src, lambda: t.on_request_list(msg, link, src), None)
 
     def _on_mission_count(self, msg, link, src):
-        if not self._for_us(msg.target_system, msg.target_component):
-            return []
-        if msg.mission_type == M.MAV_MISSION_TYPE_FENCE:
-            return [Outgoing(r.msg, r.link) for r in
-                    self.fence.transfer.on_count(msg, link, src, self.now_s)]
+        t = self.fence.transfer
         result = M.MAV_MISSION_ACCEPTED if msg.count == 0 else M.MAV_MISSION_UNSUPPORTED
-        return [Outgoing(M.MAVLink_mission_ack_message(src[0], src[1], result,
-                                                       msg.mission_type), link)]
+        return self._mission(msg, link, src, lambda: t.on_count(msg, link, src, self.now_s),
+                             result)
 
     def _on_mission_item_int(self, msg, link, src):
-        if not self._for_us(msg.target_system, msg.target_component):
-            return []
-        if msg.mission_type == M.MAV_MISSION_TYPE_FENCE:
-            return [Outgoing(r.msg, r.link) for r in
-                    self.fence.transfer.on_item(msg, link, src, self.now_s)]
-        return [Outgoing(M.MAVLink_mission_ack_message(src[0], src[1], M.MAV_MISSION_ERROR,
-                                                       msg.mission_type), link)]
-
-    def _fence_request(self, msg, link, src, legacy: bool):
-        if not self._for_us(msg.target_system, msg.target_component):
-            return []
-        if msg.mission_type == M.MAV_MISSION_TYPE_FENCE:
-            return [Outgoing(r.msg, r.link) for r in
-                    self.fence.transfer.on_request(msg, link, src, legacy)]
-        return [Outgoing(M.MAVLink_mission_ack_message(
-            src[0], src[1], M.MAV_MISSION_INVALID_SEQUENCE, msg.mission_type), link)]
+        t = self.fence.transfer
+        return self._mission(msg, link, src, lambda: t.on_item(msg, link, src, self.now_s),
+                             M.MAV_MISSION_ERROR)
 
     def _on_mission_request_int(self, msg, link, src):
-        return self._fence_request(msg, link, src, legacy=False)
+        t = self.fence.transfer
+        return self._mission(msg, link, src, lambda: t.on_request(msg, link, src, False),
+                             M.MAV_MISSION_INVALID_SEQUENCE)
 
     def _on_mission_request(self, msg, link, src):
-        return self._fence_request(msg, link, src, legacy=True)
+        t = self.fence.transfer
+        return self._mission(msg, link, src, lambda: t.on_request(msg, link, src, True),
+                             M.MAV_MISSION_INVALID_SEQUENCE)
 
     def _on_mission_clear_all(self, msg, link, src):
-        if not self._for_us(msg.target_system, msg.target_component):
-            return []
-        if msg.mission_type == M.MAV_MISSION_TYPE_FENCE:
-            return [Outgoing(r.msg, r.link) for r in self.fence.transfer.on_clear_all(link, src)]
-        return [Outgoing(M.MAVLink_mission_ack_message(src[0], src[1], M.MAV_MISSION_ACCEPTED,
-                                                       msg.mission_type), link)]
+        t = self.fence.transfer
+        return self._mission(msg, link, src, lambda: t.on_clear_all(link, src),
+                             M.MAV_MISSION_ACCEPTED)
 
     def _on_mission_ack(self, msg, link, src):
         return []  # a client's ack of a download: nothing to do
