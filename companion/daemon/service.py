@@ -368,7 +368,7 @@ class CompanionService:
         self._started = True
         log.info("relay-companion UAV %d ready: fleet %r, MAVLink %s, command style %s, "
                  "token %s; input held at most %.0f MiB", cfg.uav_id, cfg.fleet,
-                 cfg.mavlink_url, cfg.command_style, core.token_key,
+                 cfg.mavlink_url, f"{cfg.autopilot} {cfg.style}", core.token_key,
                  self._inbox.bound_bytes / 2**20)
 
     def _refuse_if_alive(self, token_key: str) -> None:
@@ -428,12 +428,15 @@ class CompanionService:
             if now >= next_counters:
                 self.log_counters()
                 next_counters = now + self.config.counters_period_s
-            self.link.wait(min(_MAX_WAIT_S, max(0.0, next_tick - self._clock())))
+            wake = min(next_tick, core.next_setpoint_s - self._unix_offset_s)  # px4 stream
+            self.link.wait(min(_MAX_WAIT_S, max(0.0, wake - self._clock())))
 
     def _tick(self, tick_mono: float, period: float) -> None:
         core = self.core
         tick_unix = self.unix(tick_mono)
         cmd = core.begin_tick(tick_unix)
+        for msg in cmd.before:
+            self.link.send(msg)
         if cmd.message is not None:
             self.link.send(cmd.message)
         self._log_tick(cmd)
