@@ -41,7 +41,7 @@ from sitl_sim.ground.gps_bridge import (
     Reading,
     ReceiverFix,
 )
-from sitl_sim.ground.nmea import split_lines
+from sitl_sim.ground.nmea import LineSplitter
 
 __all__ = ["WATCH", "DEFAULT_PORT", "SourceLost", "GpsdCounters", "tpv_reading",
            "parse_endpoint", "GpsdClient"]
@@ -137,7 +137,7 @@ class GpsdClient:
         self.connect_timeout_s = connect_timeout_s
         self.counters = GpsdCounters()
         self._sock: socket.socket | None = None
-        self._buf = bytearray()
+        self._lines = LineSplitter(_MAX_LINE)
 
     @property
     def name(self) -> str:
@@ -151,7 +151,7 @@ class GpsdClient:
             raise SourceLost(f"cannot connect to {self.name}: {exc.strerror or exc}") from None
         sock.setblocking(False)
         self._sock = sock
-        self._buf.clear()
+        self._lines.clear()
         self.counters.connects += 1
 
     def close(self) -> None:
@@ -175,7 +175,7 @@ class GpsdClient:
             raise SourceLost(f"{self.name}: {exc.strerror or exc}") from None
         if not data:
             raise SourceLost(f"{self.name} closed the connection")
-        lines, dropped = split_lines(self._buf, data, _MAX_LINE)
+        lines, dropped = self._lines.feed(data)
         self.counters.dropped_bytes += dropped
         return [r for r in map(self._line, lines) if r is not None]
 

@@ -47,7 +47,7 @@ import pynmea2
 from sitl_sim.ground.gps_bridge import NoFix, Reading, ReceiverFix
 
 __all__ = ["DEFAULT_UERE_M", "MAX_LINE", "checksum", "sentence", "gga", "rmc", "gsa",
-           "utc_fields", "NmeaCounters", "NmeaReader", "split_lines", "place_in_day"]
+           "utc_fields", "NmeaCounters", "NmeaReader", "LineSplitter", "place_in_day"]
 
 DEFAULT_UERE_M = 4.0
 MAX_LINE = 256  # NMEA allows 82 characters; anything past this is not a sentence
@@ -133,27 +133,42 @@ class NmeaCounters:
     epochs: int = 0  # GGA sentences: one reading each
 
 
-def split_lines(buffer: bytearray, data: bytes, max_line: int = MAX_LINE
-                ) -> tuple[list[bytes], int]:
-    """Append ``data`` to ``buffer`` and take out its complete lines; returns them and the
-    number of bytes dropped because a line ran past ``max_line`` without an end."""
-    buffer += data
-    lines = []
-    dropped = 0
-    while True:
-        end = buffer.find(b"\n")
-        if end < 0:
-            break
-        line = bytes(buffer[:end])
-        del buffer[:end + 1]
-        if len(line) > max_line:
-            dropped += len(line)
-        else:
-            lines.append(line)
-    if len(buffer) > max_line:
-        dropped += len(buffer)
-        buffer.clear()
-    return lines, dropped
+class LineSplitter:
+    """Complete lines out of a byte stream, each at most ``max_line`` bytes. A line that
+    runs past that is dropped whole, up to its end, however the stream was chunked
+    (what arrives after the cut is the same line's tail, not a line of its own)."""
+
+    def __init__(self, max_line: int = MAX_LINE) -> None:
+        self.max_line = max_line
+        self.buffer = bytearray()
+        self._discarding = False  # inside a line that already ran past max_line
+
+    def clear(self) -> None:
+        self.buffer.clear()
+        self._discarding = False
+
+    def feed(self, data: bytes) -> tuple[list[bytes], int]:
+        """The complete lines ``data`` ends, and the bytes dropped from over-long ones."""
+        buffer = self.buffer
+        buffer += data
+        lines = []
+        dropped = 0
+        while True:
+            end = buffer.find(b"\n")
+            if end < 0:
+                break
+            line = bytes(buffer[:end])
+            del buffer[:end + 1]
+            if self._discarding or len(line) > self.max_line:
+                dropped += len(line)
+                self._discarding = False
+            else:
+                lines.append(line)
+        if len(buffer) > self.max_line or (self._discarding and buffer):
+            dropped += len(buffer)
+            buffer.clear()
+            self._discarding = True
+        return lines, dropped
 
 
 def _float(text: str) -> float | None:

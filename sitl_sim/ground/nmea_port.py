@@ -22,7 +22,7 @@ from pathlib import Path
 
 from sitl_sim.ground.gps_bridge import Reading
 from sitl_sim.ground.gpsd_client import SourceLost
-from sitl_sim.ground.nmea import NmeaReader, split_lines
+from sitl_sim.ground.nmea import LineSplitter, NmeaReader
 
 __all__ = ["SourceEnded", "NmeaPort", "NmeaFile", "is_url"]
 
@@ -47,7 +47,7 @@ class NmeaPort:
         self.dropped_bytes = 0
         self.connects = 0
         self._port = None
-        self._buf = bytearray()
+        self._lines = LineSplitter()
 
     @property
     def name(self) -> str:
@@ -60,7 +60,7 @@ class NmeaPort:
             self._port = serial.serial_for_url(self.target, baudrate=self.baud, timeout=0)
         except (serial.SerialException, OSError, ValueError) as exc:
             raise SourceLost(f"cannot open {self.name}: {exc}") from None
-        self._buf.clear()
+        self._lines.clear()
         self.connects += 1
 
     def close(self) -> None:
@@ -87,7 +87,7 @@ class NmeaPort:
             raise SourceLost(f"{self.name}: {exc}") from None
         if not data:
             return []
-        lines, dropped = split_lines(self._buf, data)
+        lines, dropped = self._lines.feed(data)
         self.dropped_bytes += dropped
         now = self.clock()
         return [r for r in (self.reader.feed(line, now) for line in lines) if r is not None]

@@ -10,6 +10,7 @@ import pytest
 
 from sitl_sim.ground.gps_bridge import NoFix, ReceiverFix
 from sitl_sim.ground.nmea import (
+    LineSplitter,
     NmeaReader,
     checksum,
     gga,
@@ -17,7 +18,6 @@ from sitl_sim.ground.nmea import (
     place_in_day,
     rmc,
     sentence,
-    split_lines,
 )
 from tests.data.ground_nmea import LOG_PATH, OUTAGE, logged_positions, nmea_log
 
@@ -124,11 +124,23 @@ def test_bad_lines_are_counted_and_change_nothing():
     assert fix.stamp_s == T
 
 
-def test_split_lines_bounds_what_it_keeps():
-    buf = bytearray()
-    lines, dropped = split_lines(buf, b"$A*00\r\n$B")
-    assert lines == [b"$A*00\r"] and bytes(buf) == b"$B" and dropped == 0
-    lines, dropped = split_lines(buf, b"x" * 300)
-    assert lines == [] and dropped == 302 and not buf
-    lines, dropped = split_lines(buf, b"y" * 300 + b"\n$C\n")
+def test_line_splitter_bounds_what_it_keeps():
+    split = LineSplitter()
+    lines, dropped = split.feed(b"$A*00\r\n$B")
+    assert lines == [b"$A*00\r"] and bytes(split.buffer) == b"$B" and dropped == 0
+    lines, dropped = split.feed(b"x" * 300)
+    assert lines == [] and dropped == 302 and not split.buffer
+    lines, dropped = split.feed(b"y" * 300 + b"\n$C\n")
     assert lines == [b"$C"] and dropped == 300
+
+
+@pytest.mark.parametrize("cut", [1, 50, 200, 299, 301])
+def test_an_over_long_line_is_dropped_whole_however_it_is_chunked(cut):
+    stream = b"$A\n" + b"[" * 300 + b"\n$B\n"
+    split = LineSplitter(max_line=256)
+    lines, dropped = [], 0
+    for i in range(0, len(stream), cut):
+        got, d = split.feed(stream[i:i + cut])
+        lines += got
+        dropped += d
+    assert lines == [b"$A", b"$B"] and dropped == 300
