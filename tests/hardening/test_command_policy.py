@@ -117,7 +117,7 @@ def _hb(mode: int):
         M.MAV_STATE_ACTIVE, 3), 1)
 
 
-def test_guided_comes_back_with_a_fresh_plan_and_is_never_flooded():
+def test_guided_comes_back_with_a_fresh_plan_and_is_never_flooded(figures):
     sup = LinkSupervisor(guided_mode=int(PlaneMode.GUIDED), heartbeat_timeout_s=3.0,
                          guided_retry_s=1.0, stream_retry_s=5.0, telemetry_timeout_s=2.0,
                          own_silence_s=0.75)
@@ -140,6 +140,10 @@ def test_guided_comes_back_with_a_fresh_plan_and_is_never_flooded():
         if G in sup.update(t, now, None, can_command=True):
             requests.append(now)
     assert len(requests) <= 10 and np.all(np.diff(requests) >= 1.0 - 1e-9)
+    figures("command_policy.flapping.flap_period_ms", 20)
+    figures("command_policy.flapping.duration_s", 10)
+    figures("command_policy.flapping.requests", len(requests))
+    figures("command_policy.flapping.min_spacing_s", float(np.diff(requests).min()))
 
 
 def _frame(msg, system=1, component=1, key: bytes | None = None) -> bytes:

@@ -100,7 +100,15 @@ def hang_run(tmp_path_factory):
     relay.close()
 
 
-def test_killed_companion_loiters_within_guided_timeout_20_of_20(tmp_path, hang_run):
+def _delays(figures, name: str, g: np.ndarray) -> None:
+    figures(f"{name}.repetitions", REPS)
+    figures(f"{name}.loitered", int(g.size))
+    figures(f"{name}.delay_min_s", float(g.min()))
+    figures(f"{name}.delay_median_s", float(np.median(g)))
+    figures(f"{name}.delay_max_s", float(g.max()))
+
+
+def test_killed_companion_loiters_within_guided_timeout_20_of_20(tmp_path, hang_run, figures):
     scenario = write_scenario(tmp_path, sitl={"guided_timeout_s": GUIDED_TIMEOUT_S})
     rng = np.random.default_rng(20)
     ports = [free_port() for _ in range(REPS)]
@@ -147,10 +155,11 @@ def test_killed_companion_loiters_within_guided_timeout_20_of_20(tmp_path, hang_
     assert np.all(g >= GUIDED_TIMEOUT_S - 0.1), g
     assert np.all(g <= GUIDED_TIMEOUT_S + MARGIN_S), g
     assert all(m in (GUIDED, LOITER) for _, m in modes)
+    _delays(figures, "failsafe.killed", g)
 
 
 @pytest.mark.parametrize("action, mode", [(0, LOITER), (1, RTL)])
-def test_lost_companion_heartbeat_takes_the_failsafe_action(tmp_path, action, mode):
+def test_lost_companion_heartbeat_takes_the_failsafe_action(tmp_path, action, mode, figures):
     scenario = write_scenario(tmp_path)
     port = free_port()
     ap = sitl(tmp_path, scenario, [f"udpin:127.0.0.1:{port}"])
@@ -205,12 +214,15 @@ def test_lost_companion_heartbeat_takes_the_failsafe_action(tmp_path, action, mo
         assert got_mode == mode
         assert fs_timeout_s - 0.1 <= t_mode - last_hb <= fs_timeout_s + MARGIN_S
         assert any("Failsafe: no GCS heartbeat" in t for t in texts), texts
+        name = f"failsafe.lost_heartbeat.{'loiter' if mode == LOITER else 'rtl'}"
+        figures(f"{name}.fs_gcs_timeout_s", fs_timeout_s)
+        figures(f"{name}.after_s", t_mode - last_hb)
     finally:
         client.close()
         stop_all([ap])
 
 
-def test_lost_autopilot_heartbeat_stops_commanding_and_it_resumes(tmp_path):
+def test_lost_autopilot_heartbeat_stops_commanding_and_it_resumes(tmp_path, figures):
     scenario = write_scenario(tmp_path)
     port = free_port()
     relay = Relay(port)
@@ -252,13 +264,19 @@ def test_lost_autopilot_heartbeat_stops_commanding_and_it_resumes(tmp_path):
         assert "autopilot heartbeat back" in log
         lost = log_lines(log, r"tick \d+: no command \(autopilot link lost\)")
         assert lost and all(t_stop < t < t_cont + 1.0 for t, _ in lost)
+        name = "failsafe.autopilot_lost"
+        figures(f"{name}.last_command_after_s", last_cmd - t_last_hb)
+        figures(f"{name}.own_heartbeat_gap_max_s", float(np.diff(ours).max()))
+        figures(f"{name}.first_command_after_s", resumed[0] - first_hb)
+        figures(f"{name}.period_s", float(np.median(gaps)))
+        figures(f"{name}.period_deviation_max_s", float(np.abs(gaps - 0.5).max()))
     finally:
         ap.signal(signal.SIGCONT)
         stop_all([comp, ap])
         relay.close()
 
 
-def test_hung_planner_loiters_within_guided_timeout_20_of_20(hang_run):
+def test_hung_planner_loiters_within_guided_timeout_20_of_20(hang_run, figures):
     relay, comp, ap, t_start = hang_run
     assert comp.wait_log(READY, 120), comp.tail()
     deadline = time.time() + 240
@@ -284,3 +302,8 @@ def test_hung_planner_loiters_within_guided_timeout_20_of_20(hang_run):
     log = comp.log()
     assert log.count("fault injection: the planner hangs") >= REPS
     assert "turn commands withheld" in log and "TEST HOOK ACTIVE" in log
+    _delays(figures, "failsafe.hung", g)
+    figures("failsafe.hung.heartbeat_gap_max_s", float(np.diff(beats).max()))
+    figures("failsafe.hung.guided_again", sum(
+        any(m == GUIDED and t < tm < t + HANG["every"] for tm, m in modes)
+        for t, _ in transitions))

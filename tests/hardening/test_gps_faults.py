@@ -51,11 +51,12 @@ def _feed(core, gid: str, t: float, e: float, n: float, seq: int, sigma: float =
     return core.on_fix(key, payload, t + 0.05)
 
 
-def test_outliers_of_100_m_are_rejected_and_change_nothing():
+def test_outliers_of_100_m_are_rejected_and_change_nothing(figures):
     core = CoreRig().core
     oracle = CoreRig().core
     rng = np.random.default_rng(3)
     worst = 0.0
+    sent = 0
     for k in range(240):
         t = T0 + k / RATE_HZ
         truth = np.array([-300.0 + 8.0 * (t - T0), 0.0])
@@ -64,6 +65,7 @@ def test_outliers_of_100_m_are_rejected_and_change_nothing():
             angle = rng.uniform(0.0, 2.0 * math.pi)
             z_out = truth + 100.0 * np.array([math.cos(angle), math.sin(angle)])
             assert _feed(core, "g1", t, *z_out, k) == "rejected_outlier"
+            sent += 1
             continue
         assert _feed(core, "g1", t, *z, k) in ("created", "accepted")
         assert _feed(oracle, "g1", t, *z, k) in ("created", "accepted")
@@ -71,13 +73,17 @@ def test_outliers_of_100_m_are_rejected_and_change_nothing():
             worst = max(worst, float(np.linalg.norm(_pos(core, "g1") - truth)))
     np.testing.assert_array_equal(core.tracker.track("g1").state.x,
                                   oracle.tracker.track("g1").state.x)
-    assert core.counters.fixes_rejected == sum(1 for k in range(11, 240) if k % 7 == 0)
+    assert core.counters.fixes_rejected == sent == sum(1 for k in range(11, 240) if k % 7 == 0)
     assert worst < 5.0
+    for name, value in (("sent", sent), ("rejected", core.counters.fixes_rejected),
+                        ("outlier_m", 100), ("noise_m", 1), ("worst_error_m", worst)):
+        figures(f"gps_faults.outliers.{name}", value)
 
 
-def test_frozen_fixes_converge_to_a_stopped_vehicle():
+def test_frozen_fixes_converge_to_a_stopped_vehicle(figures):
     core = CoreRig().core
     frozen_at = None
+    off: list[float] = []  # ages after the freeze at which the track is not yet stopped
     for k in range(200):
         t = T0 + k / RATE_HZ
         if t - T0 < 20.0:  # driving east at 10 m/s
@@ -88,6 +94,9 @@ def test_frozen_fixes_converge_to_a_stopped_vehicle():
         status = _feed(core, "g1", t, e, 0.0, k)
         assert status in ("created", "accepted", "rejected_outlier", "reinitialised")
         age = t - T0 - 20.0
+        if age >= 0.0 and (np.linalg.norm(_pos(core, "g1") - frozen_at) >= 2.0
+                           or np.linalg.norm(_vel(core, "g1")) >= 0.5):
+            off.append(age)
         if age >= 15.0:
             assert np.linalg.norm(_pos(core, "g1") - frozen_at) < 2.0, age
             assert np.linalg.norm(_vel(core, "g1")) < 0.5, age
@@ -96,9 +105,14 @@ def test_frozen_fixes_converge_to_a_stopped_vehicle():
     horizon = T0 + 99.5 + np.array([0.0, 5.0, 10.0, 20.0])
     pred, _ = track.predict(horizon)
     assert np.all(np.linalg.norm(pred - frozen_at, axis=1) < 5.0)
+    # From then on within 2 m and 0.5 m/s of the stop: the sample after the last miss.
+    settled_s = (max(off) if off else -1.0 / RATE_HZ) + 1.0 / RATE_HZ
+    for name, value in (("speed_m_s", 10), ("position_tol_m", 2), ("speed_tol_m_s", 0.5),
+                        ("settled_after_s", settled_s)):
+        figures(f"gps_faults.frozen.{name}", value)
 
 
-def test_silence_goes_stale_then_dead_and_leaves_the_plan():
+def test_silence_goes_stale_then_dead_and_leaves_the_plan(figures):
     rig = CoreRig()
     core = rig.core
     for k in range(20):
@@ -108,6 +122,7 @@ def test_silence_goes_stale_then_dead_and_leaves_the_plan():
         rig.tick(t + 0.05)
     last_s = T0 + 19 / RATE_HZ
     seen = {}
+    stale_at = None
     for k in range(20, 100):  # g1 silent from here on; g2 keeps sending
         t = T0 + k / RATE_HZ
         rig.publish(*good_fix("default", core.scenario.origin, "g2", 300.0, 0.0, t, k), t)
@@ -119,11 +134,18 @@ def test_silence_goes_stale_then_dead_and_leaves_the_plan():
             want = TrackState.STALE if silent_s > P.stale_timeout_s else TrackState.LIVE
             assert state is want, silent_s
             assert core.tracker.track("g1").stale == (want is TrackState.STALE)
+            if state is TrackState.STALE and stale_at is None:
+                stale_at = silent_s
         seen[round(silent_s, 2)] = "g1" in req.ground_ids
     assert all(v for s, v in seen.items() if s <= P.dead_timeout_s)
     assert not any(v for s, v in seen.items() if s > P.dead_timeout_s)
     assert core.tracker.tracks_removed == 1
     assert all(request_inputs_finite(r) for r in rig.requests)
+    gone_at = min(s for s, v in seen.items() if not v)
+    for name, value in (("stale_timeout_s", P.stale_timeout_s), ("stale_after_s", stale_at),
+                        ("dead_timeout_s", P.dead_timeout_s), ("removed_after_s", gone_at),
+                        ("period_s", 1.0 / RATE_HZ)):
+        figures(f"gps_faults.silence.{name}", value)
 
 
 @pytest.mark.parametrize(("gap_s", "first_status"), [
@@ -131,7 +153,7 @@ def test_silence_goes_stale_then_dead_and_leaves_the_plan():
     (12.0, "reinitialised"),  # longer than reinit_gap_s: restarted at once
     (40.0, "created"),  # longer than dead_timeout_s: removed, then a new track
 ])
-def test_a_vehicle_reappearing_far_away_restarts_there(gap_s, first_status):
+def test_a_vehicle_reappearing_far_away_restarts_there(gap_s, first_status, figures):
     rig = CoreRig()
     core = rig.core
     k = 0
@@ -156,10 +178,15 @@ def test_a_vehicle_reappearing_far_away_restarts_there(gap_s, first_status):
         assert abs(_vel(core, "g1")[0] - 6.0) < 1.5
     assert all(s == "accepted" for s in statuses[-2:])
     end = far + np.array([6.0 * 7 / RATE_HZ, 0.0])
-    assert np.linalg.norm(_pos(core, "g1") - end) < 3.0
+    error_m = float(np.linalg.norm(_pos(core, "g1") - end))
+    assert error_m < 3.0
+    name = f"gps_faults.reappear.gap_{gap_s:g}s"
+    figures(f"{name}.gap_s", gap_s)
+    figures(f"{name}.error_m", error_m)
+    figures(f"{name}.after_s", 7 / RATE_HZ)
 
 
-def test_planning_inputs_stay_finite_through_every_fault_at_once():
+def test_planning_inputs_stay_finite_through_every_fault_at_once(figures):
     """Many steps of outliers (g1), frozen fixes (g2), silence then a far return (g3),
     bursts of NaN and out-of-range values, with the planner running every period."""
     rig = CoreRig()
@@ -207,3 +234,6 @@ def test_planning_inputs_stay_finite_through_every_fault_at_once():
         t0 = r.plan_for_s - T0
         truth = np.array([-300.0 + 7.0 * t0, 20.0 * math.sin(0.05 * t0)])
         assert np.linalg.norm(r.ground_pos_m[0, i1, :2] - truth) < 10.0
+    figures("gps_faults.all_at_once.periods", len(rig.requests))
+    figures("gps_faults.all_at_once.plans", len(rig.outputs))
+    figures("gps_faults.all_at_once.nan_payloads", nan_payloads)

@@ -34,7 +34,7 @@ from tests.processes import free_port
 CORE_LOG = "companion.daemon.core"
 
 
-def test_forged_vehicle_ids_cannot_grow_the_track_table_or_the_plan():
+def test_forged_vehicle_ids_cannot_grow_the_track_table_or_the_plan(figures):
     rig = CoreRig(tracker=TrackerParams(max_tracks=16))
     core = rig.core
     origin = core.scenario.origin
@@ -42,6 +42,7 @@ def test_forged_vehicle_ids_cannot_grow_the_track_table_or_the_plan():
     limit = core.max_tracks
     assert limit == 16
     k = 0
+    most = {"plan": 0, "guard": 0, "created": set(), "refused": set()}
 
     def genuine_period() -> None:
         nonlocal k
@@ -51,6 +52,8 @@ def test_forged_vehicle_ids_cannot_grow_the_track_table_or_the_plan():
                                  t)
             assert status in ("created", "accepted")
         rig.tick(t + 0.05)
+        most["plan"] = max(most["plan"], len(rig.requests[-1].ground_ids))
+        most["guard"] = max(most["guard"], len(core._fix_seq))
         k += 1
 
     for _ in range(4):
@@ -62,6 +65,8 @@ def test_forged_vehicle_ids_cannot_grow_the_track_table_or_the_plan():
         room = limit - len(genuine)
         assert results.count("created") == room
         assert results.count("refused") == 200 - room
+        most["created"].add(results.count("created"))
+        most["refused"].add(results.count("refused"))
         assert len(core.tracker) == limit
         assert len(core._fix_seq) <= 2 * limit + 1
         genuine_period()
@@ -71,6 +76,11 @@ def test_forged_vehicle_ids_cannot_grow_the_track_table_or_the_plan():
         assert set(core.tracker.vehicle_ids) == set(genuine)  # the forged ones died
     assert core.counters.fixes_refused == 4 * (200 - (limit - len(genuine)))
     assert all(request_inputs_finite(r) for r in rig.requests)
+    (created,), (refused,) = most["created"], most["refused"]  # the same in every flood
+    for name, value in (("floods", 4), ("ids_per_flood", 200), ("max_tracks", limit),
+                        ("created_per_flood", created), ("refused_per_flood", refused),
+                        ("plan_vehicles_max", most["plan"]), ("seq_guard_max", most["guard"])):
+        figures(f"input_limits.forged_ids.{name}", value)
 
 
 def test_the_scenario_vehicles_always_fit():
@@ -94,7 +104,7 @@ def test_oversized_samples_reach_the_core_uncopied_and_are_counted():
     assert rig.core.counters.fixes_invalid == 1 and rig.core.counters.plans_invalid == 1
 
 
-def test_handler_errors_are_counted_and_kept_off_the_transport(caplog):
+def test_handler_errors_are_counted_and_kept_off_the_transport(caplog, figures):
     net = InMemoryNetwork()
     rx, tx = net.bus(), net.bus()
 
@@ -106,10 +116,13 @@ def test_handler_errors_are_counted_and_kept_off_the_transport(caplog):
     for _ in range(100):
         tx.publish("relay/a", b"{}")
     assert rx.counters.handler_errors == 100
-    assert len([r for r in caplog.records if "bus handler failed" in r.getMessage()]) == 1
+    lines = [r for r in caplog.records if "bus handler failed" in r.getMessage()]
+    assert len(lines) == 1
+    figures("input_limits.handler_errors.count", rx.counters.handler_errors)
+    figures("input_limits.handler_errors.log_lines", len(lines))
 
 
-def test_zenoh_bus_hands_over_a_10_mib_sample_as_oversized():
+def test_zenoh_bus_hands_over_a_10_mib_sample_as_oversized(figures):
     port = free_port(socket.SOCK_STREAM)
     ep = f"tcp/127.0.0.1:{port}"
     rx = ZenohBus(zenoh_config(listen=[ep]))
@@ -129,12 +142,16 @@ def test_zenoh_bus_hands_over_a_10_mib_sample_as_oversized():
                                        b"after"]
         assert rx.counters.oversized == 2  # one per subscription
         assert rx.counters.handler_errors == 3
+        big = got[1][1]
+        figures("input_limits.zenoh_oversized.sample_mib", big.size_bytes // 2**20)
+        figures("input_limits.zenoh_oversized.size_bytes", big.size_bytes)
+        figures("input_limits.zenoh_oversized.limit_bytes", big.limit_bytes)
     finally:
         tx.close()
         rx.close()
 
 
-def test_a_flapping_token_does_not_flood_the_log(caplog):
+def test_a_flapping_token_does_not_flood_the_log(caplog, figures):
     rig = CoreRig()
     caplog.set_level(logging.INFO, logger=CORE_LOG)
     key = keys.alive_uav("default", 2)
@@ -144,8 +161,12 @@ def test_a_flapping_token_does_not_flood_the_log(caplog):
         rig.core.on_peer_liveliness(key, False, t + 0.005)
     lines = [r for r in caplog.records if r.name == CORE_LOG]
     interval = rig.config.invalid_log_interval_s
-    assert len(lines) <= 2 * (10.0 / interval + 1)
+    bound = 2 * (10.0 / interval + 1)
+    assert len(lines) <= bound
     assert any("more since the last such message" in r.getMessage() for r in lines)
+    figures("input_limits.flapping_token.flaps", 1000)
+    figures("input_limits.flapping_token.log_lines", len(lines))
+    figures("input_limits.flapping_token.bound", int(bound))
 
 
 @pytest.mark.parametrize("skew_s", [-31.0, 31.0, 1e6])

@@ -46,7 +46,7 @@ _TICK = r"tick \d+: u=\S+ rad/s \((\w+)\).* plan (\d+) ms \((\w+), (\d+) evaluat
 
 
 @pytest.mark.timeout(240)
-def test_cadence_holds_and_the_planner_degrades_with_both_cores_busy(tmp_path):
+def test_cadence_holds_and_the_planner_degrades_with_both_cores_busy(tmp_path, figures):
     scenario = write_scenario(tmp_path, planner={"generations": 1_000_000})
     port = free_port()
     relay = Relay(port)
@@ -106,9 +106,18 @@ def test_cadence_holds_and_the_planner_degrades_with_both_cores_busy(tmp_path):
     assert all(int(m.group(1)) == 3 for t, m in log_lines(comp.log(), r"tracks (\d+),")
                if t_a <= t < t_b)  # it planned for the three ground vehicles throughout
     assert np.median([e for *_, e in loaded]) < 0.8 * np.median(base)
+    for name, value in (("loaded_s", t_b - t_a), ("commands", int(cmds.size)),
+                        ("p99_jitter_ms", 1e3 * p99), ("max_gap_s", float(gaps.max())),
+                        ("missed_ticks", counters.get("missed_ticks", 0)),
+                        ("late_plans", counters.get("plans_late", 0)),
+                        ("evaluations_unloaded", int(np.median(base))),
+                        ("evaluations_loaded", int(np.median([e for *_, e in loaded]))),
+                        ("loaded_plans", len(loaded)),
+                        ("loaded_plans_by_deadline", sum(w == "deadline" for _, w, _ in loaded))):
+        figures(f"overload.busy_cores.{name}", value)
 
 
-def _cycles(tmp_path, n: int) -> None:
+def _cycles(tmp_path, n: int, figures, name: str) -> None:
     scenario = write_scenario(tmp_path, sitl={"guided_timeout_s": 1.0})
     port = free_port()
     relay = Relay(port)
@@ -134,14 +143,19 @@ def _cycles(tmp_path, n: int) -> None:
     print(f"\n{n} start/stop cycles: start -> first command median {np.median(to_command):.2f} "
           f"s (max {max(to_command):.2f}); SIGINT -> exit 0 median {np.median(to_exit):.3f} s "
           f"(max {max(to_exit):.3f})")
+    figures(f"{name}.cycles", n)
+    figures(f"{name}.exited_0", len(to_exit))
+    figures(f"{name}.exit_median_s", float(np.median(to_exit)))
+    figures(f"{name}.exit_max_s", float(max(to_exit)))
+    figures(f"{name}.first_command_median_s", float(np.median(to_command)))
 
 
 @pytest.mark.timeout(300)
-def test_start_stop_cycles(tmp_path):
-    _cycles(tmp_path, 10)
+def test_start_stop_cycles(tmp_path, figures):
+    _cycles(tmp_path, 10, figures, "overload.start_stop")
 
 
 @pytest.mark.slow
 @pytest.mark.timeout(1800)
-def test_start_stop_cycles_full(tmp_path):
-    _cycles(tmp_path, 100)
+def test_start_stop_cycles_full(tmp_path, figures):
+    _cycles(tmp_path, 100, figures, "overload.start_stop_full")

@@ -44,7 +44,7 @@ def _first(text: str, pattern: str, since_s: float) -> float | None:
     return hits[0] if hits else None
 
 
-def test_a_restarted_companion_rejoins_within_5_s(tmp_path):
+def test_a_restarted_companion_rejoins_within_5_s(tmp_path, figures):
     scenario = write_scenario(tmp_path)
     endpoint = zenoh_listen()
     session = zenoh_session(endpoint)
@@ -103,3 +103,8 @@ def test_a_restarted_companion_rejoins_within_5_s(tmp_path):
     # Commanding resumed at 2 Hz.
     resumed = relays[1].commands(since_s=t_joined)
     assert resumed.size >= 2 and np.all(np.diff(resumed) < 0.65)
+    for name, value in (("ready_s", t_ready - t_start), ("warmup_s", float(warm.group(1))),
+                        ("first_command_s", t_cmd - t_start), ("rejoined_s", t_joined - t_start),
+                        ("peer_back_s", peer_back - t_start),
+                        ("first_plan_s", own_plans[0] - t_start)):
+        figures(f"restart.{name}", value)

@@ -10,11 +10,13 @@ signature, so one forged frame locks the genuine sender out; ours does not.
 from __future__ import annotations
 
 import os
+import re
 import secrets
 import select
 import socket
 import subprocess
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -247,7 +249,8 @@ def test_warn_limiter_holds_back_and_counts():
 @pytest.mark.parametrize("contents, what", [
     (None, "cannot read"), (b"\x07" * 20, "got 20 bytes"), (b"z" * 64, "hexadecimal"),
     (bytes(32), "all zeros")])
-def test_a_bad_key_file_is_one_error_line_and_exit_2(tmp_path, program, contents, what):
+def test_a_bad_key_file_is_one_error_line_and_exit_2(tmp_path, program, contents, what,
+                                                     figures):
     scenario = write_scenario(tmp_path)
     key = tmp_path / "fleet.key"
     if contents is not None:
@@ -259,6 +262,8 @@ def test_a_bad_key_file_is_one_error_line_and_exit_2(tmp_path, program, contents
     assert proc.returncode == 2, proc.stderr
     assert len(lines) == 1 and "--signing-key" in lines[0] and what in lines[0], lines
     assert str(key) in lines[0] and proc.stdout == ""
+    case = re.sub(r"\W+", "_", f"{Path(program).name}_{what}").lower()
+    figures(f"signing.bad_key.{case}.error_lines", len(lines))
 
 
 class SignedClient:
@@ -304,7 +309,7 @@ class SignedClient:
 
 @pytest.mark.system
 @pytest.mark.timeout(120)
-def test_sitl_refuses_unsigned_forged_replayed_and_mavlink1_commands(tmp_path):
+def test_sitl_refuses_unsigned_forged_replayed_and_mavlink1_commands(tmp_path, figures):
     key_file = tmp_path / "fleet.key"
     key_file.write_bytes(KEY.hex().encode() + b"\n")
     os.chmod(key_file, 0o600)
@@ -355,6 +360,7 @@ def test_sitl_refuses_unsigned_forged_replayed_and_mavlink1_commands(tmp_path):
         settle(1.5)
         # None of it did anything: still GUIDED, still flying straight, no answer.
         assert c.mode() == GUIDED and abs(c.yaw_rate()) < 0.05  # a 0.2 rad/s turn: 0.2
+        yaw_after_forgeries = abs(c.yaw_rate())
         acks = [m for _, v, m in c.frames if m.get_type() == "COMMAND_ACK"]
         assert len(acks) == acks_before
         # The genuine sender is not locked out.
@@ -381,11 +387,15 @@ def test_sitl_refuses_unsigned_forged_replayed_and_mavlink1_commands(tmp_path):
         v for k, v in counts.items() if k not in ("received", "handled"))
     log = ap.log()
     assert KEY.hex() not in log.lower() and "dropped since the last warning" in log
+    for kind in ("unsigned", "bad_signature", "mavlink1", "replayed"):
+        figures(f"signing.sitl_refuses.{kind}_sent", sent[kind])
+        figures(f"signing.sitl_refuses.{kind}_counted", counts[kind])
+    figures("signing.sitl_refuses.yaw_rate_after_rad_s", yaw_after_forgeries)
 
 
 @pytest.mark.system
 @pytest.mark.timeout(120)
-def test_timestamps_stay_monotonic_across_restarts_and_crashes(tmp_path):
+def test_timestamps_stay_monotonic_across_restarts_and_crashes(tmp_path, figures):
     key_file = tmp_path / "fleet.key"
     key_file.write_bytes(KEY)
     scenario = write_scenario(tmp_path)
@@ -419,11 +429,13 @@ def test_timestamps_stay_monotonic_across_restarts_and_crashes(tmp_path):
     runs.append(run(lambda p: p.stop()))
     assert runs[1][0] > runs[0][-1]
     assert runs[2][0] > runs[1][-1] and runs[2][0] > ahead
+    figures("signing.timestamps.runs", len(runs))
+    figures("signing.timestamps.frames_min", min(len(r) for r in runs))
 
 
 @pytest.mark.system
 @pytest.mark.timeout(180)
-def test_companion_and_sitl_fly_signed_and_a_wrong_key_engages_nothing(tmp_path):
+def test_companion_and_sitl_fly_signed_and_a_wrong_key_engages_nothing(tmp_path, figures):
     scenario = write_scenario(tmp_path)
     key_a, key_b = tmp_path / "a.key", tmp_path / "b.key"
     key_a.write_bytes(KEY.hex().encode())
@@ -461,6 +473,13 @@ def test_companion_and_sitl_fly_signed_and_a_wrong_key_engages_nothing(tmp_path)
     wrong = sitl_input_counters(bad_ap.log())
     assert wrong["bad_signature"] > 0 and wrong["handled"] == 0
     assert "GUIDED" not in bad_ap.log()  # never left its start mode
+    name = "signing.flight"
+    figures(f"{name}.unsigned_up", sum(1 for s in up if not s.msg.get_msgbuf()[2] & 0x01))
+    figures(f"{name}.refused_same_key", good.get("mavlink_bad_signature", 0)
+            + sitl_input_counters(ap.log())["bad_signature"])
+    figures(f"{name}.commands_wrong_key", bad.get("commands_sent", 0))
+    figures(f"{name}.bad_signatures_companion", bad["mavlink_bad_signature"])
+    figures(f"{name}.bad_signatures_sitl", wrong["bad_signature"])
     for p in procs:
         text = p.log().lower()
         assert KEY.hex() not in text and OTHER_KEY.hex() not in text

@@ -19,6 +19,7 @@ configured as UAV 1's companion, counts what reaches it:
 from __future__ import annotations
 
 import json
+import re
 import signal
 import socket
 import threading
@@ -148,7 +149,7 @@ def _publish(session: zenoh.Session, key: str, tag: bytes, n: int = N, *,
     pub.undeclare()
 
 
-def test_legitimate_publishers_all_arrive_in_order(fleet, inbox):
+def test_legitimate_publishers_all_arrive_in_order(fleet, inbox, figures):
     uav2 = fleet.client("uav-1.json5", "uav-2")
     g1 = fleet.client("ground-g1.json5", "ground-g1")
     sim = fleet.client("ground-sim.json5", "ground-sim")
@@ -169,6 +170,9 @@ def test_legitimate_publishers_all_arrive_in_order(fleet, inbox):
             assert len(got) == N, (tag, len(got))
             assert {k for k, _ in got} == {key}
             assert [int(p.split(b"-")[2]) for _, p in got] == list(range(N))
+        figures("zenoh_security.legitimate.sent_each", N)
+        figures("zenoh_security.legitimate.received_min", min(
+            len(inbox.tagged(tag)) for tag in (b"legit-plan", b"legit-g1", b"legit-sim")))
         token.undeclare()
         deadline = time.monotonic() + 5.0
         while (keys.alive_uav("default", 2), False) not in inbox.tokens \
@@ -182,7 +186,7 @@ def test_legitimate_publishers_all_arrive_in_order(fleet, inbox):
             s.close()
 
 
-def test_a_vehicle_cannot_publish_under_another_vehicles_key(fleet, inbox):
+def test_a_vehicle_cannot_publish_under_another_vehicles_key(fleet, inbox, figures):
     uav3 = fleet.client("uav-1.json5", "uav-3")
     g1 = fleet.client("ground-g1.json5", "ground-g1")
     uav2 = fleet.client("uav-1.json5", "uav-2")
@@ -204,6 +208,10 @@ def test_a_vehicle_cannot_publish_under_another_vehicles_key(fleet, inbox):
             assert len(inbox.wait(tag, N)) == N, tag
         time.sleep(0.5)
         assert inbox.tagged(b"forged") == []
+        figures("zenoh_security.impersonation.sent_each", N)
+        figures("zenoh_security.impersonation.forged_received", len(inbox.tagged(b"forged")))
+        figures("zenoh_security.impersonation.controls_received_min", min(
+            len(inbox.tagged(t)) for t in (b"control-uav2", b"control-g1", b"control-uav3")))
         forged_token.undeclare()
         own_token.undeclare()
         time.sleep(0.3)
@@ -215,7 +223,7 @@ def test_a_vehicle_cannot_publish_under_another_vehicles_key(fleet, inbox):
             s.close()
 
 
-def test_clients_without_valid_credentials_get_nothing_through(fleet, inbox):
+def test_clients_without_valid_credentials_get_nothing_through(fleet, inbox, figures):
     refused = {
         "no certificate": lambda: fleet.config("uav-1.json5", None),
         "certificate of another CA": lambda: fleet.config("uav-1.json5", "uav-2",
@@ -223,6 +231,7 @@ def test_clients_without_valid_credentials_get_nothing_through(fleet, inbox):
         "plain TCP": lambda: fleet.config("uav-1.json5", None,
                                           endpoint=f"tcp/127.0.0.1:{fleet.port}"),
     }
+    n_refused = 0
     for what, conf in refused.items():
         with pytest.raises(zenoh.ZError):
             session = zenoh.open(conf())
@@ -231,6 +240,7 @@ def test_clients_without_valid_credentials_get_nothing_through(fleet, inbox):
                          expect_match=False)
             finally:
                 session.close()
+        n_refused += 1
     # The fleet's CA, but a name that is no subject of the ACL: in, and denied everything.
     intruder = fleet.client("uav-1.json5", "intruder")
     uav2 = fleet.client("uav-1.json5", "uav-2")
@@ -247,20 +257,31 @@ def test_clients_without_valid_credentials_get_nothing_through(fleet, inbox):
         token.undeclare()
         time.sleep(0.3)
         assert not any(k == keys.alive_uav("default", 2) for k, _ in inbox.tokens[start:])
+        figures("zenoh_security.credentials.attempts", len(refused))
+        figures("zenoh_security.credentials.refused", n_refused)
+        figures("zenoh_security.credentials.intruder_sent", N)
+        figures("zenoh_security.credentials.intruder_received",
+                len(inbox.tagged(b"forged-intruder")))
     finally:
         intruder.close()
         uav2.close()
 
 
-def test_payloads_over_64_kib_are_dropped_by_the_router(fleet, inbox):
+def test_payloads_over_64_kib_are_dropped_by_the_router(fleet, inbox, figures):
     uav2 = fleet.client("uav-1.json5", "uav-2")
+    sent = {b"big": (50, 70_000), b"huge": (2, 10 * 2**20), b"small-after-big": (100, 60_000)}
     try:
-        _publish(uav2, keys.uav_plan("default", 2), b"big", 50, size=70_000)
-        _publish(uav2, keys.uav_plan("default", 2), b"huge", 2, size=10 * 2**20)
-        _publish(uav2, keys.uav_plan("default", 2), b"small-after-big", 100, size=60_000)
+        for tag, (n, size) in sent.items():
+            _publish(uav2, keys.uav_plan("default", 2), tag, n, size=size)
         assert len(inbox.wait(b"small-after-big", 100)) == 100
         time.sleep(0.5)
         assert inbox.tagged(b"big") == [] and inbox.tagged(b"huge") == []
+        for tag, name in ((b"big", "big"), (b"huge", "huge"), (b"small-after-big", "small")):
+            n, size = sent[tag]
+            figures(f"zenoh_security.oversize.{name}_sent", n)
+            figures(f"zenoh_security.oversize.{name}_received", len(inbox.tagged(tag)))
+        figures("zenoh_security.oversize.big_kb", sent[b"big"][1] // 1000)
+        figures("zenoh_security.oversize.huge_mib", sent[b"huge"][1] // 2**20)
     finally:
         uav2.close()
 
@@ -277,7 +298,8 @@ def _deployed(fleet: Fleet, file: str, folder: Path) -> Path:
 
 
 @pytest.mark.system
-def test_companion_and_ground_simulator_run_through_the_secure_router(fleet, tmp_path):
+def test_companion_and_ground_simulator_run_through_the_secure_router(fleet, tmp_path,
+                                                                     figures):
     """relay-companion (uav-1.json5) and relay-ground (ground-sim.json5) work through the
     router; UAV 2's plans reach the companion, UAV 3's forgeries of them do not."""
     scenario_file = ROOT / "sitl_sim" / "scenarios" / "default.json"
@@ -341,3 +363,9 @@ def test_companion_and_ground_simulator_run_through_the_secure_router(fleet, tmp
     assert " tracks 12, peers 1," in comp_log.read_text()
     assert any(k == keys.alive_uav("default", 1) for _, k, _, _ in alive.snapshot())
     assert all(decode_as(Plan, p).uav_id == 1 for _, _, _, p in plans.snapshot())
+    tracks = re.findall(r" tracks (\d+), peers", comp_log.read_text())
+    figures("zenoh_security.daemons.plans_sent", sent)
+    figures("zenoh_security.daemons.plans_used", c.get("plans_used", 0))
+    figures("zenoh_security.daemons.forged_received",
+            c.get("plans_received", 0) - c.get("plans_own", 0) - sent)
+    figures("zenoh_security.daemons.ground_tracks", max(int(t) for t in tracks))
