@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test venv clean
+.PHONY: demo test venv clean safety
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -21,6 +21,13 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q
+
+# docs/SAFETY.md: every hardening test (slow ones too) records its measured figures,
+# then relay-sim safety-report renders the document from its template.
+safety: $(STAMP)
+	$(BIN)/python -m pytest -q -m "slow or not slow" tests/hardening \
+		--figures docs/safety/figures.json
+	$(BIN)/relay-sim safety-report
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -16,13 +16,14 @@ placeholder wherever a figure goes:
 
     {{name}}          the value as recorded (an integer with thousands separators)
     {{name:spec}}     the value through a Python format spec, e.g. {{name:.3f}}
-    {{#prefix}}       how many figures are recorded under ``prefix.`` (cases of a test)
+    {{#prefix}}       how many names are recorded one level under ``prefix.`` (the
+                      cases of a parametrised test, each recording ``prefix.case.x``)
 
 This command replaces each placeholder and appends a table of every figure used, with
 the test that measured it and when, so that each number can be traced. A name that was
 never recorded is an error (one line, exit 2): SAFETY.md never shows a figure that no
 test measured. In a table whose header has a "figure measured" column, that column
-must hold no digit outside a placeholder (`typed_figures` finds them; a test checks
+must hold no number outside a placeholder (`typed_figures` finds them; a test checks
 the template), so no figure is typed by hand.
 
 To add a row: record the figure in the test, write the row with its placeholders in
@@ -54,6 +55,8 @@ log = logging.getLogger(__name__)
 FIGURES_VERSION = 1
 NAME_RE = re.compile(r"^[a-z0-9_]+(\.[a-z0-9_]+)+$")
 _PLACEHOLDER = re.compile(r"\{\{\s*(#?)([^}:]+?)\s*(?::([^}]*))?\}\}")
+# A number standing on its own; a digit inside a word (p99, v1) is part of a name.
+_TYPED = re.compile(r"(?<![\w.])\d")
 _ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_TEMPLATE = _ROOT / "docs" / "safety" / "SAFETY.template.md"
 DEFAULT_FIGURES = _ROOT / "docs" / "safety" / "figures.json"
@@ -157,7 +160,7 @@ def render(template: str, figures: Mapping[str, Mapping[str, Any]], *,
     missing: list[str] = []
 
     def one(m: re.Match) -> str:
-        count, name, spec = m.group(1), m.group(2).strip(), m.group(3)
+        count, name, spec = m.group(1), m.group(2).strip(), (m.group(3) or "").strip()
         if count:
             prefix = name.rstrip(".") + "."
             hits = [k for k in figures if k.startswith(prefix)]
@@ -165,7 +168,8 @@ def render(template: str, figures: Mapping[str, Mapping[str, Any]], *,
                 missing.append(f"#{name}")
             for k in hits:
                 used[k] = figures[k]
-            return _format(name, len(hits), spec)
+            cases = {k[len(prefix):].split(".")[0] for k in hits}
+            return _format(name, len(cases), spec)
         if name not in figures:
             missing.append(name)
             return m.group(0)
@@ -191,8 +195,8 @@ def render(template: str, figures: Mapping[str, Mapping[str, Any]], *,
 
 
 def typed_figures(template: str) -> list[tuple[int, str]]:
-    """(line number, cell) of every "figure measured" cell holding a digit outside a
-    placeholder: a figure typed by hand."""
+    """(line number, cell) of every "figure measured" cell holding a number outside a
+    placeholder: a figure typed by hand. A digit inside a word (p99, v1) is a name."""
     out = []
     column = None
     for no, line in enumerate(template.splitlines(), 1):
@@ -207,7 +211,7 @@ def typed_figures(template: str) -> list[tuple[int, str]]:
         if column < 0 or column >= len(cells) or set(line.replace("|", "").strip()) <= {"-"}:
             continue
         bare = _PLACEHOLDER.sub("", cells[column])
-        if re.search(r"\d", bare):
+        if _TYPED.search(bare):
             out.append((no, cells[column]))
     return out
 

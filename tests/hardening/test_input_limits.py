@@ -69,6 +69,7 @@ def test_forged_vehicle_ids_cannot_grow_the_track_table_or_the_plan(figures):
         most["refused"].add(results.count("refused"))
         assert len(core.tracker) == limit
         assert len(core._fix_seq) <= 2 * limit + 1
+        most["guard"] = max(most["guard"], len(core._fix_seq))
         genuine_period()
         assert len(rig.requests[-1].ground_ids) == limit
         for _ in range(int(core.tracker.params.dead_timeout_s / 0.5) + 2):
