@@ -51,7 +51,7 @@ from companion.spatial_index import UniformGrid, segment_cell_ranges
 from protocol.buildings import City
 from protocol.fields import check
 
-__all__ = ["Obstruction", "box_overlap_sums"]
+__all__ = ["Obstruction"]
 
 KIND_BOX, KIND_PRISM, KIND_MESH = 0, 1, 2
 
@@ -585,53 +585,6 @@ def _lengths_kernel(
         out_len[k] = min(max(frac, 0.0), 1.0) * seg
 
 
-@njit(cache=True, fastmath={"nsz", "arcp", "contract", "reassoc"})
-def _box_sums_vector(ax, ay, az, ix, iy, iz, xmin, ymin, zmin, xmax, ymax, zmax):
-    """Sum over boxes of the parameter length inside each, for a segment whose direction
-    components are all far from 0 (finite inverses; branch-free, SoA: vectorises)."""
-    acc = 0.0
-    for j in range(xmin.shape[0]):
-        txa = (xmin[j] - ax) * ix
-        txb = (xmax[j] - ax) * ix
-        tya = (ymin[j] - ay) * iy
-        tyb = (ymax[j] - ay) * iy
-        tza = (zmin[j] - az) * iz
-        tzb = (zmax[j] - az) * iz
-        t0 = max(max(min(txa, txb), min(tya, tyb)), max(min(tza, tzb), 0.0))
-        t1 = min(min(max(txa, txb), max(tya, tyb)), min(max(tza, tzb), 1.0))
-        acc += max(t1 - t0, 0.0)
-    return acc
-
-
-@njit(cache=True)
-def _box_sums_kernel(a, b, xmin, ymin, zmin, xmax, ymax, zmax, out):
-    for k in range(a.shape[0]):
-        ax = a[k, 0]
-        ay = a[k, 1]
-        az = a[k, 2]
-        dx = b[k, 0] - ax
-        dy = b[k, 1] - ay
-        dz = b[k, 2] - az
-        seg = _norm3(dx, dy, dz)
-        if seg == 0.0:
-            out[k] = 0.0
-            continue
-        if abs(dx) > 1e-300 and abs(dy) > 1e-300 and abs(dz) > 1e-300:
-            out[k] = seg * _box_sums_vector(ax, ay, az, 1.0 / dx, 1.0 / dy, 1.0 / dz,
-                                            xmin, ymin, zmin, xmax, ymax, zmax)
-            continue
-        ix = 1.0 / dx if dx != 0.0 else 0.0
-        iy = 1.0 / dy if dy != 0.0 else 0.0
-        iz = 1.0 / dz if dz != 0.0 else 0.0
-        acc = 0.0
-        for j in range(xmin.shape[0]):
-            t0, t1 = _slab_open(ax, ay, az, dx, dy, dz, ix, iy, iz, xmin[j], ymin[j], zmin[j],
-                                xmax[j], ymax[j], zmax[j])
-            if t1 > t0:
-                acc += t1 - t0
-        out[k] = seg * acc
-
-
 # ---------------------------------------------------------------------------------------
 # Python API
 # ---------------------------------------------------------------------------------------
@@ -647,20 +600,6 @@ def _segments(a_m, b_m) -> tuple[np.ndarray, np.ndarray]:
             row = int(np.nonzero(~np.isfinite(arr).all(axis=1))[0][0])
             raise ValueError(f"{name}: row {row} is not finite: {arr[row]}")
     return a, b
-
-
-def box_overlap_sums(a_m, b_m, boxes_m) -> np.ndarray:
-    """For each segment, the sum over boxes of its length inside each box (no union).
-
-    All-pairs slab tests, the raw building block of `Obstruction.lengths_m`; equal to the
-    obstruction length when the boxes do not overlap.
-    """
-    a, b = _segments(a_m, b_m)
-    boxes = np.asarray(boxes_m, dtype=np.float64).reshape(-1, 6)
-    cols = [np.ascontiguousarray(boxes[:, i]) for i in range(6)]
-    out = np.empty(len(a))
-    _box_sums_kernel(a, b, *cols, out)
-    return out
 
 
 class Obstruction:

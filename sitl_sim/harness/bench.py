@@ -3,11 +3,18 @@
 Timings on a shared machine are noisy, so every figure is the median of several
 repeats after a warm-up (numba compilation excluded), on one core (numba threads = 1).
 
-comms    segment-box slab tests per second; 118,000 segments against a generated
-         3,000-building city; batched spanning tree + metrics per graph (n = 15, 50, 100)
-planner  median wall time of one UAV's NMPC iteration (problem build + plan) for the GA
-         and the exhaustive planner, in the paper's setting with and without buildings
-         and at city scale
+comms    every figure times a production function (`comms_callables`):
+         segment_box_tests_per_s     Obstruction.lengths_m: segment-building tests per
+                                     second through the spatial index, 20,000 links in a
+                                     generated 3,000-box city
+         city3000_118k_segments_ms   Obstruction.lengths_m: ms for 118,000 links in that
+                                     city
+         tree_us_per_graph           companion.metrics.tree_metrics: us per graph of the
+                                     batched spanning tree + metrics (n = 15, 50, 100)
+planner  companion.planning.build_problem, then the planner's plan (GaPlanner.plan,
+         ExhaustivePlanner.plan): median ms of one UAV's whole NMPC iteration, in the
+         paper's setting with and without buildings and at city scale
+         (`planner_callables`)
 """
 
 from __future__ import annotations
@@ -15,6 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Callable
 
 SUITES = ("comms", "planner")
 
@@ -38,6 +46,26 @@ def _one_core() -> None:
     numba.set_num_threads(1)
 
 
+def comms_callables() -> dict[str, Callable]:
+    """The production function each ``comms`` figure times, by figure key."""
+    from companion.metrics import tree_metrics
+    from companion.obstruction import Obstruction
+
+    return {"segment_box_tests_per_s": Obstruction.lengths_m,
+            "city3000_118k_segments_ms": Obstruction.lengths_m,
+            "tree_us_per_graph": tree_metrics}
+
+
+def planner_callables() -> dict[str, tuple[Callable, Callable]]:
+    """(problem build, plan) that each ``planner`` figure times, by figure key."""
+    from companion.planners.exhaustive import ExhaustivePlanner
+    from companion.planners.ga import GaPlanner
+    from companion.planning import build_problem
+
+    return {"ga_ms": (build_problem, GaPlanner.plan),
+            "exhaustive_ms": (build_problem, ExhaustivePlanner.plan)}
+
+
 def run_comms(repeats: int) -> dict:
     from sitl_sim.harness.bench_geometry import (
         bench_city3000_118k_segments_ms,
@@ -45,17 +73,21 @@ def run_comms(repeats: int) -> dict:
     )
     from sitl_sim.harness.bench_network import bench_tree_us_per_graph
 
+    fn = comms_callables()
     return {
-        "segment_box_tests_per_s": bench_segment_box_tests_per_s(repeats=repeats),
-        "city3000_118k_segments_ms": bench_city3000_118k_segments_ms(repeats=repeats),
-        "tree_us_per_graph": bench_tree_us_per_graph(repeats=repeats),
+        "segment_box_tests_per_s": bench_segment_box_tests_per_s(
+            repeats=repeats, lengths=fn["segment_box_tests_per_s"]),
+        "city3000_118k_segments_ms": bench_city3000_118k_segments_ms(
+            repeats=repeats, lengths=fn["city3000_118k_segments_ms"]),
+        "tree_us_per_graph": bench_tree_us_per_graph(repeats=repeats,
+                                                     kernel=fn["tree_us_per_graph"]),
     }
 
 
 def run_planner(repeats: int) -> dict:
     from sitl_sim.harness.bench_planner import bench_planner
 
-    return bench_planner(repeats=repeats)
+    return bench_planner(repeats=repeats, callables=planner_callables())
 
 
 def _print_human(suite: str, result: dict) -> None:

@@ -1,14 +1,23 @@
-"""Benchmarks of the obstruction-length kernels (Eq. 6's l_b), single-threaded.
+"""Benchmarks of the obstruction lengths (Eq. 6's l_b), single-threaded.
 
-- `bench_segment_box_tests_per_s`: raw all-pairs segment-box slab tests per second
-  (`companion.obstruction.box_overlap_sums`), target >= 1e8 per second on one core.
-- `bench_city3000_118k_segments_ms`: 118,000 links of up to 600 m against a generated
-  street-grid city of 3,000 box buildings through the spatial index
-  (`companion.obstruction.Obstruction.lengths_m`), target <= 100 ms.
+Both figures time the production call `companion.obstruction.Obstruction.lengths_m`
+(what `companion.network`, `companion.placement` and `companion.nmpc_cost` call) on a
+generated street-grid city of 3,000 box buildings, through its spatial index:
+
+- `bench_segment_box_tests_per_s`: segment-building tests per second: the tests that
+  the index hands the kernel for 20,000 links (counted by
+  `Obstruction.candidate_counts`, the same kernel's own count), over the median time
+  of `Obstruction.lengths_m` on those links. Each test is a slab test of the box and,
+  where the segment enters it, an interval for the union; the time includes walking
+  the grid cells.
+- `bench_city3000_118k_segments_ms`: milliseconds of `Obstruction.lengths_m` on
+  118,000 links of up to 600 m, target <= 100 ms.
 
 Each returns the median over ``repeats`` timed runs; one untimed run first compiles and
 warms the kernels. Numba runs on one thread (the kernels are not parallel, and the
-thread count is set to 1 for good measure).
+thread count is set to 1 for good measure). ``lengths`` is the function timed, called
+as ``lengths(obstruction, a_m, b_m)``; it defaults to the production one, and
+`sitl_sim.harness.bench.comms_callables` lists it for the test that checks so.
 """
 
 from __future__ import annotations
@@ -18,7 +27,7 @@ import time
 
 import numpy as np
 
-from companion.obstruction import Obstruction, box_overlap_sums
+from companion.obstruction import Obstruction
 from protocol.buildings import City
 
 __all__ = [
@@ -106,27 +115,33 @@ def _median_s(fn, repeats: int) -> float:
     return float(np.median(times))
 
 
-def bench_segment_box_tests_per_s(repeats: int = 5, n_segments: int = 2000,
-                                  n_boxes: int = 3000) -> float:
-    """Median segment-box slab tests per second, all pairs of 2,000 x 3,000."""
+def bench_segment_box_tests_per_s(repeats: int = 5, n_segments: int = 20_000,
+                                  n_boxes: int = 3000, *,
+                                  lengths=Obstruction.lengths_m) -> float:
+    """Segment-building tests per second of `Obstruction.lengths_m` (20,000 links, 3,000
+    boxes): the index's tests for those links over the median time of the call."""
     _one_thread()
     rng = np.random.default_rng(1)
     city = street_grid_city(n_boxes, rng)
+    obs = Obstruction(city)
     a, b = city_links(city, n_segments, rng)
-    boxes = city.boxes_m
-    seconds = _median_s(lambda: box_overlap_sums(a, b, boxes), repeats)
-    rate = n_segments * n_boxes / seconds
-    logger.info("segment-box slab tests: %.3g per second", rate)
+    tests = int(obs.candidate_counts(a, b).sum())
+    seconds = _median_s(lambda: lengths(obs, a, b), repeats)
+    rate = tests / seconds
+    logger.info("segment-building tests: %d in %.2f ms, %.3g per second", tests,
+                1e3 * seconds, rate)
     return rate
 
 
-def bench_city3000_118k_segments_ms(repeats: int = 5, cell_size_m: float | None = None) -> float:
-    """Median milliseconds for l_b of 118,000 links in a 3,000-box street-grid city."""
+def bench_city3000_118k_segments_ms(repeats: int = 5, cell_size_m: float | None = None, *,
+                                    lengths=Obstruction.lengths_m) -> float:
+    """Median milliseconds of `Obstruction.lengths_m` for 118,000 links in a 3,000-box
+    street-grid city."""
     _one_thread()
     rng = np.random.default_rng(2)
     city = street_grid_city(3000, rng)
     obs = Obstruction(city, cell_size_m=cell_size_m)
     a, b = city_links(city, 118_000, rng)
-    ms = 1e3 * _median_s(lambda: obs.lengths_m(a, b), repeats)
+    ms = 1e3 * _median_s(lambda: lengths(obs, a, b), repeats)
     logger.info("118k links, 3,000 boxes: %.1f ms (cell %.1f m)", ms, obs.cell_size_m)
     return ms

@@ -14,6 +14,8 @@ import time
 
 import numpy as np
 
+from companion.metrics import tree_metrics
+
 __all__ = ["random_symmetric_weights", "bench_tree_us_per_graph"]
 
 log = logging.getLogger(__name__)
@@ -32,16 +34,16 @@ def random_symmetric_weights(
 
 
 def bench_tree_us_per_graph(
-    sizes: tuple[int, ...] = (15, 50, 100), repeats: int = 5, seed: int = 0
+    sizes: tuple[int, ...] = (15, 50, 100), repeats: int = 5, seed: int = 0, *,
+    kernel=tree_metrics,
 ) -> dict[str, float]:
-    """Median microseconds per graph of `companion.metrics.tree_metrics`.
+    """Median microseconds per graph of `companion.metrics.tree_metrics`, the production
+    kernel of every tree and metric (``kernel``, that function by default).
 
     Keyed by the graph size as a string ("15", "50", "100").
 
     Each call builds the K trees and J_GMC, J_WCC, beta (at W_d = 20) and J_mGMC.
     """
-    from companion.metrics import tree_metrics
-
     if repeats < 1:
         raise ValueError(f"repeats: must be >= 1, got {repeats!r}")
     rng = np.random.default_rng(seed)
@@ -51,9 +53,9 @@ def bench_tree_us_per_graph(
             raise ValueError(f"sizes: every size must be >= 1, got {n!r}")
         k_graphs = max(16, _BATCH_BYTES // (8 * n * n))
         w = random_symmetric_weights(rng, k_graphs, n)
-        tree_metrics(w[:2], 20.0)  # warm-up: JIT compile or cache load
+        kernel(w[:2], 20.0)  # warm-up: JIT compile or cache load
         t0 = time.perf_counter()
-        tree_metrics(w, 20.0)
+        kernel(w, 20.0)
         # Each timed repeat lasts about _REPEAT_S, long enough to average out the
         # scheduler's noise on a shared machine.
         loops = max(1, math.ceil(_REPEAT_S / max(time.perf_counter() - t0, 1e-9)))
@@ -61,7 +63,7 @@ def bench_tree_us_per_graph(
         for _ in range(repeats):
             t0 = time.perf_counter()
             for _ in range(loops):
-                tree_metrics(w, 20.0)
+                kernel(w, 20.0)
             times.append((time.perf_counter() - t0) / loops)
         out[str(n)] = float(np.median(times)) / k_graphs * 1e6
         log.info("tree + metrics, n=%s, K=%s: %s us/graph", n, k_graphs, out[str(n)])

@@ -109,8 +109,14 @@ def scene_from_scenario(sc, rng: np.random.Generator, obstructs: bool) -> BenchS
                       sc.radio, fleet, planner, obstruction)
 
 
-def iteration_ms(scene: BenchScene, planner_name: str, rng: np.random.Generator) -> float:
-    """Wall time (ms) of one whole iteration: build the problem from the scene, then plan."""
+def iteration_ms(scene: BenchScene, planner_name: str, rng: np.random.Generator, *,
+                 build=None, plan=None) -> float:
+    """Wall time (ms) of one whole iteration: build the problem from the scene, then plan.
+
+    Timed: ``build`` (None: the production `companion.planning.build_problem`) and
+    ``plan(planner, problem, rng)`` (None: the plan method of the production planner
+    class of ``planner_name``, e.g. `companion.planners.ga.GaPlanner.plan`).
+    """
     from companion.planners import make_planner
     from companion.planning import build_problem
 
@@ -120,21 +126,27 @@ def iteration_ms(scene: BenchScene, planner_name: str, rng: np.random.Generator)
     own[2] = rng.uniform(-np.pi, np.pi)
     own[3] = prev
     planner = make_planner(planner_name)
+    build = build_problem if build is None else build
+    plan = type(planner).plan if plan is None else plan
     t0 = time.perf_counter()
-    problem = build_problem(
+    problem = build(
         own_state=own, previous_command_rad_s=prev, altitude_m=scene.altitude_m,
         ground_pos_m=scene.ground_pos_m, other_tracks=scene.other_tracks,
         desired_weight=scene.desired_weight, radio=scene.radio, fleet=scene.fleet,
         planner=scene.planner, obstruction=scene.obstruction,
     )
-    planner.plan(problem, rng)
+    plan(planner, problem, rng)
     return (time.perf_counter() - t0) * 1e3
 
 
 def bench_planner(
-    repeats: int = 5, seed: int = 0, repeat_ms: float = 100.0
+    repeats: int = 5, seed: int = 0, repeat_ms: float = 100.0,
+    callables: dict | None = None,
 ) -> dict[str, dict[str, float]]:
     """Median ms per NMPC iteration: {"ga_ms": {setting: ms}, "exhaustive_ms": {...}}.
+
+    ``callables`` {"ga_ms": (build, plan), ...} are the functions timed (None: the
+    production ones, `iteration_ms`'s defaults).
 
     Each of the ``repeats`` timed repeats runs enough iterations to last about
     ``repeat_ms`` (at least one) and yields their mean; the figure is the median over
@@ -151,11 +163,16 @@ def bench_planner(
     for setting in SETTINGS:
         scene = make_scene(setting, seed)
         for name, key in (("ga", "ga_ms"), ("exhaustive", "exhaustive_ms")):
+            build, plan = (callables or {}).get(key, (None, None))
             rng = np.random.default_rng(seed)
-            first = iteration_ms(scene, name, rng)  # warm-up: JIT compile or cache load
-            warm = iteration_ms(scene, name, rng)
+
+            def one(scene=scene, rng=rng, name=name, build=build, plan=plan) -> float:
+                return iteration_ms(scene, name, rng, build=build, plan=plan)
+
+            first = one()  # warm-up: JIT compile or cache load
+            warm = one()
             per_repeat = max(1, int(repeat_ms / max(min(first, warm), 1e-3)))
-            means = [float(np.mean([iteration_ms(scene, name, rng) for _ in range(per_repeat)]))
+            means = [float(np.mean([one() for _ in range(per_repeat)]))
                      for _ in range(repeats)]
             out[key][setting] = float(np.median(means))
             log.info("%s %s: median %.3f ms (%d repeats x %d iterations)", name, setting,

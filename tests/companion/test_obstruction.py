@@ -9,7 +9,7 @@ import trimesh
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion.obstruction import Obstruction, box_overlap_sums
+from companion.obstruction import Obstruction
 from companion.obstruction_reference import reference_lengths_m, winding_numbers
 from companion.spatial_index import UniformGrid
 from protocol.buildings import City, MeshSolid, Prism, load_city
@@ -118,7 +118,6 @@ def test_overlapping_boxes_count_once():
     city = City(boxes_m=np.array([[0, 0, 0, 10, 10, 10], [5, 0, 0, 15, 10, 10.0]]))
     obs = Obstruction(city)
     assert obs.length_m((-5, 5, 5), (20, 5, 5)) == pytest.approx(15.0)
-    assert box_overlap_sums([(-5, 5, 5)], [(20, 5, 5)], city.boxes_m)[0] == pytest.approx(20.0)
     # A segment inside both: its whole length.
     assert obs.length_m((6, 2, 2), (9, 8, 8)) == pytest.approx(math.sqrt(9 + 36 + 36))
 
@@ -205,8 +204,6 @@ def test_subnormal_directions_stay_exact():
         # Lengths of order 1e-310 (subnormal: about 45 significant bits).
         assert got[1] / tiny == pytest.approx(2.0, rel=1e-12)
         assert got[2] / tiny == pytest.approx(math.sqrt(3), rel=1e-9)  # from the corner on
-    sums = box_overlap_sums(a, b, np.array([[0, 0, 0, 10, 10, 10.0]]))
-    assert np.all(np.isfinite(sums)) and sums[0] == pytest.approx(3.0, rel=1e-12)
 
 
 def test_lines_through_shared_edges_and_vertices_count_once():
@@ -285,7 +282,7 @@ def test_winding_number_reference_is_one_inside():
     np.testing.assert_allclose(w, [1, 1, 0], atol=1e-9)
 
 
-def test_disjoint_boxes_all_pairs_sums_equal_union():
+def test_disjoint_boxes_through_the_index_equal_the_reference():
     rng = np.random.default_rng(11)
     centers = np.array([(i * 20.0, j * 20.0, 0.0) for i in range(6) for j in range(6)])
     half = rng.uniform(2, 8, (36, 3))
@@ -293,9 +290,8 @@ def test_disjoint_boxes_all_pairs_sums_equal_union():
     a, b = random_segments(rng, 300, (-10, -10, -10), (110, 110, 10))
     b[:20, 0] = a[:20, 0]  # some with a zero direction component
     city = City(boxes_m=boxes)
-    sums = box_overlap_sums(a, b, boxes)
-    np.testing.assert_allclose(sums, Obstruction(city).lengths_m(a, b), atol=1e-9)
-    np.testing.assert_allclose(sums, reference_lengths_m(city, a, b), atol=1e-9)
+    np.testing.assert_allclose(Obstruction(city).lengths_m(a, b),
+                               reference_lengths_m(city, a, b), atol=1e-9)
 
 
 def test_pairwise_matrix_is_symmetric_and_matches_batch():

@@ -44,3 +44,66 @@ def test_bench_rejects_bad_repeats():
     out = subprocess.run([RELAY_SIM, "bench", "comms", "--repeats", "0"],
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 2 and "--repeats" in out.stderr
+
+
+def test_every_comms_figure_times_a_production_function_by_identity():
+    import inspect
+
+    import companion.metrics
+    import companion.obstruction
+    from sitl_sim.harness import bench, bench_geometry, bench_network
+
+    production = {"segment_box_tests_per_s": companion.obstruction.Obstruction.lengths_m,
+                  "city3000_118k_segments_ms": companion.obstruction.Obstruction.lengths_m,
+                  "tree_us_per_graph": companion.metrics.tree_metrics}
+    timed = bench.comms_callables()
+    assert set(timed) == set(production)
+    for key, fn in timed.items():
+        assert fn is production[key], key
+    # The bench functions' own defaults are the same objects.
+    defaults = {
+        "segment_box_tests_per_s": (bench_geometry.bench_segment_box_tests_per_s, "lengths"),
+        "city3000_118k_segments_ms": (bench_geometry.bench_city3000_118k_segments_ms,
+                                      "lengths"),
+        "tree_us_per_graph": (bench_network.bench_tree_us_per_graph, "kernel"),
+    }
+    for key, (fn, arg) in defaults.items():
+        assert inspect.signature(fn).parameters[arg].default is production[key], key
+
+
+def test_the_comms_benches_time_the_callable_they_are_given():
+    """What a bench times is the callable handed to it: it is called, on the city."""
+    from companion.obstruction import Obstruction
+    from sitl_sim.harness import bench_geometry, bench_network
+
+    calls = []
+
+    def spy(obstruction, a, b):
+        calls.append(len(a))
+        return Obstruction.lengths_m(obstruction, a, b)
+
+    rate = bench_geometry.bench_segment_box_tests_per_s(repeats=2, n_segments=500,
+                                                        n_boxes=200, lengths=spy)
+    assert calls == [500, 500, 500] and _positive(rate)  # warm-up + 2 repeats
+
+    seen = []
+
+    def kernel(w, w_d):
+        seen.append(w.shape)
+        from companion.metrics import tree_metrics
+        return tree_metrics(w, w_d)
+
+    out = bench_network.bench_tree_us_per_graph(sizes=(15,), repeats=1, kernel=kernel)
+    assert seen and all(s[1:] == (15, 15) for s in seen) and _positive(out["15"])
+
+
+def test_the_planner_benches_time_the_production_build_and_plan():
+    from companion.planners.exhaustive import ExhaustivePlanner
+    from companion.planners.ga import GaPlanner
+    from companion.planning import build_problem
+    from sitl_sim.harness import bench
+
+    timed = bench.planner_callables()
+    assert timed["ga_ms"][0] is build_problem and timed["ga_ms"][1] is GaPlanner.plan
+    assert timed["exhaustive_ms"][0] is build_problem
+    assert timed["exhaustive_ms"][1] is ExhaustivePlanner.plan
