@@ -15,6 +15,9 @@ planner  companion.planning.build_problem, then the planner's plan (GaPlanner.pl
          ExhaustivePlanner.plan): median ms of one UAV's whole NMPC iteration, in the
          paper's setting with and without buildings and at city scale
          (`planner_callables`)
+pruning  the same iteration with the fixed-fixed link pruning never on, always on and
+         as the code decides (companion.nmpc_cost._PRUNE_MIN_FIXED), over 5..200
+         ground vehicles and 0, 30 and 3,000 buildings (`bench_pruning`; minutes)
 """
 
 from __future__ import annotations
@@ -24,7 +27,7 @@ import json
 import sys
 from collections.abc import Callable
 
-SUITES = ("comms", "planner")
+SUITES = ("comms", "planner", "pruning")
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -90,7 +93,28 @@ def run_planner(repeats: int) -> dict:
     return bench_planner(repeats=repeats, callables=planner_callables())
 
 
+def run_pruning(repeats: int, progress: bool) -> dict:
+    from tqdm import tqdm
+
+    from sitl_sim.harness.bench_pruning import COUNTS, SETTINGS, pruning_table
+
+    seeds = (0, 1, 2)
+    with tqdm(total=len(SETTINGS) * len(seeds) * len(COUNTS), desc="pruning", unit="point",
+              file=sys.stderr, disable=not progress, leave=False) as bar:
+        table = pruning_table(seeds=seeds, repeats=repeats,
+                              progress=lambda *_: bar.update(1))
+    return {label: {str(k): v for k, v in rows.items()} for label, rows in table.items()}
+
+
 def _print_human(suite: str, result: dict) -> None:
+    if suite == "pruning":
+        from sitl_sim.harness.bench_pruning import markdown
+
+        print("relay-sim bench pruning: ms per NMPC iteration (GA, 1 UAV; median of "
+              "repeats, mean of 3 cities)")
+        print(markdown({lab: {int(k): v for k, v in rows.items()}
+                        for lab, rows in result.items()}))
+        return
     print(f"relay-sim bench {suite} (medians, one core)")
     for key, value in result.items():
         if isinstance(value, dict):
@@ -105,7 +129,12 @@ def run(args: argparse.Namespace) -> int:
         print("relay-sim bench: error: --repeats must be >= 1", file=sys.stderr)
         return 2
     _one_core()
-    result = run_comms(args.repeats) if args.suite == "comms" else run_planner(args.repeats)
+    if args.suite == "comms":
+        result = run_comms(args.repeats)
+    elif args.suite == "planner":
+        result = run_planner(args.repeats)
+    else:
+        result = run_pruning(args.repeats, progress=not args.json)
     if args.json:
         print(json.dumps(result))
     else:

@@ -11,7 +11,12 @@ the other UAVs on their shared loiter circles.
   (`bench_planner.make_scene`: 3 UAVs, one of them planning, 12 ground vehicles, 30
   buildings), with the buildings and in open space; a scenario's figure is the mean of
   its timed iterations, the table gives mean ± std over the scenarios, against the
-  paper's Matlab 0.29 ± 0.0088 s and 8.9 ± 0.55 s.
+  paper's Matlab 0.29 ± 0.0088 s and 8.9 ± 0.55 s. Two timings of ours:
+  - table-based (our planner): the candidate tree is scored once per iteration and
+    the GA looks each chromosome's J_d up in that table;
+  - paper-faithful: the same GA, every chromosome scored on its own, its whole network
+    at every horizon point built anew (`sitl_sim.harness.faithful_ga`). This is the
+    paper's algorithm, so it is the one compared with Matlab's times.
 - Fig. 18: one UAV and 30 buildings, 5..50 ground vehicles.
 - beyond-scale: one UAV, 5..200 ground vehicles, in open space, with 30 buildings
   (1 km city) and with 3,000 (2 km city).
@@ -38,7 +43,7 @@ from sitl_sim.harness.experiments.runner import Context
 from sitl_sim.harness.experiments.stats import paired_difference, summarize
 
 __all__ = ["PAPER_TABLE4_S", "CONTROL_PERIOD_S", "frozen_scene", "time_iterations",
-           "compute_time", "beyond_scale"]
+           "time_faithful_iterations", "compute_time", "beyond_scale"]
 
 log = logging.getLogger(__name__)
 
@@ -87,6 +92,19 @@ def time_iterations(scene, iterations: int, seed: int, *, planner: str = "ga",
     return np.array(out)
 
 
+def time_faithful_iterations(scene, iterations: int, seed: int) -> np.ndarray:
+    """Wall times (ms) of paper-faithful GA iterations (`faithful_ga.faithful_iteration_ms`)
+    after one untimed one."""
+    import numba
+
+    from sitl_sim.harness.faithful_ga import faithful_iteration_ms
+
+    numba.set_num_threads(1)
+    rng = np.random.default_rng(seed)
+    faithful_iteration_ms(scene, rng)
+    return np.array([faithful_iteration_ms(scene, rng) for _ in range(iterations)])
+
+
 def _load() -> str:
     if not hasattr(os, "getloadavg"):
         return "load average unknown"
@@ -107,14 +125,20 @@ def compute_time(ctx: Context) -> ExperimentReport:
     reduced = ctx.settings.reduced
     seeds = ctx.seeds(full=10, reduced=2)
     iterations = 3 if reduced else 20
+    faithful_iterations = 1 if reduced else 5
     counts = [5, 20] if reduced else list(range(5, 55, 5))
 
     rows, per_scene = [], {"without": [], "with": []}
+    faithful = {"without": [], "with": []}
     for s in seeds:
         for key, setting in (("without", "paper_no_buildings"), ("with", "paper")):
-            ms = time_iterations(make_scene(setting, s), iterations, s)
+            scene = make_scene(setting, s)
+            ms = time_iterations(scene, iterations, s)
             per_scene[key].append(float(ms.mean()))
             rows += [(s, key, 12, i, float(v)) for i, v in enumerate(ms)]
+            ms = time_faithful_iterations(scene, faithful_iterations, s)
+            faithful[key].append(float(ms.mean()))
+            rows += [(s, f"{key}_faithful", 12, i, float(v)) for i, v in enumerate(ms)]
     cells: dict[int, list[float]] = {k: [] for k in counts}
     for s in seeds:
         sc = generate_city(CityParams(n_uavs=1, n_ground=max(counts)),
@@ -129,20 +153,27 @@ def compute_time(ctx: Context) -> ExperimentReport:
                                             "ms"), rows)
 
     summ = {k: summarize(np.array(v) / 1e3) for k, v in per_scene.items()}
+    summ_f = {k: summarize(np.array(v) / 1e3) for k, v in faithful.items()}
     ratio = summ["with"].mean / summ["without"].mean
+    ratio_f = summ_f["with"].mean / summ_f["without"].mean
     paper_ratio = PAPER_TABLE4_S["with"][0] / PAPER_TABLE4_S["without"][0]
+
+    def ours(label: str, sm: dict, r: float) -> tuple[str, ...]:
+        return (label, f"{sm['without'].fmt('.3g', ci=False)} ({1e3 * sm['without'].mean:.3g} ms)",
+                f"{sm['with'].fmt('.3g', ci=False)} ({1e3 * sm['with'].mean:.3g} ms)", f"{r:.1f}x")
+
     table = Table(f"Table 4: seconds per iteration, mean ± std over {len(seeds)} sample "
                   "scenarios (GA, one planning UAV of three, 12 ground vehicles)",
                   ("", "without buildings", "with buildings", "with / without"),
-                  (("paper (Matlab)", f"{PAPER_TABLE4_S['without'][0]:g} ± "
-                                      f"{PAPER_TABLE4_S['without'][1]:g}",
+                  (("paper (Matlab): each GA individual scored on its own",
+                    f"{PAPER_TABLE4_S['without'][0]:g} ± {PAPER_TABLE4_S['without'][1]:g}",
                     f"{PAPER_TABLE4_S['with'][0]:g} ± {PAPER_TABLE4_S['with'][1]:g}",
                     f"{paper_ratio:.1f}x"),
-                   ("ours (Python + numba)",
-                    f"{summ['without'].fmt('.3g', ci=False)} "
-                    f"({1e3 * summ['without'].mean:.3g} ms)",
-                    f"{summ['with'].fmt('.3g', ci=False)} ({1e3 * summ['with'].mean:.3g} ms)",
-                    f"{ratio:.1f}x")))
+                   ours("ours, paper-faithful (Python + numba): each GA individual scored on "
+                        "its own, the same algorithm", summ_f, ratio_f),
+                   ours("ours, table-based (Python + numba): the candidate tree scored once, "
+                        "the GA looks costs up (a different algorithm, same plans)", summ,
+                        ratio)))
     fig_table = Table("Fig. 18: ms per iteration by number of ground vehicles (one UAV, 30 "
                       "buildings; mean ± std [95 % CI] over scenarios)",
                       ("ground vehicles", "ms per iteration"),
@@ -155,7 +186,8 @@ def compute_time(ctx: Context) -> ExperimentReport:
                    title=f"Fig. 18 form: mean over {len(seeds)} scenarios, 95 % CI")
     fig_path = save(fig, out / "fig18_time_vs_ground.png")
 
-    d = paired_difference(per_scene["with"], per_scene["without"])
+    d = paired_difference(faithful["with"], faithful["without"])
+    d_table = paired_difference(per_scene["with"], per_scene["without"])
     means = [fig18[k].mean for k in counts]
     from scipy.stats import spearmanr
 
@@ -163,15 +195,18 @@ def compute_time(ctx: Context) -> ExperimentReport:
         (1.0 if means[-1] > means[0] else -1.0)
     all_ms = np.array([r[4] for r in rows if r[1] == "with"])
     p99 = float(np.percentile(all_ms, 99))
+    p99_f = float(np.percentile([r[4] for r in rows if r[1] == "with_faithful"], 99))
     claims = [
         Claim("T1-a", "LOS obstruction dominates the iteration time: buildings multiply it",
-              f"Table 4: {paper_ratio:.1f}x", f"{ratio:.2f}x; with minus without "
-                                              f"{d.fmt('.3g')} ms",
-              "yes" if d.above_zero() and ratio > 2 else ("partly" if d.mean > 0 else "no"),
-              "with-building iterations are significantly slower (paired CI > 0) and by more "
-              "than 2x (partly: slower, not 2x)",
-              "exact in-building lengths over a grid index (Eq. 6) and pruning of "
-              "fixed-fixed links keep the buildings cheap here" if ratio < paper_ratio else ""),
+              f"Table 4: {paper_ratio:.1f}x",
+              f"paper-faithful {ratio_f:.2f}x, with minus without {d.fmt('.3g')} ms; "
+              f"table-based {ratio:.2f}x ({d_table.fmt('.3g')} ms)",
+              "yes" if d.above_zero() and ratio_f > 2 else ("partly" if d.mean > 0 else "no"),
+              "paper-faithful with-building iterations are significantly slower (paired CI "
+              "> 0) and by more than 2x (partly: slower, not 2x)",
+              "exact in-building lengths over a grid index (Eq. 6) keep the buildings "
+              "cheaper than the paper's; the tree table scores each reachable position once"
+              if ratio_f < paper_ratio else ""),
         Claim("T1-b", "time grows with the number of ground vehicles", "Fig. 18",
               f"{counts[0]} -> {counts[-1]} vehicles: {means[0]:.3g} -> {means[-1]:.3g} ms; "
               f"Spearman rho {rho:.2f}",
@@ -180,19 +215,27 @@ def compute_time(ctx: Context) -> ExperimentReport:
               "largest count is slower than the smallest)"),
         Claim("T1-c", "an iteration must fit the 0.5 s control period; Matlab misses it by "
                       "18x with buildings (the paper suggests a compiled implementation)",
-              "Table 4: 8.9 s > 0.5 s", f"with buildings {summ['with'].mean * 1e3:.3g} ms "
-                                        f"mean, p99 {p99:.3g} ms",
-              "yes" if p99 < CONTROL_PERIOD_S * 1e3 else "no",
-              "the 99th percentile of all with-building iterations is below 500 ms",
-              load),
+              "Table 4: 8.9 s > 0.5 s",
+              f"with buildings, paper-faithful {summ_f['with'].mean * 1e3:.3g} ms mean, p99 "
+              f"{p99_f:.3g} ms; table-based {summ['with'].mean * 1e3:.3g} ms mean, p99 "
+              f"{p99:.3g} ms",
+              "yes" if p99_f < CONTROL_PERIOD_S * 1e3 else "no",
+              "the 99th percentile of the paper-faithful with-building iterations is below "
+              "500 ms", load),
     ]
     return ExperimentReport(
         name=name, title="computation time", paper_ref="Sec. 5.2, Table 4, Fig. 18",
         command=ctx.command(name), out_dir=out,
-        setup=[f"Seeds {seeds[0]}..{seeds[-1]}; {iterations} timed iterations per scenario "
-               f"after {_WARMUP} warm-up ones; GA with Table 2's M = 15, N_g = 15, N = 5, "
-               "20 s horizon.", "Each iteration builds the whole planning problem from the "
-               "frozen scene, then plans (`bench_planner.iteration_ms`).", load],
+        setup=[f"Seeds {seeds[0]}..{seeds[-1]}; {iterations} timed table-based and "
+               f"{faithful_iterations} paper-faithful iterations per scenario after warm-up "
+               "ones; GA with Table 2's M = 15, N_g = 15, N = 5, 20 s horizon.",
+               "Table-based (our planner): each iteration builds the whole planning problem "
+               "from the frozen scene, scoring its candidate tree once, then the GA looks "
+               "costs up (`bench_planner.iteration_ms`).",
+               "Paper-faithful: the same GA scores every individual on its own, every "
+               "network built anew, nothing shared (`faithful_ga.faithful_iteration_ms`); "
+               "this is the algorithm the paper timed.",
+               "Fig. 18 and T1-b time the table-based planner.", load],
         tables=[table, fig_table], claims=claims, figures=[fig_path], csvs=[csv_path],
         wall_time_s=time.perf_counter() - t0)
 
