@@ -7,7 +7,9 @@ the time plots), its figures in the paper's form (PNG) and claim.md: the paper's
 claims, our figures with their spread (mean ± std [95 % CI] over runs) and whether
 each claim holds, by the criterion stated beside it. ``all`` also writes
 DIR/RESULTS.md gathering every table and figure, and --results-md FILE a copy of it
-with its links relative to FILE (e.g. docs/RESULTS.md).
+with its links relative to FILE (e.g. docs/RESULTS.md). One experiment regenerates
+its own section and summary rows inside DIR/RESULTS.md and --results-md FILE where
+those exist, and keeps the other experiments' as they are.
 
 Runs: run i of an experiment uses seed S + i (scene, traffic and planner streams all
 follow from it), so every figure can be rerun alone. --runs overrides the default

@@ -30,7 +30,9 @@ from sitl_sim.harness.experiments.report import (
     Table,
     markdown_table,
     render_report,
+    splice_results_md,
     write_csv,
+    write_results_md,
 )
 from sitl_sim.harness.experiments.runner import run_seeds
 from sitl_sim.harness.experiments.static import PlaceTask, desired_weight_for, run_place
@@ -159,6 +161,53 @@ def test_render_report_links_relative(tmp_path):
     assert "](f.png)" in render_report(r, out)
     assert "](exp/f.png)" in render_report(r, tmp_path)
     assert "| E-1 | c | p | o | **yes** | crit |  |" in render_report(r, out)
+
+
+def _report(name: str, out, ours: str, holds: str = "yes") -> ExperimentReport:
+    return ExperimentReport(name, f"title {name}", "Fig. 1", f"relay-sim experiment {name}",
+                            out / name, setup=[f"set-up of {name}: {ours}"],
+                            claims=[Claim(f"{name}-1", "c | with a pipe", "p", ours, holds,
+                                          "crit"),
+                                    Claim(f"{name}-2", "c2", "p", ours, "no", "crit")])
+
+
+def test_splicing_replaces_one_experiment_and_keeps_the_others(tmp_path):
+    path = tmp_path / "RESULTS.md"
+    old = [_report(n, tmp_path, "old") for n in ("alpha", "beta", "gamma")]
+    write_results_md(old, path, command="relay-sim experiment all", preamble=["pre"])
+    before = path.read_text()
+    splice_results_md([_report("beta", tmp_path, "new", "vacuous")], path,
+                      command="relay-sim experiment beta")
+    after = path.read_text()
+    assert "set-up of beta: new" in after and "set-up of beta: old" not in after
+    assert after.count("set-up of alpha: old") == 1 and after.count("set-up of gamma: old") == 1
+    assert "| beta-1 | beta | c \\| with a pipe | new | **vacuous** |" in after
+    assert "| beta-2 | beta | c2 | new | **no** |" in after
+    assert "| alpha-1 | alpha | c \\| with a pipe | old | **yes** |" in after
+    # The summary keeps its order; the sections keep theirs.
+    ids = re.findall(r"^\| (\w+-\d) \|", after, flags=re.M)
+    assert ids[:6] == ["alpha-1", "alpha-2", "beta-1", "beta-2", "gamma-1", "gamma-2"]
+    assert after.index("## alpha:") < after.index("## beta:") < after.index("## gamma:")
+    assert "Regenerated since, experiment by experiment: `relay-sim experiment beta` (beta)." \
+        in after
+    # Splicing the old report back gives the old document plus the note.
+    splice_results_md([old[1]], path, command="again")
+    text = path.read_text()
+    note = [line for line in text.splitlines() if line.startswith("Regenerated since")]
+    assert note == ["Regenerated since, experiment by experiment: `relay-sim experiment beta` "
+                    "(beta); `again` (beta)."]
+    assert [line for line in text.splitlines() if not line.startswith("Regenerated")
+            and line] == [line for line in before.splitlines() if line]
+
+
+def test_a_three_way_tie_is_found_and_a_two_way_one_is_not():
+    from sitl_sim.harness.experiments.static import _tied_metrics
+
+    values = {"gmc": (28.0, 3.78, 17.7), "wcc": (42.2, 3.78, 20.3),
+              "mgmc": (32.9, 3.78 * (1 + 1e-12), 15.8)}
+    assert _tied_metrics(values) == ["wcc"]
+    values["wcc"] = (42.2, 3.9, 15.8)
+    assert _tied_metrics(values) == []
 
 
 # -- seeds, specs, W_d -----------------------------------------------------------------

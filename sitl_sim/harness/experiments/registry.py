@@ -4,8 +4,11 @@ Theory of operation. Each `Experiment` maps a `Context` to an `ExperimentReport`
 writes its CSV and PNG files into DIR/<name>/; `run_experiments` adds claim.md to each
 and, for more than one experiment (`all`), DIR/RESULTS.md gathering every table, claim
 and figure (and, on request, a second copy elsewhere, e.g. docs/RESULTS.md, its links
-rewritten relative to that file). The order of EXPERIMENTS is the order of `all`: the
-timing experiments measure in the main process while no worker pool is running.
+rewritten relative to that file). A selection of experiments with a results file that
+exists already is spliced into it (`report.splice_results_md`): their sections and
+summary rows are replaced, the others kept, so one experiment can be rerun without
+rerunning all. The order of EXPERIMENTS is the order of `all`: the timing
+experiments measure in the main process while no worker pool is running.
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ from pathlib import Path
 from sitl_sim.harness.experiments import beyond, dynamic, static, timing
 from sitl_sim.harness.experiments.report import (
     ExperimentReport,
+    splice_results_md,
     write_claim_md,
     write_results_md,
 )
@@ -37,7 +41,8 @@ READING_GUIDE = (
     "(scenes or scenarios; run i uses seed S + i). Settings are compared on the same runs "
     "by paired differences. A claim **holds** (yes) when the criterion beside it is met "
     "with significance where it names a direction, **partly** when the direction is right "
-    "but not significant or only part of the claim is met, **no** otherwise; a claim that "
+    "but not significant or only part of the claim is met, **vacuous** when the data could "
+    "not have contradicted it (every setting tied), **no** otherwise; a claim that "
     "does not hold keeps its verdict and a note on the likely reason.",
     "",
     "What differs from the paper. The paper gives no city layout, traffic model or GPS "
@@ -93,7 +98,10 @@ def _machine() -> str:
 
 def run_experiments(names: Sequence[str], ctx: Context, *,
                     results_md: Path | None = None) -> list[ExperimentReport]:
-    """Run ``names`` (or every experiment for ["all"]) in registry order."""
+    """Run ``names`` (or every experiment for ["all"]) in registry order.
+
+    ``all`` writes DIR/RESULTS.md (and ``results_md``); a selection splices its reports
+    into DIR/RESULTS.md and ``results_md`` where those exist."""
     wanted = list(EXPERIMENTS) if list(names) == [ALL] else list(names)
     for n in wanted:
         if n not in EXPERIMENTS:
@@ -118,4 +126,11 @@ def run_experiments(names: Sequence[str], ctx: Context, *,
                          preamble=preamble)
         if results_md is not None:
             write_results_md(reports, results_md, command=command, preamble=preamble)
+    else:
+        command = ctx.argv_command or " ; ".join(ctx.command(n) for n in wanted)
+        for target in (Path(ctx.settings.out_dir) / "RESULTS.md", results_md):
+            if target is not None and Path(target).exists():
+                splice_results_md(reports, target, command=command)
+            elif target is not None and target == results_md:
+                write_results_md(reports, target, command=command)
     return reports

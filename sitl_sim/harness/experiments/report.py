@@ -6,9 +6,15 @@ paper's form, the claims (`Claim`: the paper's statement, our figure with its sp
 whether it holds and why), the figures and the raw CSVs. `write_claim_md` renders one
 report as DIR/<name>/claim.md; `write_results_md` gathers several into one document
 (DIR/RESULTS.md, or docs/RESULTS.md), with every link rewritten relative to that file.
+`splice_results_md` regenerates some experiments inside such a document and keeps the
+others as they are: each one's section (from its "## name:" heading to the next) and
+its rows of the summary table are replaced, and a line under the title says which
+experiments were regenerated, by which command.
 
 A claim "holds" only by the criterion written next to it; one that does not hold says
-so, with the likely reason. Verdicts are one of HOLDS_VALUES.
+so, with the likely reason. Verdicts are one of HOLDS_VALUES; "vacuous" marks a claim
+that could not have failed in the data at hand (e.g. every setting tied), so it is
+neither a "yes" nor a "no".
 """
 
 from __future__ import annotations
@@ -31,11 +37,12 @@ __all__ = [
     "render_report",
     "write_claim_md",
     "write_results_md",
+    "splice_results_md",
 ]
 
 log = logging.getLogger(__name__)
 
-HOLDS_VALUES = ("yes", "no", "partly", "n/a")
+HOLDS_VALUES = ("yes", "no", "partly", "vacuous", "n/a")
 
 
 @dataclass(frozen=True)
@@ -186,3 +193,62 @@ def write_results_md(reports: Sequence[ExperimentReport], path: Path | str, *, c
     out.write_text("\n".join(parts), encoding="utf-8")
     log.info("wrote %s (%d experiments)", out, len(reports))
     return out
+
+
+_UPDATED = "Regenerated since, experiment by experiment: "
+
+
+def _summary_rows(report: ExperimentReport) -> list[str]:
+    return markdown_table(("ID", "Experiment", "Claim", "Ours", "Holds"),
+                          [(c.id, report.name, c.claim, c.ours, f"**{c.holds}**")
+                           for c in report.claims]).splitlines()[2:]
+
+
+def splice_results_md(reports: Sequence[ExperimentReport], path: Path | str, *,
+                      command: str) -> Path:
+    """Replace the sections and summary rows of ``reports`` in the results document at
+    ``path`` (written by `write_results_md`), keep everything else; a report whose
+    experiment is not in it yet is appended."""
+    out = Path(path)
+    lines = out.read_text(encoding="utf-8").splitlines()
+    base = out.parent
+    for r in reports:
+        # The summary rows: | ID | name | ... |, replaced where the first one stood.
+        rows = [i for i, line in enumerate(lines)
+                if line.startswith("| ") and _cell_of(line, 1) == r.name]
+        new_rows = _summary_rows(r)
+        if rows:
+            lines[rows[0]:rows[-1] + 1] = new_rows
+        # The section: from its heading to the next "## " heading (or the end).
+        heads = [i for i, line in enumerate(lines) if line.startswith(f"## {r.name}: ")]
+        section = render_report(r, base, heading="##").splitlines()
+        if heads:
+            start = heads[0]
+            end = next((i for i in range(start + 1, len(lines))
+                        if lines[i].startswith("## ")), len(lines))
+            lines[start:end] = section + [""]
+        else:
+            lines += ["", *section]
+    note = f"`{command}` ({', '.join(r.name for r in reports)})"
+    at = next((i for i, line in enumerate(lines) if line.startswith(_UPDATED)), None)
+    if at is None:
+        made = next((i for i, line in enumerate(lines) if line.startswith("Made by ")), 0)
+        lines[made + 1:made + 1] = ["", _UPDATED + note + "."]
+    else:
+        lines[at] = lines[at].rstrip(".") + "; " + note + "."
+    out.write_text("\n".join(lines).rstrip("\n") + "\n", encoding="utf-8")
+    log.info("spliced %s into %s", ", ".join(r.name for r in reports), out)
+    return out
+
+
+def _cell_of(line: str, k: int) -> str:
+    """Cell ``k`` of a markdown table row (escaped pipes kept inside their cell)."""
+    cells, cur, prev = [], "", ""
+    for ch in line.strip()[1:]:
+        if ch == "|" and prev != "\\":
+            cells.append(cur.strip())
+            cur = ""
+        else:
+            cur += ch
+        prev = ch
+    return cells[k] if k < len(cells) else ""

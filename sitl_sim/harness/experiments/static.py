@@ -11,9 +11,15 @@ while optimising (PAPER-NOTES). The paper's requirement is beta = 6 (three bidir
 weak links):
 
 - S1 takes W_d = 20 as printed and draws scenes from the seeded generator (12 ground
-  vehicles, 30 buildings, 1 km grid) with seeds S, S + 1, ... until the ground-only
-  tree has beta = 6; if none of `SAMPLE_SEARCH` seeds does, it takes seed S and adjusts
-  W_d as S2 does (the report says which happened);
+  vehicles, 30 buildings, 1 km grid) with seeds S, S + 1, ...: the sample scene is the
+  first whose ground-only tree has beta = 6 and whose three optimised placements tie in
+  no metric (the three values of each metric not all equal), so that each of S1-a..c
+  can fail. A three-way tie means that one link bounds every placement (a ground-ground
+  link no relay can shorten): the claim on that metric cannot fail there. At most
+  `SAMPLE_CANDIDATES` beta = 6 scenes are tried; if each has a tie, the first is taken
+  and a tied claim is reported as "vacuous". If none of `SAMPLE_SEARCH` seeds gives
+  beta = 6, seed S is taken with W_d adjusted as S2 does (the report says which
+  happened);
 - S2 adjusts W_d per scene (Sec. 5.1.2): the midpoint between the third and fourth
   largest ground-only tree edges, so exactly three edges exceed it (`desired_weight_for`).
 
@@ -54,6 +60,8 @@ log = logging.getLogger(__name__)
 METRICS = ("gmc", "wcc", "mgmc")
 METRIC_LABELS = {"gmc": "GMC", "wcc": "WCC", "mgmc": "mGMC"}
 SAMPLE_SEARCH = 200  # seeds tried for a scene with beta = 6 at W_d = 20
+SAMPLE_CANDIDATES = 10  # beta = 6 scenes optimised in turn, looking for one without a tie
+_TIE_REL = 1e-9  # values this close (relative) tie
 TARGET_BETA = 6  # Sec. 5.1.1: three bidirectional weak links
 PAPER_W_D = 20.0  # Sec. 5.1.1
 # Fig. 9 as the text of Sec. 5.1.1 gives it (None: not given).
@@ -167,16 +175,30 @@ def _best(outcomes: list[PlaceOutcome]) -> dict[tuple[int, int, str], PlaceOutco
 
 
 # -- S1 -------------------------------------------------------------------------------
-def _find_sample(seed: int) -> tuple[int, float, str]:
-    """(scene seed, W_d, how W_d was chosen) for the sample scene."""
-    for s in range(seed, seed + SAMPLE_SEARCH):
-        if _ground_network(s, PAPER_W_D).beta == TARGET_BETA:
-            return s, PAPER_W_D, (f"W_d = {PAPER_W_D:g} as printed; seed {s} is the first "
-                                  f"seed from {seed} whose ground-only tree has beta = 6")
+def _sample_candidates(seed: int) -> tuple[list[int], float, str]:
+    """(candidate scene seeds in order, W_d, how they were chosen) for the sample scene."""
+    found = [s for s in range(seed, seed + SAMPLE_SEARCH)
+             if _ground_network(s, PAPER_W_D).beta == TARGET_BETA][:SAMPLE_CANDIDATES]
+    if found:
+        return found, PAPER_W_D, f"W_d = {PAPER_W_D:g} as printed"
     net = _ground_network(seed, PAPER_W_D)
     w_d = desired_weight_for(net.tree_weights)
-    return seed, w_d, (f"no seed in {seed}..{seed + SAMPLE_SEARCH - 1} gives beta = 6 at W_d = "
-                       f"20; seed {seed} with W_d adjusted to {w_d:.4g}")
+    return [seed], w_d, (f"no seed in {seed}..{seed + SAMPLE_SEARCH - 1} gives beta = 6 at "
+                         f"W_d = 20; seed {seed} with W_d adjusted to {w_d:.4g}")
+
+
+def _ties(x: float, y: float) -> bool:
+    return abs(x - y) <= _TIE_REL * max(1.0, abs(x), abs(y))
+
+
+def _tied_metrics(values: dict[str, tuple[float, float, float]]) -> list[str]:
+    """The metrics whose three optimised placements all score the same (a three-way tie)."""
+    out = []
+    for idx, m in enumerate(METRICS):
+        col = [values[k][idx] for k in METRICS]
+        if all(_ties(col[0], v) for v in col[1:]):
+            out.append(m)
+    return out
 
 
 def _rings(geom) -> list[np.ndarray]:
@@ -220,14 +242,40 @@ def static_sample(ctx: Context) -> ExperimentReport:
     name = "static-sample"
     t0 = time.perf_counter()
     out = ctx.exp_dir(name)
-    seed, w_d, how = _find_sample(ctx.settings.seed)
-    ground_net = _ground_network(seed, w_d)
-    beta = ground_net.beta
+    candidates, w_d, how = _sample_candidates(ctx.settings.seed)
     particles, iterations, restarts = _swarm(ctx)
-    tasks = [PlaceTask(seed, 2, m, r, w_d, beta, particles, iterations)
-             for m in METRICS for r in range(restarts)]
-    outcomes = ctx.cached_map(run_place, tasks, desc=name)
-    best = _best(outcomes)
+    skipped: list[tuple[int, list[str]]] = []
+    for seed in candidates:
+        ground_net = _ground_network(seed, w_d)
+        beta = ground_net.beta
+        tasks = [PlaceTask(seed, 2, m, r, w_d, beta, particles, iterations)
+                 for m in METRICS for r in range(restarts)]
+        outcomes = ctx.cached_map(run_place, tasks, desc=f"{name} seed {seed}")
+        best = _best(outcomes)
+        tied = _tied_metrics({m: (best[(seed, 2, m)].gmc, best[(seed, 2, m)].wcc,
+                                  best[(seed, 2, m)].mgmc) for m in METRICS})
+        if not tied:
+            break
+        skipped.append((seed, tied))
+    else:  # every candidate ties somewhere: the first one, its tied claims vacuous
+        seed = candidates[0]
+        ground_net = _ground_network(seed, w_d)
+        beta = ground_net.beta
+        outcomes = ctx.cached_map(run_place, [PlaceTask(seed, 2, m, r, w_d, beta, particles,
+                                                        iterations)
+                                              for m in METRICS for r in range(restarts)],
+                                  desc=name)
+        best = _best(outcomes)
+    shown = "; ".join(f"seed {s}: a three-way tie in "
+                      f"{', '.join('J_' + METRIC_LABELS[m] for m in t)}" for s, t in skipped)
+    if len(skipped) == len(candidates):
+        how += (f"; each of the {len(candidates)} scenes from seed {ctx.settings.seed} with "
+                f"beta = 6 ties ({shown}), so seed {seed}, the first, is taken and a tied "
+                "claim is vacuous")
+    else:
+        how += (f"; seed {seed} is the first seed from {ctx.settings.seed} whose ground-only "
+                "tree has beta = 6 and whose three optimised placements tie in no metric"
+                + (f" (skipped: {shown})" if skipped else ""))
 
     rows = [("none", -1, ground_net.gmc, ground_net.wcc, ground_net.mgmc, "", True)]
     for o in outcomes:
@@ -270,13 +318,26 @@ def static_sample(ctx: Context) -> ExperimentReport:
                    "paper J_GMC / J_WCC / J_mGMC"), tuple(table_rows))
 
     claims = []
+    tied = _tied_metrics({k: values[k] for k in METRICS})
     for idx, m in enumerate(METRICS):
         col = {k: v[idx] for k, v in values.items() if k != "none"}
         lowest = min(col.values())
         # A tie counts as lowest (Fig. 9 itself ties WCC- and mGMC-optimised at 16.3).
-        wins = col[m] <= lowest + 1e-9 * max(1.0, abs(lowest))
+        wins = _ties(col[m], lowest) or col[m] < lowest
         winner = m if wins else min(col, key=col.get)
         others = ", ".join(f"{METRIC_LABELS[k]}-opt {v:.2f}" for k, v in col.items() if k != m)
+        if m in tied:
+            holds, note = "vacuous", ("a three-way tie: one link bounds every placement's "
+                                      "value, so the claim cannot fail in this scene")
+        elif winner != m:
+            holds, note = "no", (f"{METRIC_LABELS[winner]}-optimised is lower: the swarm did "
+                                 f"not reach the {METRIC_LABELS[m]} optimum (best of "
+                                 f"{restarts} swarms)")
+        else:
+            holds = "yes"
+            note = ("a two-way tie at the lowest value" if sum(_ties(v, lowest)
+                                                               for v in col.values()) > 1
+                    else "")
         claims.append(Claim(
             id=f"S1-{'abc'[idx]}",
             claim=f"{METRIC_LABELS[m]}-optimised gives the lowest J_{METRIC_LABELS[m]}",
@@ -284,14 +345,11 @@ def static_sample(ctx: Context) -> ExperimentReport:
                    "wcc": "16.3 (WCC) = 16.3 (mGMC) < 20.13 (GMC)",
                    "mgmc": "82.4, the best of the three"}[m],
             ours=f"{col[m]:.2f} vs {others}",
-            holds="yes" if winner == m else "no",
+            holds=holds,
             criterion=f"J_{METRIC_LABELS[m]} of the {METRIC_LABELS[m]}-optimised placement is "
-                      "the lowest of the three (ties count)",
-            note=(f"{METRIC_LABELS[winner]}-optimised is lower: the swarm did not reach the "
-                  f"{METRIC_LABELS[m]} optimum (best of {restarts} swarms)" if winner != m
-                  else "a tie: the same link bounds every placement's value"
-                  if sum(v <= lowest + 1e-9 * max(1.0, abs(lowest)) for v in col.values()) > 1
-                  else "")))
+                      "the lowest of the three (a two-way tie counts; a three-way tie is "
+                      "vacuous)",
+            note=note))
     mg_wcc_ok = values["mgmc"][1] <= PAPER_W_D if w_d == PAPER_W_D else None
     if mg_wcc_ok is not None:
         claims.append(Claim(
