@@ -22,6 +22,17 @@ trees and metrics from the fused kernel `companion.metrics.tree_metrics`.
 Eq. 7's height penalty applies to a UAV strictly below radio.min_uav_altitude_m;
 `place_relays` searches a box whose floor is at least that altitude, so the penalty
 only ever weighs the given (initial) placement.
+
+The search (`METHODS`), chosen by the parameters passed:
+
+- ``"multistart"`` (`companion.multistart.MultistartParams`, the default of
+  `relay-sim place`): restarted ring-topology swarms of the common PSO form, then a
+  local polish. It is the global one: on random scenes with buildings it finds the
+  dense-search optimum of one UAV, and for two to four it is never worse than the
+  paper's swarm given the same wall time (tests/companion/test_placement_global.py);
+- ``"pso-paper"`` (`companion.pso.PsoParams`): one swarm of Eq. 17 as printed (r1 on
+  the inertia, one global best), for the reproduction experiments (Sec. 5.1). It
+  stops at the first good basin it finds (`companion.multistart` says why).
 """
 
 from __future__ import annotations
@@ -33,12 +44,16 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.metrics import TreeMetrics, tree_metrics
+from companion.multistart import MultistartParams, MultistartResult, multistart_minimize
 from companion.network import NetworkEval, Obstructing, evaluate_network, inside_lengths_m
 from companion.pso import Clock, Progress, PsoParams, PsoResult, pso_minimize
 from companion.radio import NodeRadios, undirected_weights, weight_matrix
 from protocol.params import METRICS, RadioParams
 
-__all__ = ["PlacementObjective", "PlacementResult", "initial_beta", "place_relays"]
+__all__ = ["METHODS", "PlacementObjective", "PlacementResult", "initial_beta", "method_of",
+           "place_relays"]
+
+METHODS = ("multistart", "pso-paper")
 
 log = logging.getLogger(__name__)
 
@@ -176,9 +191,19 @@ class PlacementObjective:
                                 self.desired_weight, beta=self.beta, radios=self.radios)
 
 
+def method_of(params: object) -> str:
+    """The search method that ``params`` select (`METHODS`)."""
+    if isinstance(params, MultistartParams):
+        return "multistart"
+    if isinstance(params, PsoParams):
+        return "pso-paper"
+    raise ValueError(f"params: expected MultistartParams (multistart) or PsoParams "
+                     f"(pso-paper), got {params!r}")
+
+
 @dataclass(frozen=True, eq=False)
 class PlacementResult:
-    """The placed UAVs, their network and the swarm's record."""
+    """The placed UAVs, their network and the search's record."""
 
     uav_positions_m: np.ndarray  # (n, 3) ENU
     network: NetworkEval  # all nodes (UAVs first), J_mGMC at the fixed beta
@@ -187,7 +212,17 @@ class PlacementResult:
     beta: int  # the fixed beta of J_mGMC (from the initial network)
     lower_m: np.ndarray  # (3,) the search box
     upper_m: np.ndarray  # (3,)
-    pso: PsoResult
+    method: str  # one of METHODS
+    search: PsoResult | MultistartResult  # the search's own record
+
+    @property
+    def evaluations(self) -> int:
+        """Placements scored by the search."""
+        return int(self.search.evaluations)
+
+    @property
+    def wall_time_s(self) -> float:
+        return float(self.search.wall_time_s)
 
 
 def place_relays(
@@ -199,7 +234,7 @@ def place_relays(
     obstruction: Obstructing | None,
     desired_weight: float,
     metric: str,
-    params: PsoParams,
+    params: PsoParams | MultistartParams,
     rng: np.random.Generator,
     *,
     beta: int | None = None,
@@ -212,11 +247,14 @@ def place_relays(
 ) -> PlacementResult:
     """Place ``n_uavs`` UAVs in the box [lower_m, upper_m] (each (3,)) minimising J_``metric``.
 
-    ``initial_uav_m`` is the given placement (any number of UAVs, possibly none).
+    ``params`` choose the search: `MultistartParams` (multistart) or `PsoParams`
+    (pso-paper, Eq. 17). ``initial_uav_m`` is the given placement (any number of UAVs,
+    possibly none).
     ``beta`` None takes beta from it (Eq. 14 of the initial network). With
     ``seed_initial`` and exactly ``n_uavs`` given UAVs, those positions, clipped into
     the box, are one particle of the initial swarm.
     """
+    method = method_of(params)
     lo = np.array(lower_m, dtype=np.float64)
     hi = np.array(upper_m, dtype=np.float64)
     if lo.shape != (3,) or hi.shape != (3,):
@@ -236,13 +274,13 @@ def place_relays(
     start = None
     if seed_initial and len(given) == objective.n_uavs:
         start = np.clip(given, lo, hi).reshape(1, -1)
-    res = pso_minimize(objective, np.tile(lo, objective.n_uavs), np.tile(hi, objective.n_uavs),
-                       params, rng, initial=start, budget_s=budget_s, clock=clock,
-                       callback=callback)
+    search = pso_minimize if method == "pso-paper" else multistart_minimize
+    res = search(objective, np.tile(lo, objective.n_uavs), np.tile(hi, objective.n_uavs),
+                 params, rng, initial=start, budget_s=budget_s, clock=clock, callback=callback)
     uav = res.best_position.reshape(objective.n_uavs, 3)
     net = objective.network(uav)
-    log.info("placed %d UAVs: J_%s = %.6g (beta %d), %d evaluations in %.3f s", len(uav),
-             metric, res.best_value, beta, res.evaluations, res.wall_time_s)
+    log.info("placed %d UAVs (%s): J_%s = %.6g (beta %d), %d evaluations in %.3f s", len(uav),
+             method, metric, res.best_value, beta, res.evaluations, res.wall_time_s)
     return PlacementResult(
         uav_positions_m=uav,
         network=net,
@@ -251,5 +289,6 @@ def place_relays(
         beta=int(beta),
         lower_m=lo,
         upper_m=hi,
-        pso=res,
+        method=method,
+        search=res,
     )

@@ -17,6 +17,13 @@ the common form with Clerc's constants (omega = 0.7298, eps = 1.49618) give best
 placements of the same quality and the same spread over seeds, so the default keeps
 Eq. 17 as printed.
 
+Topology. As printed, X_gb is the best of the whole swarm (``topology="global"``).
+``topology="ring"`` (lbest; Kennedy and Mendes 2002) replaces it, for particle i, by
+the best personal best among particles i - 1, i, i + 1 (indices modulo K): good
+positions spread along the ring one neighbour per iteration, so the swarm keeps
+several basins alive for longer instead of collapsing onto the first good one.
+`companion.multistart` uses it with the common form.
+
 Bounds and velocities.
 - |v_d| <= velocity_clamp * (hi_d - lo_d), applied after Eq. 17, so that one step
   never crosses more than the box.
@@ -59,10 +66,12 @@ from protocol.fields import check
 
 __all__ = [
     "BOUNDARY_MODES",
+    "TOPOLOGIES",
     "STOP_REASONS",
     "PsoParams",
     "PsoResult",
     "velocity_update",
+    "neighbourhood_best",
     "clamp_velocity",
     "apply_bounds",
     "pso_minimize",
@@ -71,6 +80,7 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 BOUNDARY_MODES = ("clip", "reflect")
+TOPOLOGIES = ("global", "ring")
 STOP_REASONS = ("iterations", "stall", "deadline")
 
 BatchObjective = Callable[[np.ndarray], np.ndarray]
@@ -89,6 +99,7 @@ class PsoParams:
     velocity_clamp: float = 0.2  # |v_d| <= this * (hi_d - lo_d) (ours)
     r1_on_inertia: bool = True  # Eq. 17 as printed; False: omega * v (the common form)
     boundary: str = "clip"  # "clip" (absorbing wall) or "reflect" (ours)
+    topology: str = "global"  # X_gb of the whole swarm (Eq. 17), or "ring" (lbest, ours)
     stall_iterations: int | None = None  # stop after this many iterations without progress
     stall_tolerance: float = 0.0  # relative improvement of X_gb's value that counts
 
@@ -109,6 +120,8 @@ class PsoParams:
               "must be true or false")
         check(self.boundary in BOUNDARY_MODES, "boundary", self.boundary,
               f"must be one of {list(BOUNDARY_MODES)}")
+        check(self.topology in TOPOLOGIES, "topology", self.topology,
+              f"must be one of {list(TOPOLOGIES)}")
         if self.stall_iterations is not None:
             check(isinstance(self.stall_iterations, int | np.integer)
                   and not isinstance(self.stall_iterations, bool) and self.stall_iterations >= 1,
@@ -145,12 +158,23 @@ def velocity_update(
     r3: np.ndarray,
     params: PsoParams,
 ) -> np.ndarray:
-    """Eq. 17 for (K, D) arrays; ``x_gb`` (D,) broadcasts over the particles."""
+    """Eq. 17 for (K, D) arrays; ``x_gb`` (D,) broadcasts over the particles, or (K, D)
+    gives each particle its own neighbourhood best (``topology="ring"``)."""
     inertia = params.inertia * v
     if params.r1_on_inertia:
         inertia = r1 * inertia  # Eq. 17 as printed: r1 * omega * v_{i-1,d}
     # Eq. 17: + eps r2 (X_ib - X_c) + eps r3 (X_gb - X_c)
     return inertia + params.correction * (r2 * (x_ib - x) + r3 * (x_gb - x))
+
+
+def neighbourhood_best(x_ib: np.ndarray, f_ib: np.ndarray) -> np.ndarray:
+    """(K, D): for each particle i the best of the personal bests of i - 1, i, i + 1
+    (modulo K); ties go to the lower offset, so i itself wins over i + 1."""
+    k = len(f_ib)
+    offsets = np.array([-1, 0, 1])
+    cand = np.stack([np.roll(f_ib, 1), f_ib, np.roll(f_ib, -1)])  # f of i-1, i, i+1
+    pick = offsets[np.argmin(cand, axis=0)]
+    return x_ib[(np.arange(k) + pick) % k]
 
 
 def clamp_velocity(v: np.ndarray, v_max: np.ndarray) -> np.ndarray:
@@ -268,7 +292,8 @@ def pso_minimize(
             stop_reason = "deadline"
             break
         r1, r2, r3 = rng.random((3,) + x.shape)
-        v = clamp_velocity(velocity_update(v, x, x_ib, x_gb, r1, r2, r3, params), v_max)
+        guide = x_gb if params.topology == "global" else neighbourhood_best(x_ib, f_ib)
+        v = clamp_velocity(velocity_update(v, x, x_ib, guide, r1, r2, r3, params), v_max)
         x, v = apply_bounds(x + v, v, lo, hi, params.boundary)  # X_i = X_{i-1} + v_i
         f = _evaluate(objective, x)
         evaluations += len(x)

@@ -1,10 +1,21 @@
-"""`relay-sim place [SCENARIO] --metric gmc|wcc|mgmc`: static relay placement by PSO (Sec. 4.1).
+"""`relay-sim place [SCENARIO] --metric gmc|wcc|mgmc`: static relay placement (Sec. 4.1).
 
-Places the scenario's UAVs (or --uavs N of them) over its ground vehicles and city by
-particle swarm optimisation (Eq. 17, `companion.pso`), minimising J_GMC, J_WCC or
-J_mGMC (Eqs. 9-16) of the minimum spanning tree over all nodes. beta of J_mGMC
-(Eq. 14) is that of the scenario's given network (its UAVs as given, or the ground
-vehicles alone when it has none) and is held fixed while optimising (PAPER-NOTES).
+Places the scenario's UAVs (or --uavs N of them) over its ground vehicles and city,
+minimising J_GMC, J_WCC or J_mGMC (Eqs. 9-16) of the minimum spanning tree over all
+nodes, by particle swarm optimisation. beta of J_mGMC (Eq. 14) is that of the
+scenario's given network (its UAVs as given, or the ground vehicles alone when it has
+none) and is held fixed while optimising (PAPER-NOTES).
+
+--method chooses the search:
+
+    multistart   (default) swarms of the common PSO form on a ring topology,
+                 restarted when they stall, until --evaluations (100,000) are spent,
+                 then a local polish (`companion.multistart`). Global: it finds the
+                 optimum of a dense search where the paper's one swarm stops short.
+                 --particles: per swarm (60)
+    pso-paper    one swarm of Eq. 17 exactly as printed, r1 on the inertia
+                 (`companion.pso`), as in the paper's experiments: --particles (100)
+                 and --iterations (300)
 
 The search box spans the scenario's horizontal extent (ground vehicles, UAVs and
 buildings) plus --margin-m (100 m) on each side, from the minimum UAV altitude of
@@ -21,8 +32,11 @@ With --json, stdout is ONE object:
                    "after" at the placed ones; mgmc at the fixed beta, beta each
                    network's own count of weak links (Eq. 14)
     metric, mgmc_beta, seed, search_box_m {lower_m, upper_m},
-    pso            {particles, iterations, evaluations, wall_time_s, stop_reason,
-                    r1_on_inertia}
+    method         "multistart" or "pso-paper"
+    evaluations    placements scored by the search
+    search         {particles, evaluations, wall_time_s, stop_reason, and
+                    for multistart: swarms, evaluation_budget;
+                    for pso-paper: iterations, r1_on_inertia}
 
 Without --json a progress bar runs on stderr and a report goes to stdout. -o FILE
 writes the scenario with the placed UAVs. Bad input prints one error line, exit 2.
@@ -71,10 +85,15 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="the metric to minimise (default: the scenario's planner.metric)")
     p.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.add_argument("--method", default="multistart", metavar="{multistart,pso-paper}",
+                   help="the search: multistart (default; restarted ring swarms and a "
+                        "polish, global) or pso-paper (one swarm of Eq. 17 as printed)")
     p.add_argument("--particles", type=int, default=None,
-                   help="swarm size K (default: PsoParams, 100)")
+                   help="swarm size K (default: 60 per multistart swarm, 100 for pso-paper)")
     p.add_argument("--iterations", type=int, default=None,
-                   help="PSO iterations (default: PsoParams, 300)")
+                   help="pso-paper: iterations (default 300)")
+    p.add_argument("--evaluations", type=int, default=None,
+                   help="multistart: placements scored in all (default 100,000)")
     p.add_argument("--uavs", type=int, default=None,
                    help="number of UAVs to place (default: the scenario's count)")
     p.add_argument("--margin-m", type=float, default=100.0,
@@ -135,11 +154,22 @@ def _metrics_json(net: NetworkEval) -> dict[str, Any]:
     return {"gmc": net.gmc, "wcc": net.wcc, "mgmc": net.mgmc, "beta": net.beta}
 
 
+def _search_json(result: PlacementResult, params: Any) -> dict[str, Any]:
+    res = result.search
+    out: dict[str, Any] = {"particles": params.particles, "evaluations": res.evaluations,
+                           "wall_time_s": res.wall_time_s, "stop_reason": res.stop_reason}
+    if result.method == "multistart":
+        out |= {"swarms": res.swarms, "evaluation_budget": params.evaluations}
+    else:
+        out |= {"iterations": res.iterations, "r1_on_inertia": params.r1_on_inertia}
+    return out
+
+
 def placement_json(
     uavs: tuple[UavSpec, ...], before: NetworkEval, result: PlacementResult, seed: int,
-    particles: int, r1_on_inertia: bool,
+    params: Any,
 ) -> dict[str, Any]:
-    """The --json object (see the module docstring)."""
+    """The --json object (see the module docstring); ``params`` those of the search."""
     return {
         "uavs": [{"id": u.id, "position_m": list(u.position_m)} for u in uavs],
         "before": _metrics_json(before),
@@ -149,14 +179,9 @@ def placement_json(
         "seed": seed,
         "search_box_m": {"lower_m": result.lower_m.tolist(),
                          "upper_m": result.upper_m.tolist()},
-        "pso": {
-            "particles": particles,
-            "iterations": result.pso.iterations,
-            "evaluations": result.pso.evaluations,
-            "wall_time_s": result.pso.wall_time_s,
-            "stop_reason": result.pso.stop_reason,
-            "r1_on_inertia": r1_on_inertia,
-        },
+        "method": result.method,
+        "evaluations": result.evaluations,
+        "search": _search_json(result, params),
     }
 
 
@@ -170,8 +195,8 @@ def _format_report(scenario: Scenario, uavs: tuple[UavSpec, ...], before: Networ
         f"{scenario.desired_weight:.6g}",
         f"  search box x [{lo[0]:.1f}, {hi[0]:.1f}] y [{lo[1]:.1f}, {hi[1]:.1f}] "
         f"z [{lo[2]:.1f}, {hi[2]:.1f}] m",
-        f"  PSO: {result.pso.iterations} iterations, {result.pso.evaluations} evaluations, "
-        f"{result.pso.wall_time_s:.2f} s ({result.pso.stop_reason})",
+        f"  method {result.method}: {_search_line(result)}, {result.evaluations:,} "
+        f"evaluations, {result.wall_time_s:.2f} s ({result.search.stop_reason})",
         "",
         "placed UAVs (ENU m):",
     ]
@@ -183,6 +208,12 @@ def _format_report(scenario: Scenario, uavs: tuple[UavSpec, ...], before: Networ
     for label, net in (("before", before), ("after", result.network)):
         lines.append(f"  {label:8}{net.gmc:12.6g}{net.wcc:12.6g}{net.mgmc:12.6g}{net.beta:6d}")
     return "\n".join(lines)
+
+
+def _search_line(result: PlacementResult) -> str:
+    if result.method == "multistart":
+        return f"{result.search.swarms} swarms and a polish"
+    return f"one swarm, {result.search.iterations} iterations"
 
 
 def _rebased(obj: dict, base_dir: Path, out_dir: Path) -> dict:
@@ -208,13 +239,32 @@ def _write_scenario(scenario: Scenario, uavs: tuple[UavSpec, ...], output: str) 
     log.info("wrote %s with %d placed UAVs", out, len(uavs))
 
 
-def _pso_params(args: argparse.Namespace):
+def _search_params(args: argparse.Namespace):
+    """MultistartParams or PsoParams from --method and its flags."""
+    from companion.multistart import MultistartParams, with_budget
+    from companion.placement import METHODS
     from companion.pso import PsoParams
 
-    overrides = {k: v for k, v in (("particles", args.particles),
-                                   ("iterations", args.iterations)) if v is not None}
+    if args.method not in METHODS:
+        raise ProtocolError("--method", f"must be one of {list(METHODS)}, got {args.method!r}")
+    flags = {"multistart": ("particles", "evaluations"), "pso-paper": ("particles", "iterations")}
+    for name in ("iterations", "evaluations"):
+        if getattr(args, name) is not None and name not in flags[args.method]:
+            raise ProtocolError(f"--{name}", f"does not apply to --method {args.method}")
     try:
-        return PsoParams(**overrides)
+        if args.method == "pso-paper":
+            overrides = {k: getattr(args, k) for k in ("particles", "iterations")
+                         if getattr(args, k) is not None}
+            return PsoParams(**overrides)
+        params = MultistartParams() if args.particles is None else \
+            MultistartParams(particles=args.particles)
+        if args.evaluations is not None:
+            if args.evaluations < 10 * params.particles:
+                raise ProtocolError("evaluations", f"must be at least 10 x --particles = "
+                                                   f"{10 * params.particles}, got "
+                                                   f"{args.evaluations}")
+            params = with_budget(params, args.evaluations)
+        return params
     except ProtocolError as exc:
         raise ProtocolError(f"--{exc.path}", exc.message) from None
 
@@ -235,7 +285,7 @@ def run(args: argparse.Namespace) -> int:
         raise ProtocolError("--seed", f"must be >= 0, got {args.seed}")
     if args.uavs is not None and not 1 <= args.uavs <= _MAX_UAV_ID:
         raise ProtocolError("--uavs", f"must be in [1, {_MAX_UAV_ID}], got {args.uavs}")
-    params = _pso_params(args)
+    params = _search_params(args)
 
     scenario = load_scenario(args.scenario)
     metric = args.metric or scenario.planner.metric
@@ -253,11 +303,13 @@ def run(args: argparse.Namespace) -> int:
     given = np.array([u.position_m for u in scenario.uavs], dtype=np.float64).reshape(-1, 3)
     ground = np.array([g.position_m for g in scenario.ground], dtype=np.float64)
 
-    with tqdm(total=params.iterations, desc=f"PSO J_{metric}", unit="it", file=sys.stderr,
-              disable=args.json, leave=False) as bar:
+    multistart = args.method == "multistart"
+    total = params.evaluations if multistart else params.iterations
+    with tqdm(total=total, desc=f"{args.method} J_{metric}", unit="ev" if multistart else "it",
+              file=sys.stderr, disable=args.json, leave=False) as bar:
 
-        def progress(iteration: int, best: float) -> None:
-            bar.update(1)
+        def progress(done: int, best: float) -> None:
+            bar.update(done - bar.n if multistart else 1)  # evaluations, or one iteration
             bar.set_postfix_str(f"best {best:.6g}", refresh=False)
 
         result = place_relays(
@@ -270,8 +322,7 @@ def run(args: argparse.Namespace) -> int:
     if args.output is not None:
         _write_scenario(scenario, uavs, args.output)
     if args.json:
-        print(json.dumps(placement_json(uavs, before, result, args.seed, params.particles,
-                                        params.r1_on_inertia)))
+        print(json.dumps(placement_json(uavs, before, result, args.seed, params)))
     else:
         print(_format_report(scenario, uavs, before, result))
     return 0

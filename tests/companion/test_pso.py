@@ -498,7 +498,7 @@ def test_placement_respects_the_box_and_never_loses_to_the_given_positions():
         start.reshape(1, -1))[0]
     assert res.value <= start_value
     assert np.all((res.uav_positions_m >= lo) & (res.uav_positions_m <= hi))
-    assert res.pso.evaluations == 10 * 6
+    assert res.method == "pso-paper" and res.evaluations == res.search.evaluations == 10 * 6
 
     # Every particle the swarm evaluated lies in the box, above the minimum altitude.
     spy = Spy(ground, 2, RADIO, obs, 2.0, "gmc", beta)
@@ -520,6 +520,6 @@ def test_placement_is_reproducible():
 
     a, b, c = run(9), run(9), run(10)
     np.testing.assert_array_equal(a.uav_positions_m, b.uav_positions_m)
-    np.testing.assert_array_equal(a.pso.history, b.pso.history)
+    np.testing.assert_array_equal(a.search.history, b.search.history)
     assert a.value == b.value
     assert not np.array_equal(a.uav_positions_m, c.uav_positions_m)

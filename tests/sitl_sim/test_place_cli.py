@@ -16,7 +16,8 @@ from tests.companion.test_network import BoxObstruction
 
 RELAY_SIM = str(Path(sys.executable).parent / "relay-sim")
 RADIO = RadioParams()
-QUICK = ["--particles", "12", "--iterations", "15"]
+QUICK = ["--method", "pso-paper", "--particles", "12", "--iterations", "15"]
+QUICK_MULTISTART = ["--particles", "12", "--evaluations", "3000"]
 
 BOXES = [[-20, -40, 0, 20, 40, 45], [60, -10, 0, 90, 30, 25]]
 UAVS = [{"id": 7, "position_m": [-100, 150, 100], "heading_rad": 1.57},
@@ -96,7 +97,7 @@ def test_json_contract(tmp_path, metric):
     proc = relay_sim(write(tmp_path / "s.json", scenario()), "--metric", metric, "--json",
                      "--seed", 4, *QUICK)
     assert proc.returncode == 0, proc.stderr
-    assert "PSO" not in proc.stderr  # no progress bar with --json
+    assert "pso-paper" not in proc.stderr  # no progress bar with --json
     out = json.loads(proc.stdout)  # exactly one JSON object on stdout
     assert {"uavs", "before", "after"} <= set(out)
     assert [u["id"] for u in out["uavs"]] == [7, 3]
@@ -121,8 +122,35 @@ def test_json_contract(tmp_path, metric):
     # The given positions are inside the box and seed the swarm: never worse.
     assert out["after"][metric] <= out["before"][metric] * (1 + 1e-12)
     assert out["metric"] == metric and out["seed"] == 4
-    assert out["pso"]["iterations"] == 15 and out["pso"]["evaluations"] == 12 * 16
-    assert out["pso"]["stop_reason"] == "iterations"
+    assert out["method"] == "pso-paper" and out["evaluations"] == 12 * 16
+    assert out["search"] == {"particles": 12, "iterations": 15, "evaluations": 12 * 16,
+                             "wall_time_s": out["search"]["wall_time_s"],
+                             "stop_reason": "iterations", "r1_on_inertia": True}
+
+
+def test_the_default_method_is_multistart_and_reports_its_evaluations(tmp_path):
+    proc = relay_sim(write(tmp_path / "s.json", scenario()), "--metric", "gmc", "--json",
+                     *QUICK_MULTISTART)
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert out["method"] == "multistart"
+    search = out["search"]
+    assert search["evaluation_budget"] == 3000 and search["particles"] == 12
+    assert out["evaluations"] == search["evaluations"] and 1000 < search["evaluations"] <= 3000
+    assert search["swarms"] >= 1 and search["stop_reason"] == "evaluations"
+    assert out["after"]["gmc"] <= out["before"]["gmc"] * (1 + 1e-12)
+    human = relay_sim(write(tmp_path / "s.json", scenario()), "--metric", "gmc",
+                      *QUICK_MULTISTART)
+    assert human.returncode == 0, human.stderr
+    assert "method multistart:" in human.stdout and "evaluations" in human.stdout
+
+
+def test_help_documents_the_methods():
+    proc = subprocess.run([RELAY_SIM, "place", "--help"], capture_output=True, text=True,
+                          timeout=60)
+    assert proc.returncode == 0
+    for text in ("--method", "multistart", "pso-paper", "Eq. 17", "--evaluations"):
+        assert text in proc.stdout, text
 
 
 def test_human_report_and_progress_bar(tmp_path):
@@ -131,7 +159,8 @@ def test_human_report_and_progress_bar(tmp_path):
     for needle in ("two-blocks", "placed UAVs", "uav   7", "uav   3", "before", "after",
                    "J_GMC", "J_WCC", "J_mGMC", "beta"):
         assert needle in proc.stdout
-    assert "PSO J_wcc" in proc.stderr  # the tqdm bar
+    assert "pso-paper J_wcc" in proc.stderr  # the tqdm bar
+    assert "method pso-paper: one swarm, 15 iterations" in proc.stdout
 
 
 def test_same_seed_same_placement(tmp_path, capsys):
@@ -211,7 +240,13 @@ def _no_ground(d):
     [
         (["--metric", "best"], None, "--metric"),
         (["--metric", "gmc", "--particles", "1"], None, "--particles"),
-        (["--metric", "gmc", "--iterations", "0"], None, "--iterations"),
+        (["--metric", "gmc", "--method", "pso-paper", "--iterations", "0"], None,
+         "--iterations"),
+        (["--metric", "gmc", "--iterations", "10"], None, "--iterations"),
+        (["--metric", "gmc", "--method", "pso-paper", "--evaluations", "500"], None,
+         "--evaluations"),
+        (["--metric", "gmc", "--evaluations", "5"], None, "--evaluations"),
+        (["--metric", "gmc", "--method", "grid"], None, "--method"),
         (["--metric", "gmc", "--uavs", "0"], None, "--uavs"),
         (["--metric", "gmc", "--seed", "-1"], None, "--seed"),
         (["--metric", "gmc", "--max-altitude-m", "20"], None, "--max-altitude-m"),
