@@ -366,7 +366,7 @@ def static_sample(ctx: Context) -> ExperimentReport:
         setup=[f"Scene: {how}.",
                f"Ground-only tree: J_GMC {ground_net.gmc:.2f}, J_WCC {ground_net.wcc:.2f}, "
                f"J_mGMC {ground_net.mgmc:.2f} at beta = {beta}.",
-               f"PSO (Eq. 17 as printed, r1 on the inertia): {particles} particles, "
+               f"PSO, pso-paper (Eq. 17 as printed, r1 on the inertia): {particles} particles, "
                f"{iterations} iterations, best of {restarts} swarms per metric.",
                "Our city is 1 km across with Table 1's radio, so its links are longer than "
                "the paper's sample scene's (the paper gives no layout); compare orderings, "
@@ -443,8 +443,8 @@ def static_mc(ctx: Context) -> ExperimentReport:
                f"30 buildings; 1..{max_uavs} UAVs.",
                "W_d per scene: midway between the 3rd and 4th largest ground-only tree "
                "edges, so beta = 6 (Sec. 5.1.2).",
-               f"PSO: {particles} particles, {iterations} iterations, best of {restarts} "
-               "swarms per (scene, UAV count, metric)."],
+               f"PSO, pso-paper (Eq. 17 as printed): {particles} particles, {iterations} "
+               f"iterations, best of {restarts} swarms per (scene, UAV count, metric)."],
         tables=[table], claims=claims, figures=[fig_path], csvs=[csv_path],
         wall_time_s=time.perf_counter() - t0)
 
