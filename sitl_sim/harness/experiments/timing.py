@@ -169,11 +169,10 @@ def compute_time(ctx: Context) -> ExperimentReport:
                     f"{PAPER_TABLE4_S['without'][0]:g} ± {PAPER_TABLE4_S['without'][1]:g}",
                     f"{PAPER_TABLE4_S['with'][0]:g} ± {PAPER_TABLE4_S['with'][1]:g}",
                     f"{paper_ratio:.1f}x"),
-                   ours("ours, paper-faithful (Python + numba): each GA individual scored on "
-                        "its own, the same algorithm", summ_f, ratio_f),
-                   ours("ours, table-based (Python + numba): the candidate tree scored once, "
-                        "the GA looks costs up (a different algorithm, same plans)", summ,
-                        ratio)))
+                   ours("ours, paper-faithful (Python + numba): each individual scored on "
+                        "its own, the paper's algorithm", summ_f, ratio_f),
+                   ours("ours, table-based (Python + numba): the candidate tree scored "
+                        "once, costs looked up (our planner)", summ, ratio)))
     fig_table = Table("Fig. 18: ms per iteration by number of ground vehicles (one UAV, 30 "
                       "buildings; mean ± std [95 % CI] over scenarios)",
                       ("ground vehicles", "ms per iteration"),
