@@ -72,8 +72,8 @@ class MultistartParams:
     inertia: float = 0.7298  # omega, Clerc and Kennedy (2002)
     correction: float = 1.49618  # eps, Clerc and Kennedy (2002)
     velocity_clamp: float = 0.2  # |v_d| <= this * (hi_d - lo_d), as PsoParams
-    stall_iterations: int = 50  # a swarm without progress this long is restarted
-    stall_tolerance: float = 1e-6  # relative improvement that counts as progress
+    stall_iterations: int = 30  # a swarm without progress this long is restarted
+    stall_tolerance: float = 1e-5  # relative improvement that counts as progress
     min_swarm_iterations: int = 20  # a last swarm gets at least this many, or none
     polish_starts: int = 4  # best swarm results polished
     polish_lambda: int = 24  # offspring per polish generation and start

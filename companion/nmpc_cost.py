@@ -72,9 +72,14 @@ log = logging.getLogger(__name__)
 # The candidate tree grows as 3^N; beyond this many nodes the horizon is too long
 # for exhaustive tree evaluation (N = 11 has 265,720 nodes at most).
 MAX_TREE_NODES = 300_000
-# Fixed-fixed link pruning (`PlanningProblem._prune_fixed`): on by default from this
-# many fixed nodes, first measuring each node's links to this many nearest neighbours.
-_PRUNE_MIN_FIXED = 24
+# Fixed-fixed link pruning (`PlanningProblem._prune_fixed`) first measures each node's
+# links to _PRUNE_NEIGHBOURS nearest neighbours. It costs a tree and a bottleneck matrix
+# per horizon point and saves obstruction queries, so it pays only when queries are
+# dear: by default it runs when n_fixed * buildings^(3/4) >= _PRUNE_MIN_WORK (never
+# without buildings; from about 17 fixed nodes with 3,000 buildings, 97 with 300, 546
+# with 30), a fit to where the measured times with and without it cross: the table
+# over 5-200 vehicles and 0-3,000 buildings is in sitl_sim/harness/bench_pruning.py.
+_PRUNE_MIN_WORK = 7000.0
 _PRUNE_NEIGHBOURS = 8
 # Graphs per tree + metrics call are capped so that the (K, n, n) weight batch stays
 # under this many float64 entries (64 MB).
@@ -156,9 +161,10 @@ class PlanningProblem:
     ``fixed_is_uav`` (n_f,) marks which are UAVs (Eq. 7). ``obstruction`` None means
     open space. ``radios`` (optional) lists the n_f + 1 radios in node order
     [this UAV, fixed...]. ``beta`` None takes it from the current network.
-    ``prune_fixed_links`` None prunes fixed-fixed obstruction queries from
-    24 fixed nodes on (`_prune_fixed`); True or False forces it. The costs are the same
-    either way.
+    ``prune_fixed_links`` None prunes fixed-fixed obstruction queries where that pays,
+    n_fixed * obstruction.n_buildings^(3/4) >= _PRUNE_MIN_WORK (an obstruction model
+    without ``n_buildings`` counts as none); True or False forces it. The costs are the
+    same either way.
     """
 
     def __init__(
@@ -278,7 +284,7 @@ class PlanningProblem:
         iu, ju = np.triu_indices(n_f, 1)
         prune = obstruction is not None and n_f >= 3 and (
             self.prune_fixed_links if self.prune_fixed_links is not None
-            else n_f >= _PRUNE_MIN_FIXED)
+            else n_f * getattr(obstruction, "n_buildings", 0) ** 0.75 >= _PRUNE_MIN_WORK)
         w_free = None
         if prune:
             w_free = self._fixed_weights(np.zeros((n_steps + 1, n_f, n_f)), sub)

@@ -7,8 +7,8 @@ asks only for each node's links to its nearest neighbours, and settles the rest 
 the cycle property (`PlanningProblem._prune_fixed`). Pruning costs a spanning tree
 and a bottleneck matrix per horizon point and saves obstruction queries, so it pays
 only where queries are dear: many fixed nodes, many buildings. Whether it runs by
-default is decided by ``companion.nmpc_cost._PRUNE_MIN_FIXED`` (prune from that many
-fixed nodes on).
+default is decided in `PlanningProblem` by one expression on the number of fixed
+nodes, the number of buildings and the constant ``companion.nmpc_cost._PRUNE_MIN_WORK``.
 
 This benchmark times one whole iteration (`bench_planner.iteration_ms`: the
 production `companion.planning.build_problem`, then `GaPlanner.plan`) on the frozen
@@ -16,13 +16,17 @@ scenes of beyond-scale (`experiments.timing.frozen_scene`: one planning UAV, the
 first k ground vehicles of a generated city) in three modes, set through the module
 constant for the duration of each call:
 
-- ``never``: no pruning;
-- ``always``: pruning from 3 fixed nodes on;
-- ``default``: the threshold as the code has it now.
+- ``never``: no pruning (the constant set out of reach);
+- ``always``: pruning from 3 fixed nodes on (the constant 0);
+- ``default``: as the code decides;
+- ``old``: derived, the rule before (prune from `OLD_MIN_FIXED` = 24 fixed nodes on, in
+  any city): ``never`` below 24, ``always`` from 24 on, from the same measurements.
 
-The modes alternate within every repeat, so they share the machine's load; each
-cell is the median over ``repeats`` per city, then the mean over the cities. The
-costs (hence the plans) are identical in every mode (tests/companion/test_nmpc_cost).
+The modes alternate within every repeat, in a rotating order, so they share the
+machine's load; within a repeat every mode gets the same random draws (previous
+command and heading, which set the candidate tree's size); each cell is the median
+over ``repeats`` per city, then the mean over the cities. The costs (hence the plans)
+are identical in every mode (tests/companion/test_nmpc_cost).
 """
 
 from __future__ import annotations
@@ -42,31 +46,36 @@ log = logging.getLogger(__name__)
 SETTINGS: dict[str, tuple[int, float]] = {
     "0 buildings": (0, 1000.0),
     "30 buildings, 1 km": (30, 1000.0),
+    "300 buildings, 1 km": (300, 1000.0),
     "3,000 buildings, 2 km": (3000, 2000.0),
 }
-COUNTS = (5, 10, 15, 20, 25, 30, 40, 50, 75, 100, 150, 200)
+COUNTS = (5, 10, 15, 20, 25, 30, 40, 50, 60, 75, 100, 125, 150, 175, 200)
 _NEVER = 10**9
-_ALWAYS = 3
+_ALWAYS = 0
 MODES = ("never", "always", "default")
+# The rule before this benchmark: prune from 24 fixed nodes on, whatever the city.
+# Its time is the "never" time below 24 fixed nodes and the "always" time from 24 on.
+OLD_MIN_FIXED = 24
 
 
 @contextlib.contextmanager
-def prune_from(n_fixed: int) -> Iterator[None]:
-    """``companion.nmpc_cost._PRUNE_MIN_FIXED`` set to ``n_fixed`` inside the block."""
+def prune_from(work: float) -> Iterator[None]:
+    """``companion.nmpc_cost._PRUNE_MIN_WORK`` set to ``work`` inside the block."""
     import companion.nmpc_cost as nmpc_cost
 
-    old = nmpc_cost._PRUNE_MIN_FIXED
-    nmpc_cost._PRUNE_MIN_FIXED = n_fixed
+    old = nmpc_cost._PRUNE_MIN_WORK
+    nmpc_cost._PRUNE_MIN_WORK = work
     try:
         yield
     finally:
-        nmpc_cost._PRUNE_MIN_FIXED = old
+        nmpc_cost._PRUNE_MIN_WORK = old
 
 
 def pruning_table(counts: Sequence[int] = COUNTS, settings: Sequence[str] = tuple(SETTINGS),
                   seeds: Sequence[int] = (0, 1, 2), repeats: int = 7, progress=None
                   ) -> dict[str, dict[int, dict[str, float]]]:
-    """{setting: {k: {mode: mean over cities of the median ms per iteration}}}."""
+    """{setting: {k: {mode: mean over cities of the median ms per iteration}}}, the modes
+    of `MODES` and the derived ``old``."""
     import dataclasses
 
     import numba
@@ -79,7 +88,7 @@ def pruning_table(counts: Sequence[int] = COUNTS, settings: Sequence[str] = tupl
     if repeats < 1:
         raise ValueError(f"repeats: must be >= 1, got {repeats!r}")
     numba.set_num_threads(1)
-    threshold = {"never": _NEVER, "always": _ALWAYS, "default": nmpc_cost._PRUNE_MIN_FIXED}
+    threshold = {"never": _NEVER, "always": _ALWAYS, "default": nmpc_cost._PRUNE_MIN_WORK}
     out: dict[str, dict[int, dict[str, float]]] = {}
     for label in settings:
         n_b, size = SETTINGS[label]
@@ -92,12 +101,12 @@ def pruning_table(counts: Sequence[int] = COUNTS, settings: Sequence[str] = tupl
                 sc = dataclasses.replace(sc, buildings=())
             for k in counts:
                 scene = frozen_scene(sc, k, True, s)
-                rng = np.random.default_rng(s)
                 times: dict[str, list[float]] = {m: [] for m in MODES}
                 for rep in range(repeats + 1):  # the first round warms up, untimed
-                    for m in MODES:
+                    for j in range(len(MODES)):
+                        m = MODES[(rep + j) % len(MODES)]
                         with prune_from(threshold[m]):
-                            ms = iteration_ms(scene, "ga", rng)
+                            ms = iteration_ms(scene, "ga", np.random.default_rng([s, k, rep]))
                         if rep:
                             times[m].append(ms)
                 for m in MODES:
@@ -105,17 +114,23 @@ def pruning_table(counts: Sequence[int] = COUNTS, settings: Sequence[str] = tupl
                 if progress is not None:
                     progress(label, s, k)
         out[label] = {k: {m: float(np.mean(v)) for m, v in cells[k].items()} for k in counts}
+        for k in counts:  # one planning UAV: k fixed nodes
+            out[label][k]["old"] = out[label][k]["never" if k < OLD_MIN_FIXED else "always"]
         log.info("pruning: %s done", label)
     return out
 
 
 def markdown(table: dict[str, dict[int, dict[str, float]]]) -> str:
-    """One markdown table: ms per iteration, never / always / default, by setting."""
-    labels = list(table)
-    counts = sorted({k for t in table.values() for k in t})
-    head = ["ground vehicles"] + [f"{lab}: {m}" for lab in labels for m in MODES]
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for k in counts:
-        cells = [str(k)] + [f"{table[lab][k][m]:.3g}" for lab in labels for m in MODES]
-        lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+    """One markdown table per setting: ms per iteration in each mode, and the ratio of
+    the default to the old rule."""
+    parts = []
+    for label, rows in table.items():
+        parts += [f"{label}: ms per iteration", "",
+                  "| ground vehicles | never | always | old (from 24) | default | default / old |",
+                  "|---|---|---|---|---|---|"]
+        for k in sorted(rows):
+            r = rows[k]
+            parts.append(f"| {k} | {r['never']:.3g} | {r['always']:.3g} | {r['old']:.3g} | "
+                         f"{r['default']:.3g} | {r['default'] / r['old']:.2f} |")
+        parts.append("")
+    return "\n".join(parts).rstrip("\n")

@@ -235,9 +235,9 @@ def summary(cases: Sequence[Case]) -> list[str]:
             f"{n} UAV(s), {len(sub)} scenes: pso-paper at equal wall time ends "
             f"{100 * ex.mean():+.2f} % above multistart on average (median "
             f"{100 * np.median(ex):+.3f} %, max {100 * ex.max():+.2f} %); multistart worse "
-            f"by more than 0.01 % on {int(np.sum(ex < -1e-4))}, its worst "
-            f"{100 * min(0.0, ex.min()):+.4f} %; pso-paper above by > 1 % on "
-            f"{int(np.sum(ex > 0.01))}")
+            f"by more than 0.1 % on {int(np.sum(ex < -1e-3))}, by more than 0.01 % on "
+            f"{int(np.sum(ex < -1e-4))}, its worst {100 * min(0.0, ex.min()):+.4f} %; "
+            f"pso-paper above by > 1 % on {int(np.sum(ex > 0.01))}")
     return lines
 
 

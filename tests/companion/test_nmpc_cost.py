@@ -268,7 +268,7 @@ def test_tree_bottlenecks_equal_path_maxima():
 
 
 def test_pruned_fixed_links_give_the_full_costs_in_a_generated_city():
-    # 4 UAVs, 40 ground vehicles, 400 buildings: 43 fixed nodes, so pruning is on.
+    # 4 UAVs, 40 ground vehicles, 400 buildings: 43 fixed nodes, pruning forced on.
     city = generate_city(CityParams(n_buildings=400, n_ground=40, n_uavs=4),
                          np.random.default_rng(17), seed=17)
     sc = city.scenario
@@ -286,7 +286,7 @@ def test_pruned_fixed_links_give_the_full_costs_in_a_generated_city():
     own = np.array([me.position_m[0], me.position_m[1], me.heading_rad, 0.0])
     kw = dict(altitude_m=me.position_m[2], radio=sc.radio, fleet=sc.fleet, planner=planner,
               obstruction=obs)
-    pruned = PlanningProblem(own, 0.0, fixed, is_uav, 8.0, **kw)
+    pruned = PlanningProblem(own, 0.0, fixed, is_uav, 8.0, prune_fixed_links=True, **kw)
     full = PlanningProblem(own, 0.0, fixed, is_uav, 8.0, prune_fixed_links=False, **kw)
     pairs = 4 * len(start) * (len(start) - 1) // 2
     assert 0 < pruned.fixed_links_measured < pairs / 2
@@ -433,3 +433,39 @@ def test_bad_queries_and_too_long_horizon():
         make_problem(np.zeros(4), 0.0, np.ones((14, 2, 3)), np.zeros(2, bool), 20.0, long)
     with pytest.raises(ValueError, match="horizon_steps_s"):
         PlannerParams(horizon_steps_s=())
+
+
+class CountedCity(BoxObstruction):
+    """A test double that says how many buildings it holds, as `Obstruction` does."""
+
+    def __init__(self, boxes, n_buildings):
+        super().__init__(boxes)
+        self.n_buildings = n_buildings
+
+
+@pytest.mark.parametrize(("n_buildings", "n_fixed", "prunes"), [
+    (0, 200, False),  # no buildings: queries are free, pruning never pays
+    (30, 200, False), (30, 600, True),  # a few buildings: only with very many nodes
+    (300, 50, False), (300, 120, True),
+    (3000, 10, False), (3000, 20, True),  # a dense city: from about 17 nodes on
+])
+def test_pruning_is_on_by_default_only_where_it_pays(n_buildings, n_fixed, prunes):
+    from companion.nmpc_cost import _PRUNE_MIN_WORK
+
+    assert (n_fixed * n_buildings ** 0.75 >= _PRUNE_MIN_WORK) == prunes
+    rng = np.random.default_rng(n_fixed)
+    planner = PlannerParams(horizon_steps_s=(0.5,))
+    start = np.c_[rng.uniform(-500, 500, (n_fixed, 2)), np.full(n_fixed, 1.5)]
+    obstruction = CountedCity([(0.0, 0.0, 0.0, 20.0, 20.0, 40.0)], n_buildings)
+    prob = make_problem(np.array([0.0, 0.0, 0.0, 0.0]), 0.0, np.stack([start, start]),
+                        np.zeros(n_fixed, dtype=bool), 4.0, planner, obstruction)
+    pairs = 2 * n_fixed * (n_fixed - 1) // 2
+    if prunes:  # the nearest links, then (maybe) one more call for those still in doubt
+        assert 0 < prob.fixed_links_measured < pairs and obstruction.calls in (1, 2)
+    else:
+        assert prob.fixed_links_measured == -1 and obstruction.calls == 1
+    # A model that does not say how many buildings it holds is not pruned by default.
+    plain = BoxObstruction([(0.0, 0.0, 0.0, 20.0, 20.0, 40.0)])
+    make_problem(np.array([0.0, 0.0, 0.0, 0.0]), 0.0, np.stack([start, start]),
+                 np.zeros(n_fixed, dtype=bool), 4.0, planner, plain)
+    assert plain.calls == 1

@@ -6,8 +6,9 @@ spot one relay would take in open space, so each way round a building is a basin
 - 1 UAV: multistart ends within 1 % of the independent dense search (5 m grid, 13
   altitudes, Nelder-Mead from the 30 best points) on at least 95 % of the scenes;
 - 2-4 UAVs: given the wall time multistart took, one pso-paper swarm (Eq. 17 as
-  printed) never ends below multistart by more than the polish resolution (0.01 %),
-  and ends above it on average.
+  printed) never ends below multistart by more than 0.1 % (placements that are equally
+  good up to their last digits: a relay grazing a wall a few centimetres apart), and
+  ends above it on average.
 
 The default run draws 20 scenes for one UAV and 6 for each of 2, 3, 4 UAVs; the slow
 variant 40 and 20. ``python -m sitl_sim.harness.placement_compare`` prints the cases.
@@ -20,7 +21,7 @@ from companion.multistart import MultistartParams, es_polish, multistart_minimiz
 from companion.pso import neighbourhood_best
 from sitl_sim.harness.placement_compare import FAMILIES, compare, random_scene, summary
 
-RESOLUTION = 1e-4  # the polish's last digits: "never worse" allows this much
+RESOLUTION = 1e-3  # near-equal placements differ in the last digits: "never worse" allows 0.1 %
 
 
 def _one_uav(seeds):

@@ -107,3 +107,19 @@ def test_the_planner_benches_time_the_production_build_and_plan():
     assert timed["ga_ms"][0] is build_problem and timed["ga_ms"][1] is GaPlanner.plan
     assert timed["exhaustive_ms"][0] is build_problem
     assert timed["exhaustive_ms"][1] is ExhaustivePlanner.plan
+
+
+def test_the_pruning_table_times_every_mode_and_restores_the_threshold():
+    import companion.nmpc_cost as nmpc_cost
+    from sitl_sim.harness.bench_pruning import MODES, markdown, prune_from, pruning_table
+
+    before = nmpc_cost._PRUNE_MIN_WORK
+    with prune_from(7):
+        assert nmpc_cost._PRUNE_MIN_WORK == 7
+    assert nmpc_cost._PRUNE_MIN_WORK == before
+    table = pruning_table(counts=(5, 30), settings=("0 buildings",), seeds=(0,), repeats=1)
+    assert set(table) == {"0 buildings"} and set(table["0 buildings"]) == {5, 30}
+    for cell in table["0 buildings"].values():
+        assert set(cell) == set(MODES) and all(_positive(v) for v in cell.values())
+    assert markdown(table).count("\n") == 3  # header, rule, two rows
+    assert nmpc_cost._PRUNE_MIN_WORK == before
