@@ -100,12 +100,12 @@ def hang_run(tmp_path_factory):
     relay.close()
 
 
-def _delays(figures, name: str, g: np.ndarray) -> None:
-    figures(f"{name}.repetitions", REPS)
-    figures(f"{name}.loitered", int(g.size))
-    figures(f"{name}.delay_min_s", float(g.min()))
-    figures(f"{name}.delay_median_s", float(np.median(g)))
-    figures(f"{name}.delay_max_s", float(g.max()))
+def _delays(figures, prefix: str, g: np.ndarray) -> None:
+    figures(f"{prefix}.repetitions", REPS)
+    figures(f"{prefix}.loitered", int(g.size))
+    figures(f"{prefix}.delay_min_s", float(g.min()))
+    figures(f"{prefix}.delay_median_s", float(np.median(g)))
+    figures(f"{prefix}.delay_max_s", float(g.max()))
 
 
 def test_killed_companion_loiters_within_guided_timeout_20_of_20(tmp_path, hang_run, figures):
@@ -214,9 +214,9 @@ def test_lost_companion_heartbeat_takes_the_failsafe_action(tmp_path, action, mo
         assert got_mode == mode
         assert fs_timeout_s - 0.1 <= t_mode - last_hb <= fs_timeout_s + MARGIN_S
         assert any("Failsafe: no GCS heartbeat" in t for t in texts), texts
-        name = f"failsafe.lost_heartbeat.{'loiter' if mode == LOITER else 'rtl'}"
-        figures(f"{name}.fs_gcs_timeout_s", fs_timeout_s)
-        figures(f"{name}.after_s", t_mode - last_hb)
+        prefix = f"failsafe.lost_heartbeat.{'loiter' if mode == LOITER else 'rtl'}"
+        figures(f"{prefix}.fs_gcs_timeout_s", fs_timeout_s)
+        figures(f"{prefix}.after_s", t_mode - last_hb)
     finally:
         client.close()
         stop_all([ap])
@@ -264,12 +264,12 @@ def test_lost_autopilot_heartbeat_stops_commanding_and_it_resumes(tmp_path, figu
         assert "autopilot heartbeat back" in log
         lost = log_lines(log, r"tick \d+: no command \(autopilot link lost\)")
         assert lost and all(t_stop < t < t_cont + 1.0 for t, _ in lost)
-        name = "failsafe.autopilot_lost"
-        figures(f"{name}.last_command_after_s", last_cmd - t_last_hb)
-        figures(f"{name}.own_heartbeat_gap_max_s", float(np.diff(ours).max()))
-        figures(f"{name}.first_command_after_s", resumed[0] - first_hb)
-        figures(f"{name}.period_s", float(np.median(gaps)))
-        figures(f"{name}.period_deviation_max_s", float(np.abs(gaps - 0.5).max()))
+        prefix = "failsafe.autopilot_lost"
+        figures(f"{prefix}.last_command_after_s", last_cmd - t_last_hb)
+        figures(f"{prefix}.own_heartbeat_gap_max_s", float(np.diff(ours).max()))
+        figures(f"{prefix}.first_command_after_s", resumed[0] - first_hb)
+        figures(f"{prefix}.period_s", float(np.median(gaps)))
+        figures(f"{prefix}.period_deviation_max_s", float(np.abs(gaps - 0.5).max()))
     finally:
         ap.signal(signal.SIGCONT)
         stop_all([comp, ap])

@@ -128,7 +128,7 @@ def expected_verdicts(datagrams) -> collections.Counter:
 
 
 # -- in process -----------------------------------------------------------------------
-def _in_process(n: int, seed: int, figures, name: str) -> None:
+def _in_process(n: int, seed: int, figures, prefix: str) -> None:
     rng = np.random.default_rng(seed)
     s = parse_scenario(SCENARIO)
     # relay-sitl's autopilot, in GUIDED, flying between the frames.
@@ -170,21 +170,21 @@ def _in_process(n: int, seed: int, figures, name: str) -> None:
     assert (lc.received, lc.truncated, lc.unknown, lc.bad_frames) == (
         want["ok"], want["truncated"], want["unknown"], want["bad_data"])
     assert core.counters.telemetry_invalid > 0  # the bad values were seen, and counted
-    figures(f"{name}.datagrams_sitl", n)
-    figures(f"{name}.datagrams_companion", len(mixed))
-    figures(f"{name}.frames_counted_sitl", c.received)
-    figures(f"{name}.frames_counted_companion", lc.received + lc.truncated + lc.unknown
+    figures(f"{prefix}.datagrams_sitl", n)
+    figures(f"{prefix}.datagrams_companion", len(mixed))
+    figures(f"{prefix}.frames_counted_sitl", c.received)
+    figures(f"{prefix}.frames_counted_companion", lc.received + lc.truncated + lc.unknown
             + lc.bad_frames)
-    figures(f"{name}.internal_errors", c.internal_errors)
+    figures(f"{prefix}.internal_errors", c.internal_errors)
 
 
 def test_fuzz_in_process_never_raises_and_counts_every_frame(figures):
-    _in_process(20_000, seed=1, figures=figures, name="mavlink_fuzz.in_process")
+    _in_process(20_000, seed=1, figures=figures, prefix="mavlink_fuzz.in_process")
 
 
 @pytest.mark.slow
 def test_fuzz_in_process_full(figures):
-    _in_process(FULL_FRAMES, seed=2, figures=figures, name="mavlink_fuzz.in_process_full")
+    _in_process(FULL_FRAMES, seed=2, figures=figures, prefix="mavlink_fuzz.in_process_full")
 
 
 # -- real processes -------------------------------------------------------------------
@@ -266,7 +266,7 @@ def _processes(tmp_path: Path, n: int, seed: int) -> dict:
     return results
 
 
-def _check(r: dict, figures, name: str) -> None:
+def _check(r: dict, figures, prefix: str) -> None:
     t_a, t_b, relay = r["t_a"], r["t_b"], r["relay"]
     assert r["sitl_stop"][0] == 0 and r["comp_stop"][0] == 0
     # The companion commanded at 2 Hz right through, and relay-sitl streamed and stayed
@@ -316,7 +316,7 @@ def _check(r: dict, figures, name: str) -> None:
             ("truncated", sc["truncated"]), ("unknown", sc["unknown_messages"]),
             ("bad_content", sc["bad_frames"]), ("command_gap_max_s", float(gaps.max())),
             ("exit_codes_nonzero", int(r["sitl_stop"][0] != 0) + int(r["comp_stop"][0] != 0))):
-        figures(f"{name}.{key}", value)
+        figures(f"{prefix}.{key}", value)
     print(f"\nfuzz: {len(r['to_sitl'])} datagrams into relay-sitl "
           f"({r['skipped_sitl']} acting ones left out), {len(r['to_comp'])} + "
           f"{len(r['foreign'])} into relay-companion ({r['skipped_comp']} impersonations "

@@ -117,7 +117,7 @@ def test_cadence_holds_and_the_planner_degrades_with_both_cores_busy(tmp_path, f
         figures(f"overload.busy_cores.{name}", value)
 
 
-def _cycles(tmp_path, n: int, figures, name: str) -> None:
+def _cycles(tmp_path, n: int, figures, prefix: str) -> None:
     scenario = write_scenario(tmp_path, sitl={"guided_timeout_s": 1.0})
     port = free_port()
     relay = Relay(port)
@@ -143,11 +143,11 @@ def _cycles(tmp_path, n: int, figures, name: str) -> None:
     print(f"\n{n} start/stop cycles: start -> first command median {np.median(to_command):.2f} "
           f"s (max {max(to_command):.2f}); SIGINT -> exit 0 median {np.median(to_exit):.3f} s "
           f"(max {max(to_exit):.3f})")
-    figures(f"{name}.cycles", n)
-    figures(f"{name}.exited_0", len(to_exit))
-    figures(f"{name}.exit_median_s", float(np.median(to_exit)))
-    figures(f"{name}.exit_max_s", float(max(to_exit)))
-    figures(f"{name}.first_command_median_s", float(np.median(to_command)))
+    figures(f"{prefix}.cycles", n)
+    figures(f"{prefix}.exited_0", len(to_exit))
+    figures(f"{prefix}.exit_median_s", float(np.median(to_exit)))
+    figures(f"{prefix}.exit_max_s", float(max(to_exit)))
+    figures(f"{prefix}.first_command_median_s", float(np.median(to_command)))
 
 
 @pytest.mark.timeout(300)

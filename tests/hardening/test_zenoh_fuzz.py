@@ -68,7 +68,7 @@ def _recent(sent: list, now_s: float, age_s: float) -> list:
     return [(k, p) for k, p, t in sent if now_s - t <= age_s]
 
 
-def _in_process(n_per_key: int, seed: int, figures, name: str) -> None:
+def _in_process(n_per_key: int, seed: int, figures, prefix: str) -> None:
     rig = CoreRig(planner="ga")
     core = rig.core
     s = core.scenario
@@ -138,9 +138,9 @@ def _in_process(n_per_key: int, seed: int, figures, name: str) -> None:
     assert all(request_inputs_finite(r) for r in rig.requests)
     assert all(r.peer_ids == (2,) for r in rig.requests[2:])
     assert all(o.status == "ok" and math.isfinite(o.result.cost) for o in rig.outputs)
-    figures(f"{name}.per_key", n_per_key)
-    figures(f"{name}.bad_inputs", sum(expected.values()))
-    figures(f"{name}.handler_errors", rig.bus.counters.handler_errors)
+    figures(f"{prefix}.per_key", n_per_key)
+    figures(f"{prefix}.bad_inputs", sum(expected.values()))
+    figures(f"{prefix}.handler_errors", rig.bus.counters.handler_errors)
 
 
 def _lla(payload: bytes) -> tuple[float, float, float]:
@@ -170,12 +170,12 @@ def _deliver(rig: CoreRig, kind: str, key: str, value, now_s: float) -> None:
 
 
 def test_every_bad_input_is_counted_and_nothing_is_lost_in_process(figures):
-    _in_process(CI_COUNT, seed=11, figures=figures, name="zenoh_fuzz.in_process")
+    _in_process(CI_COUNT, seed=11, figures=figures, prefix="zenoh_fuzz.in_process")
 
 
 @pytest.mark.slow
 def test_every_bad_input_is_counted_and_nothing_is_lost_in_process_full(figures):
-    _in_process(FULL_COUNT, seed=12, figures=figures, name="zenoh_fuzz.in_process_full")
+    _in_process(FULL_COUNT, seed=12, figures=figures, prefix="zenoh_fuzz.in_process_full")
 
 
 # -- system -----------------------------------------------------------------------------
@@ -186,7 +186,7 @@ PEER = 2
 
 
 def _system(tmp_path: Path, n_per_key: int, n_huge: int, duration_s: float, seed: int,
-            figures, name: str) -> None:
+            figures, prefix: str) -> None:
     import zenoh
 
     scenario = load_scenario(SCENARIO)
@@ -308,10 +308,10 @@ def _system(tmp_path: Path, n_per_key: int, n_huge: int, duration_s: float, seed
         finally:
             for proc in procs:
                 stop(proc)
-    _check_system(comp_log, tlog, plans, expected, good, t_fuzz0, t_fuzz1, figures, name)
-    figures(f"{name}.per_key", n_per_key)
-    figures(f"{name}.huge_payloads", 2 * n_huge)
-    figures(f"{name}.huge_mib", len(fuzz.huge("gps", 0.0).payload) // 2**20)
+    _check_system(comp_log, tlog, plans, expected, good, t_fuzz0, t_fuzz1, figures, prefix)
+    figures(f"{prefix}.per_key", n_per_key)
+    figures(f"{prefix}.huge_payloads", 2 * n_huge)
+    figures(f"{prefix}.huge_mib", len(fuzz.huge("gps", 0.0).payload) // 2**20)
 
 
 def _plan_of(payload: bytes) -> int | None:
@@ -332,7 +332,7 @@ def _wait_for(proc, log_path: Path, ready, timeout_s: float, what: str) -> None:
 
 
 def _check_system(comp_log: Path, tlog: Path, plans: Recorder, expected: Counter,
-                  good: Counter, t0: float, t1: float, figures, name: str) -> None:
+                  good: Counter, t0: float, t1: float, figures, prefix: str) -> None:
     text = comp_log.read_text(errors="replace")
     assert "Traceback" not in text, text[-3000:]
     # -- every bad input counted, every genuine one kept -----------------------------------
@@ -364,14 +364,14 @@ def _check_system(comp_log: Path, tlog: Path, plans: Recorder, expected: Counter
     assert len(window) / (t1 - t0) < 6.0, f"{len(window)} log lines in {t1 - t0:.1f} s"
     assert warnings <= 12 * ((t1 - t0) / 5.0 + 2), warnings
     assert not any(level in ("ERROR", "CRITICAL") for _, level in window)
-    figures(f"{name}.bad_inputs", sum(expected.values()))
-    figures(f"{name}.duration_s", t1 - t0)
-    figures(f"{name}.commands", len(cmds))
-    figures(f"{name}.max_command_gap_ms", 1e3 * float(np.diff(cmds).max()))
-    figures(f"{name}.plans", len(ours))
-    figures(f"{name}.log_lines", len(window))
-    figures(f"{name}.warnings", warnings)
-    figures(f"{name}.max_lines_per_s", max(per_second.values()))
+    figures(f"{prefix}.bad_inputs", sum(expected.values()))
+    figures(f"{prefix}.duration_s", t1 - t0)
+    figures(f"{prefix}.commands", len(cmds))
+    figures(f"{prefix}.max_command_gap_ms", 1e3 * float(np.diff(cmds).max()))
+    figures(f"{prefix}.plans", len(ours))
+    figures(f"{prefix}.log_lines", len(window))
+    figures(f"{prefix}.warnings", warnings)
+    figures(f"{prefix}.max_lines_per_s", max(per_second.values()))
 
 
 @pytest.mark.system
