@@ -17,7 +17,7 @@ planner  companion.planning.build_problem, then the planner's plan (GaPlanner.pl
          (`planner_callables`)
 pruning  the same iteration with the fixed-fixed link pruning never on, always on and
          as the code decides (companion.nmpc_cost._PRUNE_MIN_WORK), over 5..200
-         ground vehicles and 0, 30 and 3,000 buildings (`bench_pruning`; minutes)
+         ground vehicles and 0, 30, 300 and 3,000 buildings (`bench_pruning`; an hour)
 """
 
 from __future__ import annotations

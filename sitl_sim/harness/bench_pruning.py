@@ -23,9 +23,10 @@ constant for the duration of each call:
   any city): ``never`` below 24, ``always`` from 24 on, from the same measurements.
 
 The modes alternate within every repeat, in a rotating order, so they share the
-machine's load; within a repeat every mode gets the same random draws (previous
-command and heading, which set the candidate tree's size); each cell is the median
-over ``repeats`` per city, then the mean over the cities. The costs (hence the plans)
+machine's load; in round r every mode, and every vehicle count, gets the same random
+draws (previous command and heading, which set the candidate tree's size); each cell
+is the median over the rounds (``repeats``, up to five times as many where a round is
+short) per city, then the mean over the cities. The costs (hence the plans)
 are identical in every mode (tests/companion/test_nmpc_cost).
 """
 
@@ -33,6 +34,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import time
 from collections.abc import Iterator, Sequence
 
 import numpy as np
@@ -102,13 +104,20 @@ def pruning_table(counts: Sequence[int] = COUNTS, settings: Sequence[str] = tupl
             for k in counts:
                 scene = frozen_scene(sc, k, True, s)
                 times: dict[str, list[float]] = {m: [] for m in MODES}
-                for rep in range(repeats + 1):  # the first round warms up, untimed
+                rounds = repeats
+                rep = 0
+                while rep <= rounds:  # round 0 warms up, untimed
+                    t0 = time.perf_counter()
                     for j in range(len(MODES)):
                         m = MODES[(rep + j) % len(MODES)]
                         with prune_from(threshold[m]):
-                            ms = iteration_ms(scene, "ga", np.random.default_rng([s, k, rep]))
+                            ms = iteration_ms(scene, "ga", np.random.default_rng([s, rep]))
                         if rep:
                             times[m].append(ms)
+                    if rep == 1:  # short rounds: more of them, up to ~2 s a point
+                        rounds = max(repeats, min(5 * repeats,
+                                                  int(2.0 / (time.perf_counter() - t0))))
+                    rep += 1
                 for m in MODES:
                     cells[k][m].append(float(np.median(times[m])))
                 if progress is not None:
