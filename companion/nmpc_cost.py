@@ -75,11 +75,11 @@ MAX_TREE_NODES = 300_000
 # Fixed-fixed link pruning (`PlanningProblem._prune_fixed`) first measures each node's
 # links to _PRUNE_NEIGHBOURS nearest neighbours. It costs a tree and a bottleneck matrix
 # per horizon point and saves obstruction queries, so it pays only when queries are
-# dear: by default it runs when n_fixed * buildings^(3/4) >= _PRUNE_MIN_WORK (never
-# without buildings; from about 17 fixed nodes with 3,000 buildings, 97 with 300, 546
-# with 30), a fit to where the measured times with and without it cross: the table
-# over 5-200 vehicles and 0-3,000 buildings is in sitl_sim/harness/bench_pruning.py.
-_PRUNE_MIN_WORK = 7000.0
+# dear: by default it runs when n_fixed * sqrt(buildings) >= _PRUNE_MIN_WORK (never
+# without buildings; from 28 fixed nodes with 3,000 buildings, 87 with 300, 274 with
+# 30), a fit to where the measured times with and without it cross: the table over
+# 5-200 vehicles and 0-3,000 buildings is in sitl_sim/harness/bench_pruning.py.
+_PRUNE_MIN_WORK = 1500.0
 _PRUNE_NEIGHBOURS = 8
 # Graphs per tree + metrics call are capped so that the (K, n, n) weight batch stays
 # under this many float64 entries (64 MB).
@@ -162,7 +162,7 @@ class PlanningProblem:
     open space. ``radios`` (optional) lists the n_f + 1 radios in node order
     [this UAV, fixed...]. ``beta`` None takes it from the current network.
     ``prune_fixed_links`` None prunes fixed-fixed obstruction queries where that pays,
-    n_fixed * obstruction.n_buildings^(3/4) >= _PRUNE_MIN_WORK (an obstruction model
+    n_fixed * sqrt(obstruction.n_buildings) >= _PRUNE_MIN_WORK (an obstruction model
     without ``n_buildings`` counts as none); True or False forces it. The costs are the
     same either way.
     """
@@ -284,7 +284,7 @@ class PlanningProblem:
         iu, ju = np.triu_indices(n_f, 1)
         prune = obstruction is not None and n_f >= 3 and (
             self.prune_fixed_links if self.prune_fixed_links is not None
-            else n_f * getattr(obstruction, "n_buildings", 0) ** 0.75 >= _PRUNE_MIN_WORK)
+            else n_f * math.sqrt(getattr(obstruction, "n_buildings", 0)) >= _PRUNE_MIN_WORK)
         w_free = None
         if prune:
             w_free = self._fixed_weights(np.zeros((n_steps + 1, n_f, n_f)), sub)

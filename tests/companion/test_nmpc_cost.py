@@ -445,14 +445,14 @@ class CountedCity(BoxObstruction):
 
 @pytest.mark.parametrize(("n_buildings", "n_fixed", "prunes"), [
     (0, 200, False),  # no buildings: queries are free, pruning never pays
-    (30, 200, False), (30, 600, True),  # a few buildings: only with very many nodes
-    (300, 50, False), (300, 120, True),
-    (3000, 10, False), (3000, 20, True),  # a dense city: from about 17 nodes on
+    (30, 200, False), (30, 300, True),  # a few buildings: only with very many nodes
+    (300, 75, False), (300, 100, True),
+    (3000, 25, False), (3000, 30, True),  # a dense city: from 28 nodes on
 ])
 def test_pruning_is_on_by_default_only_where_it_pays(n_buildings, n_fixed, prunes):
     from companion.nmpc_cost import _PRUNE_MIN_WORK
 
-    assert (n_fixed * n_buildings ** 0.75 >= _PRUNE_MIN_WORK) == prunes
+    assert (n_fixed * math.sqrt(n_buildings) >= _PRUNE_MIN_WORK) == prunes
     rng = np.random.default_rng(n_fixed)
     planner = PlannerParams(horizon_steps_s=(0.5,))
     start = np.c_[rng.uniform(-500, 500, (n_fixed, 2)), np.full(n_fixed, 1.5)]
