@@ -76,10 +76,10 @@ MAX_TREE_NODES = 300_000
 # links to _PRUNE_NEIGHBOURS nearest neighbours. It costs a tree and a bottleneck matrix
 # per horizon point and saves obstruction queries, so it pays only when queries are
 # dear: by default it runs when n_fixed * sqrt(buildings) >= _PRUNE_MIN_WORK (never
-# without buildings; from 28 fixed nodes with 3,000 buildings, 87 with 300, 274 with
+# without buildings; from 22 fixed nodes with 3,000 buildings, 70 with 300, 220 with
 # 30), a fit to where the measured times with and without it cross: the table over
 # 5-200 vehicles and 0-3,000 buildings is in sitl_sim/harness/bench_pruning.py.
-_PRUNE_MIN_WORK = 1500.0
+_PRUNE_MIN_WORK = 1200.0
 _PRUNE_NEIGHBOURS = 8
 # Graphs per tree + metrics call are capped so that the (K, n, n) weight batch stays
 # under this many float64 entries (64 MB).

@@ -28,6 +28,57 @@ draws (previous command and heading, which set the candidate tree's size); each 
 is the median over the rounds (``repeats``, up to five times as many where a round is
 short) per city, then the mean over the cities. The costs (hence the plans)
 are identical in every mode (tests/companion/test_nmpc_cost).
+
+Measured (`relay-sim bench pruning --repeats 9`, one core, 1-min load average about
+1-2 on the 2-core machine; ms per iteration; "new" is the rule in the code now,
+prune when n_fixed * sqrt(buildings) >= 1200, "old" the rule before, prune from 24
+fixed nodes in any city):
+
+             | 0 buildings                 | 30 buildings, 1 km
+    vehicles | never always   old   new    | never always   old   new
+           5 |  3.44    4.1  3.44  3.46    |   3.7   4.42   3.7  3.72
+          10 |  3.63   4.55  3.63  3.67    |  4.84   6.37  4.84  4.91
+          15 |  3.92   5.14  3.92  3.92    |  4.93    7.1  4.93   5.2
+          20 |  4.39   6.04  4.39  4.39    |  6.62    8.5  6.62  6.59
+          25 |  4.92   6.99  6.99  4.95    |  7.44   9.76  9.76  7.43
+          30 |  5.56   8.04  8.04  5.57    |  8.62   11.8  11.8  9.05
+          40 |  7.04   10.5  10.5  7.05    |  11.5   15.4  15.4  11.4
+          50 |  8.89   13.3  13.3  8.92    |  13.7   17.9  17.9  13.8
+          60 |    11   16.5  16.5    11    |  19.1   25.1  25.1  19.2
+          75 |  16.5   24.2  24.2  16.8    |    28   36.2  36.2  29.4
+         100 |  29.1   41.3  41.3    29    |  48.9   58.2  58.2    48
+         125 |  45.2   62.7  62.7  45.9    |  71.4   85.9  85.9  74.7
+         150 |    68   92.5  92.5  71.6    |   108    114   114   102
+         175 |  88.5    119   119  87.8    |   147    146   146   149
+         200 |   112    152   152   112    |   199    205   205   188
+
+             | 300 buildings, 1 km         | 3,000 buildings, 2 km
+    vehicles | never always   old   new    | never always   old   new
+           5 |  3.91   4.57  3.91  3.92    |  5.18   5.78  5.18  5.15
+          10 |  4.96   5.88  4.96  4.99    |  7.31   8.28  7.31  7.36
+          15 |     6   7.08     6  5.96    |  9.89   10.6  9.89  9.84
+          20 |  7.37   8.69  7.37  7.36    |  12.5   12.8  12.5  12.5
+          25 |   8.8   10.3  10.3  8.71    |  16.1   16.1  16.1  15.8
+          30 |  10.6   12.1  12.1  10.6    |  20.2   19.1  19.1    19
+          40 |  13.9   15.5  15.5  13.8    |    28     25    25    25
+          50 |    18   19.4  19.4    18    |    38   32.2  32.2    32
+          60 |  23.8   25.2  25.2  23.8    |  50.2   40.7  40.7  40.4
+          75 |  33.8   34.7  34.7  34.5    |  72.2   55.2  55.2  55.7
+         100 |    57   56.2  56.2  56.2    |   117   85.6  85.6  85.4
+         125 |  85.8   81.1  81.1  78.7    |   165    113   113   113
+         150 |   115    107   107   106    |   233    154   154   153
+         175 |   151    139   139   139    |   331    216   216   204
+         200 |   216    182   182   182    |   429    266   266   272
+
+Pruning never pays without buildings or with 30 ("always" is the slower column in
+every row but one, where the two are within 1 %); with 300 buildings it pays from
+about 75 vehicles, with 3,000 from about 25. The new rule is "never" below those counts and "always" above, so its time
+is the smaller of the two within noise: against the old rule 23-33 % less without
+buildings and 8-26 % less with 30 from 25 vehicles on, the same elsewhere (the
+largest ratio, 1.05 at 15 vehicles with 30 buildings, is where both rules run the
+same code: noise). It grows with the number of vehicles in every setting (no step
+down anywhere), and the jump of T1's Fig. 18 between 20 and 25 vehicles (pruning
+switching on in a 30-building city) is gone.
 """
 
 from __future__ import annotations

@@ -445,9 +445,9 @@ class CountedCity(BoxObstruction):
 
 @pytest.mark.parametrize(("n_buildings", "n_fixed", "prunes"), [
     (0, 200, False),  # no buildings: queries are free, pruning never pays
-    (30, 200, False), (30, 300, True),  # a few buildings: only with very many nodes
-    (300, 75, False), (300, 100, True),
-    (3000, 25, False), (3000, 30, True),  # a dense city: from 28 nodes on
+    (30, 200, False), (30, 250, True),  # a few buildings: only with very many nodes
+    (300, 60, False), (300, 75, True),
+    (3000, 20, False), (3000, 25, True),  # a dense city: from 22 nodes on
 ])
 def test_pruning_is_on_by_default_only_where_it_pays(n_buildings, n_fixed, prunes):
     from companion.nmpc_cost import _PRUNE_MIN_WORK
