@@ -226,7 +226,7 @@ def splice_results_md(reports: Sequence[ExperimentReport], path: Path | str, *,
             start = heads[0]
             end = next((i for i in range(start + 1, len(lines))
                         if lines[i].startswith("## ")), len(lines))
-            lines[start:end] = section + [""]
+            lines[start:end] = section + ["", ""]  # as write_results_md spaces them
         else:
             lines += ["", *section]
     note = f"`{command}` ({', '.join(r.name for r in reports)})"
