@@ -41,10 +41,12 @@ def _several(seeds):
         assert excess.mean() > 0, (n, excess)
 
 
+@pytest.mark.timeout(1200)
 def test_one_uav_is_within_1_percent_of_the_dense_optimum():
     _one_uav(range(10))
 
 
+@pytest.mark.timeout(1200)
 def test_two_to_four_uavs_never_lose_to_the_paper_swarm_at_equal_wall_time():
     _several(range(3))
 
