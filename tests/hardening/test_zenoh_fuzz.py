@@ -378,7 +378,7 @@ def _check_system(comp_log: Path, tlog: Path, plans: Recorder, expected: Counter
 @pytest.mark.timeout(600)
 def test_relay_companion_survives_fuzzed_zenoh_input(tmp_path, figures):
     _system(tmp_path, CI_COUNT, n_huge=1, duration_s=15.0, seed=21, figures=figures,
-            name="zenoh_fuzz.system")
+            prefix="zenoh_fuzz.system")
 
 
 @pytest.mark.system
@@ -386,4 +386,4 @@ def test_relay_companion_survives_fuzzed_zenoh_input(tmp_path, figures):
 @pytest.mark.timeout(900)
 def test_relay_companion_survives_fuzzed_zenoh_input_full(tmp_path, figures):
     _system(tmp_path, FULL_COUNT, n_huge=3, duration_s=60.0, seed=22, figures=figures,
-            name="zenoh_fuzz.system_full")
+            prefix="zenoh_fuzz.system_full")
