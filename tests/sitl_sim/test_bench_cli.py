@@ -119,7 +119,9 @@ def test_the_pruning_table_times_every_mode_and_restores_the_threshold():
     assert nmpc_cost._PRUNE_MIN_WORK == before
     table = pruning_table(counts=(5, 30), settings=("0 buildings",), seeds=(0,), repeats=1)
     assert set(table) == {"0 buildings"} and set(table["0 buildings"]) == {5, 30}
-    for cell in table["0 buildings"].values():
-        assert set(cell) == set(MODES) and all(_positive(v) for v in cell.values())
-    assert markdown(table).count("\n") == 3  # header, rule, two rows
+    for k, cell in table["0 buildings"].items():
+        assert set(cell) == {*MODES, "old"} and all(_positive(v) for v in cell.values())
+        # "old" (prune from 24 fixed nodes) is derived from the measured modes.
+        assert cell["old"] == cell["never" if k < 24 else "always"]
+    assert markdown(table).count("\n") == 5  # title, blank, header, rule, two rows
     assert nmpc_cost._PRUNE_MIN_WORK == before
