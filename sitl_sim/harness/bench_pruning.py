@@ -72,13 +72,13 @@ fixed nodes in any city):
 
 Pruning never pays without buildings or with 30 ("always" is the slower column in
 every row but one, where the two are within 1 %); with 300 buildings it pays from
-about 75 vehicles, with 3,000 from about 25. The new rule is "never" below those counts and "always" above, so its time
-is the smaller of the two within noise: against the old rule 23-33 % less without
-buildings and 8-26 % less with 30 from 25 vehicles on, the same elsewhere (the
-largest ratio, 1.05 at 15 vehicles with 30 buildings, is where both rules run the
-same code: noise). It grows with the number of vehicles in every setting (no step
-down anywhere), and the jump of T1's Fig. 18 between 20 and 25 vehicles (pruning
-switching on in a 30-building city) is gone.
+about 75 vehicles, with 3,000 from about 25. The new rule is "never" below those
+counts and "always" above, so its time is the smaller of the two within noise:
+against the old rule 23-33 % less without buildings and 8-26 % less with 30 from 25
+vehicles on, the same elsewhere (the largest ratio, 1.05 at 15 vehicles with 30
+buildings, is where both rules run the same code: noise). It grows with the number
+of vehicles in every setting (no step down anywhere), and the jump of T1's Fig. 18
+between 20 and 25 vehicles (pruning switching on in a 30-building city) is gone.
 """
 
 from __future__ import annotations

@@ -12,8 +12,9 @@ Either way a relay must clear the buildings to the left, the right or above, and
 each way round is a basin of its own.
 
 `dense_optimum` is the oracle for one UAV, independent of the searches: J_z on a
-5 m grid over the whole search box at 13 altitudes (30 to 300 m, denser near the
-floor), then scipy's Nelder-Mead from the 30 best grid points; the best of all.
+5 m grid over the whole search box at 29 altitudes (30 to 300 m, every 10 m above
+50 m), then scipy's Nelder-Mead from the 30 best local minima of the grid; the best
+of all.
 
 `compare` runs, per scene and UAV count: ``multistart`` (the default of
 `companion.placement`), then ``pso-paper`` (Eq. 17 as printed) with the same wall
@@ -47,8 +48,8 @@ FAMILIES = ("square", "cluster")
 GROUND_Z_M = 1.5
 MARGIN_M = 100.0
 TOP_M = 300.0
-_DENSE_Z_M = (30.0, 35.0, 40.0, 50.0, 60.0, 75.0, 90.0, 110.0, 135.0, 165.0, 200.0, 250.0,
-              300.0)
+# 30, 35, 40 m, then every 10 m to 300 m: a relay above a roof needs its altitude finely
+_DENSE_Z_M = (30.0, 35.0, 40.0, *(float(z) for z in range(50, 301, 10)))
 
 
 @dataclass(frozen=True, eq=False)
@@ -123,30 +124,36 @@ def _objective(scene: Scene, n_uavs: int, metric: str, obstruction: Obstruction
 
 def dense_optimum(scene: Scene, metric: str = "gmc", *, spacing_m: float = 5.0,
                   starts: int = 30) -> tuple[np.ndarray, float]:
-    """(position (3,), J_z) of one UAV: a dense grid, then Nelder-Mead from the best."""
+    """(position (3,), J_z) of one UAV: a dense grid, then Nelder-Mead from the best
+    ``starts`` of its local minima (grid points no worse than their 26 neighbours), so
+    that every basin the grid sees gets a start, not only the deepest one."""
     from scipy.optimize import minimize
 
     obj = _objective(scene, 1, metric, scene.obstruction())
     lo, hi = scene.lower_m, scene.upper_m
     xs = np.arange(lo[0], hi[0] + 1e-9, spacing_m)
     ys = np.arange(lo[1], hi[1] + 1e-9, spacing_m)
-    best_pts, best_vals = [], []
-    for z in _DENSE_Z_M:
-        if not lo[2] <= z <= hi[2]:
-            continue
-        g = np.stack(np.meshgrid(xs, ys, [z], indexing="ij"), -1).reshape(-1, 3)
-        v = np.concatenate([obj(g[i:i + 50_000]) for i in range(0, len(g), 50_000)])
-        keep = np.argsort(v)[:starts]
-        best_pts.append(g[keep])
-        best_vals.append(v[keep])
-    pts, vals = np.concatenate(best_pts), np.concatenate(best_vals)
-    order = np.argsort(vals)[:starts]
-    x_best, f_best = pts[order[0]], float(vals[order[0]])
+    zs = np.array([z for z in _DENSE_Z_M if lo[2] <= z <= hi[2]])
+    g = np.stack(np.meshgrid(xs, ys, zs, indexing="ij"), -1).reshape(-1, 3)
+    v = np.concatenate([obj(g[i:i + 50_000]) for i in range(0, len(g), 50_000)])
+    grid = v.reshape(len(xs), len(ys), len(zs))
+    padded = np.pad(grid, 1, constant_values=np.inf)
+    local = np.ones(grid.shape, dtype=bool)
+    for dx in (-1, 0, 1):
+        for dy in (-1, 0, 1):
+            for dz in (-1, 0, 1):
+                if dx or dy or dz:
+                    local &= grid <= padded[1 + dx:1 + dx + len(xs), 1 + dy:1 + dy + len(ys),
+                                            1 + dz:1 + dz + len(zs)]
+    cand = np.nonzero(local.ravel())[0]
+    cand = cand[np.argsort(v[cand])][:starts]
+    best = int(np.argmin(v))
+    x_best, f_best = g[best], float(v[best])
 
     def f(q: np.ndarray) -> float:
         return float(obj(np.clip(q, lo, hi)[None])[0])
 
-    for p in pts[order]:
+    for p in g[cand]:
         simplex = np.vstack([p, p + np.diag([3.0, 3.0, 3.0])])
         r = minimize(f, p, method="Nelder-Mead",
                      options={"xatol": 0.01, "fatol": 1e-10, "maxiter": 2000,

@@ -3,8 +3,9 @@
 Scenes (`sitl_sim.harness.placement_compare.random_scene`) have buildings around the
 spot one relay would take in open space, so each way round a building is a basin.
 
-- 1 UAV: multistart ends within 1 % of the independent dense search (5 m grid, 13
-  altitudes, Nelder-Mead from the 30 best points) on at least 95 % of the scenes;
+- 1 UAV: multistart ends within 1 % of the independent dense search (5 m grid, 29
+  altitudes, Nelder-Mead from the grid's 30 best local minima) on at least 95 % of the
+  scenes;
 - 2-4 UAVs: given the wall time multistart took, one pso-paper swarm (Eq. 17 as
   printed) never ends below multistart by more than 0.1 % (placements that are equally
   good up to their last digits: a relay grazing a wall a few centimetres apart), and
