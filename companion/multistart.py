@@ -12,7 +12,8 @@ scenes each (`python -m sitl_sim.harness.placement_compare --scenes 15`), one pa
 swarm given the wall time of this search ends above it by 1.87 %, 0.76 % and 3.14 %
 on average for 2, 3 and 4 UAVs (more than 1 % above on 9, 8 and 7 scenes, up to
 19.9 %), and never below it by more than 0.005 %; for one UAV this search is within
-1 % of a dense search on 30 of 30 scenes, the paper's swarm on 28.
+1 % of a dense search on 60 of 60 scenes (``--scenes 30 --uavs 1``), one paper swarm
+on 58 (up to 2.1 % above).
 
 What this does instead (the three remedies of the PSO literature for premature
 convergence, each cheap on the batched objective):
