@@ -1,13 +1,23 @@
-"""`relay-sim bench comms|planner|input [--json]`: benchmarks, medians over repeats.
+"""`relay-sim bench comms|planner|input|pruning [--json]`: benchmarks, medians over repeats.
 
 Timings on a shared machine are noisy, so every figure is the median of several
 repeats after a warm-up (numba compilation excluded), on one core (numba threads = 1).
 
-comms    segment-box slab tests per second; 118,000 segments against a generated
-         3,000-building city; batched spanning tree + metrics per graph (n = 15, 50, 100)
-planner  median wall time of one UAV's NMPC iteration (problem build + plan) for the GA
-         and the exhaustive planner, in the paper's setting with and without buildings
-         and at city scale
+comms    every figure times a production function (`comms_callables`):
+         segment_box_tests_per_s     Obstruction.lengths_m: segment-building tests per
+                                     second through the spatial index, 20,000 links in a
+                                     generated 3,000-box city
+         city3000_118k_segments_ms   Obstruction.lengths_m: ms for 118,000 links in that
+                                     city
+         tree_us_per_graph           companion.metrics.tree_metrics: us per graph of the
+                                     batched spanning tree + metrics (n = 15, 50, 100)
+planner  companion.planning.build_problem, then the planner's plan (GaPlanner.plan,
+         ExhaustivePlanner.plan): median ms of one UAV's whole NMPC iteration, in the
+         paper's setting with and without buildings and at city scale
+         (`planner_callables`)
+pruning  the same iteration with the fixed-fixed link pruning never on, always on and
+         as the code decides (companion.nmpc_cost._PRUNE_MIN_WORK), over 5..200
+         ground vehicles and 0, 30, 300 and 3,000 buildings (`bench_pruning`; an hour)
 input    ground fixes one companion ingests per second (decode, ENU conversion,
          tracker), ``fixes_per_s``; target >= 10,000 (docs/SAFETY.md)
 """
@@ -17,8 +27,9 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Callable
 
-SUITES = ("comms", "planner", "input")
+SUITES = ("comms", "planner", "input", "pruning")
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -40,6 +51,26 @@ def _one_core() -> None:
     numba.set_num_threads(1)
 
 
+def comms_callables() -> dict[str, Callable]:
+    """The production function each ``comms`` figure times, by figure key."""
+    from companion.metrics import tree_metrics
+    from companion.obstruction import Obstruction
+
+    return {"segment_box_tests_per_s": Obstruction.lengths_m,
+            "city3000_118k_segments_ms": Obstruction.lengths_m,
+            "tree_us_per_graph": tree_metrics}
+
+
+def planner_callables() -> dict[str, tuple[Callable, Callable]]:
+    """(problem build, plan) that each ``planner`` figure times, by figure key."""
+    from companion.planners.exhaustive import ExhaustivePlanner
+    from companion.planners.ga import GaPlanner
+    from companion.planning import build_problem
+
+    return {"ga_ms": (build_problem, GaPlanner.plan),
+            "exhaustive_ms": (build_problem, ExhaustivePlanner.plan)}
+
+
 def run_comms(repeats: int) -> dict:
     from sitl_sim.harness.bench_geometry import (
         bench_city3000_118k_segments_ms,
@@ -47,17 +78,34 @@ def run_comms(repeats: int) -> dict:
     )
     from sitl_sim.harness.bench_network import bench_tree_us_per_graph
 
+    fn = comms_callables()
     return {
-        "segment_box_tests_per_s": bench_segment_box_tests_per_s(repeats=repeats),
-        "city3000_118k_segments_ms": bench_city3000_118k_segments_ms(repeats=repeats),
-        "tree_us_per_graph": bench_tree_us_per_graph(repeats=repeats),
+        "segment_box_tests_per_s": bench_segment_box_tests_per_s(
+            repeats=repeats, lengths=fn["segment_box_tests_per_s"]),
+        "city3000_118k_segments_ms": bench_city3000_118k_segments_ms(
+            repeats=repeats, lengths=fn["city3000_118k_segments_ms"]),
+        "tree_us_per_graph": bench_tree_us_per_graph(repeats=repeats,
+                                                     kernel=fn["tree_us_per_graph"]),
     }
 
 
 def run_planner(repeats: int) -> dict:
     from sitl_sim.harness.bench_planner import bench_planner
 
-    return bench_planner(repeats=repeats)
+    return bench_planner(repeats=repeats, callables=planner_callables())
+
+
+def run_pruning(repeats: int, progress: bool) -> dict:
+    from tqdm import tqdm
+
+    from sitl_sim.harness.bench_pruning import COUNTS, SETTINGS, pruning_table
+
+    seeds = (0, 1, 2)
+    with tqdm(total=len(SETTINGS) * len(seeds) * len(COUNTS), desc="pruning", unit="point",
+              file=sys.stderr, disable=not progress, leave=False) as bar:
+        table = pruning_table(seeds=seeds, repeats=repeats,
+                              progress=lambda *_: bar.update(1))
+    return {label: {str(k): v for k, v in rows.items()} for label, rows in table.items()}
 
 
 def run_input(repeats: int) -> dict:
@@ -67,6 +115,14 @@ def run_input(repeats: int) -> dict:
 
 
 def _print_human(suite: str, result: dict) -> None:
+    if suite == "pruning":
+        from sitl_sim.harness.bench_pruning import markdown
+
+        print("relay-sim bench pruning: ms per NMPC iteration (GA, 1 UAV; median of "
+              "repeats, mean of 3 cities)")
+        print(markdown({lab: {int(k): v for k, v in rows.items()}
+                        for lab, rows in result.items()}))
+        return
     print(f"relay-sim bench {suite} (medians, one core)")
     for key, value in result.items():
         if isinstance(value, dict):
@@ -81,8 +137,14 @@ def run(args: argparse.Namespace) -> int:
         print("relay-sim bench: error: --repeats must be >= 1", file=sys.stderr)
         return 2
     _one_core()
-    result = {"comms": run_comms, "planner": run_planner, "input": run_input}[args.suite](
-        args.repeats)
+    if args.suite == "comms":
+        result = run_comms(args.repeats)
+    elif args.suite == "planner":
+        result = run_planner(args.repeats)
+    elif args.suite == "input":
+        result = run_input(args.repeats)
+    else:
+        result = run_pruning(args.repeats, progress=not args.json)
     if args.json:
         print(json.dumps(result))
     else:

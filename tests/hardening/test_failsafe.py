@@ -135,7 +135,15 @@ def hang_run(request, tmp_path_factory):
     relay.close()
 
 
-def test_killed_companion_hands_back_to_the_autopilot_20_of_20(tmp_path, hang_run):
+def _delays(figures, prefix: str, g: np.ndarray) -> None:
+    figures(f"{prefix}.repetitions", REPS)
+    figures(f"{prefix}.handed_back", int(g.size))
+    figures(f"{prefix}.delay_min_s", float(g.min()))
+    figures(f"{prefix}.delay_median_s", float(np.median(g)))
+    figures(f"{prefix}.delay_max_s", float(g.max()))
+
+
+def test_killed_companion_hands_back_to_the_autopilot_20_of_20(tmp_path, hang_run, figures):
     profile = hang_run[0]  # the hung-planner run goes on meanwhile
     p = PROFILES[profile]
     guided = p["guided"]
@@ -199,6 +207,8 @@ def test_killed_companion_hands_back_to_the_autopilot_20_of_20(tmp_path, hang_ru
         assert set(after_first) == {GUIDED}  # the GUIDED timeout is no mode change
     else:
         assert set(after_first) <= {OFFBOARD_CUSTOM_MODE, AUTO_RTL}
+    _delays(figures, f"failsafe.{profile}.killed", g)
+    figures(f"failsafe.{profile}.killed.timeout_s", p["timeout_s"])
 
 
 def _gcs_case(tmp_path, profile, params, expect_mode, fs_timeout_s):
@@ -293,7 +303,8 @@ def _gcs_case(tmp_path, profile, params, expect_mode, fs_timeout_s):
     ("ardupilot", (("FS_LONG_TIMEOUT", 1.5), ("FS_LONG_ACTN", 1.0)), None),  # FS_GCS_ENABL 0
     ("px4", (("NAV_DLL_ACT", 2.0), ("COM_DL_LOSS_T", 5.0)), AUTO_RTL),
 ], ids=["ardupilot-rtl", "ardupilot-continue", "ardupilot-off", "px4-return"])
-def test_lost_gcs_heartbeat_takes_the_failsafe_action(tmp_path, profile, params, expect):
+def test_lost_gcs_heartbeat_takes_the_failsafe_action(tmp_path, profile, params, expect,
+                                                     figures, request):
     fs_timeout_s = dict(params).get("FS_LONG_TIMEOUT", dict(params).get("COM_DL_LOSS_T"))
     changed, last_gcs, texts = _gcs_case(tmp_path, profile, params, expect, fs_timeout_s)
     if expect is None:
@@ -311,10 +322,14 @@ def test_lost_gcs_heartbeat_takes_the_failsafe_action(tmp_path, profile, params,
     assert fs_timeout_s - 0.1 <= t_mode - last_gcs <= fs_timeout_s + MARGIN_S + 0.5
     word = "GCS Failsafe On" if profile == "ardupilot" else "data link lost"
     assert any(word in t for t in texts), texts
+    prefix = f"failsafe.gcs.{request.node.callspec.id}"
+    figures(f"{prefix}.timeout_s", fs_timeout_s)
+    figures(f"{prefix}.after_s", t_mode - last_gcs)
 
 
 @pytest.mark.parametrize("profile", list(PROFILES))
-def test_lost_autopilot_heartbeat_stops_commanding_and_it_resumes(tmp_path, profile):
+def test_lost_autopilot_heartbeat_stops_commanding_and_it_resumes(tmp_path, profile,
+                                                                 figures):
     p = PROFILES[profile]
     scenario = write_scenario(tmp_path)
     port = free_port()
@@ -356,6 +371,12 @@ def test_lost_autopilot_heartbeat_stops_commanding_and_it_resumes(tmp_path, prof
         gaps = np.diff(steady)
         assert np.all(np.abs(gaps - period) < max(0.1, period)), gaps  # steady, no burst
         assert relay.modes()[-1][1] == p["guided"]
+        prefix = f"failsafe.{profile}.autopilot_lost"
+        figures(f"{prefix}.last_command_after_s", last_cmd - t_last_hb)
+        figures(f"{prefix}.own_heartbeat_gap_max_s", float(np.diff(ours).max()))
+        figures(f"{prefix}.first_command_after_s", resumed[0] - first_hb)
+        figures(f"{prefix}.period_s", float(np.median(gaps)))
+        figures(f"{prefix}.period_deviation_max_s", float(np.abs(gaps - period).max()))
         log = comp.log()
         assert log.count("autopilot heartbeat lost") == 1
         assert "autopilot heartbeat back" in log
@@ -367,7 +388,7 @@ def test_lost_autopilot_heartbeat_stops_commanding_and_it_resumes(tmp_path, prof
         relay.close()
 
 
-def test_hung_planner_hands_back_within_the_timeout_20_of_20(hang_run):
+def test_hung_planner_hands_back_within_the_timeout_20_of_20(hang_run, figures):
     profile, relay, comp, ap = hang_run
     p = PROFILES[profile]
     assert comp.wait_log(READY, 120), comp.tail()
@@ -401,6 +422,8 @@ def test_hung_planner_hands_back_within_the_timeout_20_of_20(hang_run):
     if profile == "ardupilot":
         assert all(m == GUIDED for _, m in relay.modes(since_s=handbacks[0][0] - 5.0))
         assert "autopilot parameter GUIDED_TIMEOUT = 1" in comp.log()
+    _delays(figures, f"failsafe.{profile}.hung", g)
+    figures(f"failsafe.{profile}.hung.heartbeat_gap_max_s", float(np.diff(beats).max()))
     log = comp.log()
     assert log.count("fault injection: the planner hangs") >= REPS
     assert "turn commands withheld" in log and "TEST HOOK ACTIVE" in log

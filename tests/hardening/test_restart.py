@@ -51,7 +51,7 @@ PROFILES = {"ardupilot": ((), ()), "px4": (("--profile", "px4"), ("--autopilot",
 
 
 @pytest.mark.parametrize("profile", list(PROFILES))
-def test_a_restarted_companion_rejoins_within_5_s(tmp_path, profile):
+def test_a_restarted_companion_rejoins_within_5_s(tmp_path, profile, figures):
     sitl_args, companion_args = PROFILES[profile]
     scenario = write_scenario(tmp_path)
     endpoint = zenoh_listen()
@@ -119,3 +119,8 @@ def test_a_restarted_companion_rejoins_within_5_s(tmp_path, profile):
     else:
         streamed = relays[1].commands(since_s=t_joined)  # 20 Hz setpoints
         assert streamed.size >= 10 and np.diff(streamed).max() < 0.15
+    for name, value in (("ready_s", t_ready - t_start), ("warmup_s", float(warm.group(1))),
+                        ("first_command_s", t_cmd - t_start), ("rejoined_s", t_joined - t_start),
+                        ("peer_back_s", peer_back - t_start),
+                        ("first_plan_s", own_plans[0] - t_start)):
+        figures(f"restart.{profile}.{name}", value)
