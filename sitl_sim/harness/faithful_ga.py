@@ -22,8 +22,9 @@ that evaluation, for timing the same algorithm as the paper:
 
 It offers what `companion.planners.ga.GaPlanner.plan` and
 `companion.planners.base.make_result` use of a `PlanningProblem` (planner, grid,
-previous_level, n_steps, times_s, penalised_cost, cost, trajectory, positions_m), so
-the production GA runs on it unchanged: same operators, same random draws. For a
+previous_level, n_steps, times_s, penalised_cost, cost, trajectory, positions_m,
+enforce, leaf_safety, ground_track_m), so the production GA runs on it unchanged: same
+operators, same random draws. For a
 feasible chromosome its J_d equals the tree table's (tests/sitl_sim/test_faithful_ga.py);
 an infeasible one scores its own J_d + A instead of the table's worst J_d + A, so the
 two GAs can part ways after a generation that bred one. `faithful_iteration_ms` times
@@ -163,6 +164,17 @@ class IndividualProblem:
         s = np.asarray(states, dtype=np.float64)
         return np.concatenate([s[..., :2], np.full(s.shape[:-1] + (1,), self.altitude_m)],
                               axis=-1)
+
+    # The paper has no airspace: every sequence is flown as chosen, nothing constrains it,
+    # and the shared track is the horizon points (what `make_result` asks of a problem).
+    def enforce(self, sequence: np.ndarray) -> tuple[np.ndarray, str]:
+        return self._levels(sequence)[0], "unconstrained"
+
+    def leaf_safety(self, sequence: np.ndarray) -> tuple[float, float]:
+        return float("inf"), float("inf")
+
+    def ground_track_m(self, sequence: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return self.times_s.copy(), self.positions_m(self.trajectory(sequence))
 
 
 def faithful_problem(scene, own_state: np.ndarray, previous_command_rad_s: float

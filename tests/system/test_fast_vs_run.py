@@ -74,11 +74,19 @@ def test_loiter_mission_mean_mgmc_within_15_percent(scenario):
     assert run.summary["mean_mgmc_ground_only"] == pytest.approx(
         fast.means()["mean_mgmc_ground_only"], rel=1e-9)
     # The aircraft fly the same circles (radius v / omega_max = 100 m), up to a tick of
-    # difference in when the first command came (10 m of flight).
+    # difference in when the first command came (10 m of flight). The replay keeps the
+    # first command's phase within a control period, not whole periods of lateness (a
+    # loaded machine can hold a companion's first tick back): those shift the circle's
+    # centre by v per second of straight flight and its phase as much, and are measured
+    # from the run.
+    uav1 = next(u for u in run.summary["uavs"] if u["id"] == 1)
+    late_s = max(0.0, uav1["first_command_s"] - run.summary["aircraft_start_s"]["1"]
+                 - run.summary["control_period_s"])
+    tolerance_m = 30.0 + 2.0 * scenario.fleet.speed_m_s * late_s
     for axis in ("x", "y"):
         run_c = _csv_column(run.out / "timeseries.csv", f"uav1_{axis}_m")
         fast_c = np.array([r.uav_pos_m[0, "xy".index(axis)] for r in fast.records])
-        assert np.abs(run_c - fast_c).max() < 30.0
+        assert np.abs(run_c - fast_c).max() < tolerance_m, f"first command {late_s:.2f} s late"
 
 
 ENSEMBLE_SEEDS = range(20)
