@@ -22,12 +22,19 @@ test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q
 
-# docs/SAFETY.md: every hardening test (slow ones too) records its measured figures,
-# then relay-sim safety-report renders the document from its template.
+# docs/SAFETY.md: every test that records a figure for it (slow ones too) writes what it
+# measured into docs/safety/figures.json, then relay-sim safety-report renders the document
+# from its template (and drops the figures the template no longer uses).
+SAFETY_TESTS = tests/hardening tests/companion/daemon/test_autopilot_setup.py \
+	tests/companion/daemon/test_service.py tests/integration/test_companion_fence.py \
+	tests/integration/test_fence_udp.py tests/sitl_sim/test_fast_autopilots.py \
+	tests/sitl_sim/test_airspace_missions.py tests/system/test_airspace_run.py \
+	tests/system/test_mission_px4.py tests/system/test_peer_loss.py
+
 safety: $(STAMP)
-	$(BIN)/python -m pytest -q -m "slow or not slow" tests/hardening \
+	$(BIN)/python -m pytest -q -m "slow or not slow" $(SAFETY_TESTS) \
 		--figures docs/safety/figures.json
-	$(BIN)/relay-sim safety-report
+	$(BIN)/relay-sim safety-report --prune
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -28,7 +28,8 @@ the template), so no figure is typed by hand.
 
 To add a row: record the figure in the test, write the row with its placeholders in
 the template, run the test with ``--figures docs/safety/figures.json``, then this
-command (`make safety` does all of it for every hardening test).
+command (`make safety` does all of it for every test that records a figure, then
+drops the figures the template no longer uses, ``--prune``).
 """
 
 from __future__ import annotations
@@ -48,7 +49,8 @@ from typing import Any
 from protocol.errors import ProtocolError
 
 __all__ = ["FIGURES_VERSION", "NAME_RE", "check_name", "check_value", "load_figures",
-           "merge_figures", "render", "typed_figures", "add_parser", "run"]
+           "merge_figures", "prune_figures", "render", "typed_figures", "used_names",
+           "add_parser", "run"]
 
 log = logging.getLogger(__name__)
 
@@ -124,6 +126,37 @@ def merge_figures(path: Path | str, recorded: Mapping[str, tuple[object, str]],
     for name, (value, test) in recorded.items():
         figures[check_name(name)] = {"value": check_value(name, value), "test": str(test),
                                      "recorded_utc": stamp}
+    _write_figures(p, figures)
+    return len(recorded)
+
+
+def used_names(template: str, figures: Mapping[str, Any]) -> set[str]:
+    """The recorded names the template's placeholders use (a ``{{#prefix}}`` uses every
+    name under its prefix)."""
+    used = set()
+    for m in _PLACEHOLDER.finditer(template):
+        name = m.group(2).strip()
+        if m.group(1):
+            prefix = name.rstrip(".") + "."
+            used.update(k for k in figures if k.startswith(prefix))
+        elif name in figures:
+            used.add(name)
+    return used
+
+
+def prune_figures(path: Path | str, template: str) -> list[str]:
+    """Drop from the figures file every figure the template does not use (a renamed or
+    removed test's leftovers); the names dropped."""
+    p = Path(path)
+    figures = load_figures(p)
+    keep = used_names(template, figures)
+    dropped = sorted(set(figures) - keep)
+    if dropped:
+        _write_figures(p, {k: v for k, v in figures.items() if k in keep})
+    return dropped
+
+
+def _write_figures(p: Path, figures: Mapping[str, Any]) -> None:
     p.parent.mkdir(parents=True, exist_ok=True)
     text = json.dumps({"version": FIGURES_VERSION, "figures": dict(sorted(figures.items()))},
                       indent=1) + "\n"
@@ -131,7 +164,6 @@ def merge_figures(path: Path | str, recorded: Mapping[str, tuple[object, str]],
     with os.fdopen(fd, "w", encoding="utf-8") as f:
         f.write(text)
     os.replace(tmp, p)
-    return len(recorded)
 
 
 def _format(name: str, value: object, spec: str | None) -> str:
@@ -231,6 +263,9 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", type=Path, default=DEFAULT_OUTPUT, metavar="FILE",
                    help=f"where to write (default {DEFAULT_OUTPUT.relative_to(_ROOT)}; '-' "
                         "for stdout)")
+    p.add_argument("--prune", action="store_true",
+                   help="also drop from the figures file every figure the template does not "
+                        "use (what a renamed or removed test left behind)")
     p.add_argument("--check", action="store_true",
                    help="write nothing; exit 1 if the output file differs from the rendering")
     return p
@@ -254,6 +289,11 @@ def run(args: argparse.Namespace) -> int:
     figures = load_figures(args.figures)
     text = render(template, figures, template_name=str(args.template),
                   figures_name=str(args.figures))
+    if args.prune and not args.check:
+        dropped = prune_figures(args.figures, template)
+        if dropped:
+            print(f"dropped {len(dropped)} figure(s) the template does not use from "
+                  f"{args.figures}: {', '.join(dropped[:5])}{' ...' if len(dropped) > 5 else ''}")
     if args.check:
         current = args.output.read_text(encoding="utf-8") if args.output.exists() else ""
         if current != text:

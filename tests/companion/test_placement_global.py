@@ -11,8 +11,9 @@ spot one relay would take in open space, so each way round a building is a basin
   good up to their last digits: a relay grazing a wall a few centimetres apart), and
   ends above it on average.
 
-The default run draws 20 scenes for one UAV and 6 for each of 2, 3, 4 UAVs; the slow
-variant 40 and 20. ``python -m sitl_sim.harness.placement_compare`` prints the cases.
+The default run draws 8 scenes for one UAV and 2 for each of 2, 3, 4 UAVs; the slow
+variant the other 52 and 24 (60 and 26 in all). ``python -m sitl_sim.harness.placement_compare``
+prints the cases.
 """
 
 import numpy as np
@@ -44,24 +45,24 @@ def _several(seeds):
 
 @pytest.mark.timeout(1200)
 def test_one_uav_is_within_1_percent_of_the_dense_optimum():
-    _one_uav(range(10))
+    _one_uav(range(4))
 
 
 @pytest.mark.timeout(1200)
 def test_two_to_four_uavs_never_lose_to_the_paper_swarm_at_equal_wall_time():
-    _several(range(3))
+    _several(range(1))
 
 
 @pytest.mark.slow
 @pytest.mark.timeout(3600)
 def test_one_uav_is_within_1_percent_of_the_dense_optimum_full():
-    _one_uav(range(10, 30))
+    _one_uav(range(4, 30))
 
 
 @pytest.mark.slow
 @pytest.mark.timeout(3600)
 def test_two_to_four_uavs_never_lose_to_the_paper_swarm_at_equal_wall_time_full():
-    _several(range(3, 13))
+    _several(range(1, 13))
 
 
 # -- the parts ------------------------------------------------------------------------

@@ -307,12 +307,15 @@ def test_lost_gcs_heartbeat_takes_the_failsafe_action(tmp_path, profile, params,
                                                      figures, request):
     fs_timeout_s = dict(params).get("FS_LONG_TIMEOUT", dict(params).get("COM_DL_LOSS_T"))
     changed, last_gcs, texts = _gcs_case(tmp_path, profile, params, expect, fs_timeout_s)
+    prefix = f"failsafe.gcs.{request.node.callspec.id.replace('-', '_')}"
+    figures(f"{prefix}.timeout_s", fs_timeout_s)
     if expect is None:
         assert changed is None, changed  # still in GUIDED, obeying, 2 timeouts later
         if dict(params).get("FS_GCS_ENABL"):
             assert any("GCS Failsafe On: switched to GUIDED" in t for t in texts), texts
         else:
             assert not any("Failsafe" in t for t in texts), texts
+        figures(f"{prefix}.mode_changes", 0)
         return
     assert changed is not None
     t_mode, got = changed
@@ -322,8 +325,6 @@ def test_lost_gcs_heartbeat_takes_the_failsafe_action(tmp_path, profile, params,
     assert fs_timeout_s - 0.1 <= t_mode - last_gcs <= fs_timeout_s + MARGIN_S + 0.5
     word = "GCS Failsafe On" if profile == "ardupilot" else "data link lost"
     assert any(word in t for t in texts), texts
-    prefix = f"failsafe.gcs.{request.node.callspec.id}"
-    figures(f"{prefix}.timeout_s", fs_timeout_s)
     figures(f"{prefix}.after_s", t_mode - last_gcs)
 
 

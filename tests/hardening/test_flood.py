@@ -49,7 +49,12 @@ BIN = Path(sys.executable).parent
 SCENARIO = ROOT / "sitl_sim" / "scenarios" / "default.json"
 N_VEHICLES = 12
 GAP_MAX_S = 0.75
-RSS_MAX_MB = 300.0
+# The memory budget (docs/COMPANION.md): what the companion itself holds (anonymous and
+# shared-memory pages) at most 200 MB at any input rate; its libraries' mapped code
+# (RssFile: up to about 150 MB when the page cache holds all of it, as on a fresh install)
+# on top, so the kernel's VmRSS stays under 350 MB.
+OWN_MAX_MB = 200.0
+RSS_MAX_MB = 350.0
 PAYLOAD_BYTES = 64_000
 SINGLE_KEYS = (keys.ground_gps("default", "g1"), keys.uav_plan("default", 2))
 MANY_KEYS = tuple([keys.ground_gps("default", f"flood{i}") for i in range(50)]
@@ -66,20 +71,29 @@ def _rss_mb(pid: int, field: str = "VmRSS") -> float | None:
     return int(m.group(1)) / 1024 if m else None
 
 
+def _own_mb(pid: int) -> float | None:
+    """RssAnon + RssShmem: the resident memory the process holds, without its mapped files."""
+    anon, shmem = _rss_mb(pid, "RssAnon"), _rss_mb(pid, "RssShmem")
+    return None if anon is None or shmem is None else anon + shmem
+
+
 class RssSampler(threading.Thread):
-    """VmRSS of one process every ``period_s``: (time.time(), MB)."""
+    """VmRSS and the own memory (`_own_mb`) of one process every ``period_s``:
+    (time.time(), MB) each."""
 
     def __init__(self, pid: int, period_s: float = 0.1) -> None:
         super().__init__(daemon=True)
         self.pid, self.period_s = pid, period_s
         self.samples: list[tuple[float, float]] = []
+        self.own: list[tuple[float, float]] = []
         self._stop_event = threading.Event()
 
     def run(self) -> None:
         while not self._stop_event.is_set():
-            mb = _rss_mb(self.pid)
-            if mb is not None:
+            mb, own = _rss_mb(self.pid), _own_mb(self.pid)
+            if mb is not None and own is not None:
                 self.samples.append((time.time(), mb))
+                self.own.append((time.time(), own))
             self._stop_event.wait(self.period_s)
 
     def stop(self) -> None:
@@ -118,7 +132,7 @@ def _flood(tmp: Path, endpoint: str, flood_keys: tuple[str, ...], rate_per_s: fl
 
 
 def _run(tmp_path: Path, flood_keys: tuple[str, ...], rate_per_s: float, duration_s: float,
-         n_procs: int = 1) -> dict:
+         n_procs: int = 1, *, record=None, prefix: str = "") -> dict:
     tcp = free_port(socket.SOCK_STREAM)
     endpoint = f"tcp/127.0.0.1:{tcp}"
     mav = free_port()
@@ -184,6 +198,8 @@ def _run(tmp_path: Path, flood_keys: tuple[str, ...], rate_per_s: float, duratio
     final = final_counters(text)
     rss = [mb for t, mb in sampler.samples if t_flood0 - 2.0 <= t <= t_flood1 + 5.0]
     rss_before = [mb for t, mb in sampler.samples if t_flood0 - 2.0 <= t < t_flood0]
+    own = [mb for t, mb in sampler.own if t_flood0 - 2.0 <= t <= t_flood1 + 5.0]
+    own_before = [mb for t, mb in sampler.own if t_flood0 - 2.0 <= t < t_flood0]
 
     def total(values: dict, prefix: str) -> int:
         return sum(v for k, v in values.items() if k.startswith(prefix))
@@ -207,6 +223,8 @@ def _run(tmp_path: Path, flood_keys: tuple[str, ...], rate_per_s: float, duratio
         "rss_before_mb": round(max(rss_before), 1) if rss_before else None,
         "rss_peak_mb": round(max(rss), 1) if rss else None,
         "rss_hwm_mb": round(hwm, 1) if hwm else None,
+        "own_before_mb": round(max(own_before), 1) if own_before else None,
+        "own_peak_mb": round(max(own), 1) if own else None,
         "rss_every_2s_mb": [round(max(mb for t, mb in sampler.samples if a <= t < a + 2.0))
                             for a in np.arange(t_flood0 - 2.0, t_flood1 + 5.0, 2.0)
                             if any(a <= t < a + 2.0 for t, _ in sampler.samples)],
@@ -222,28 +240,42 @@ def _run(tmp_path: Path, flood_keys: tuple[str, ...], rate_per_s: float, duratio
     assert cmds.size >= 2 * (t_flood1 - t_flood0 + 5.0) - 3, figures
     assert figures["max_gap_s"] <= GAP_MAX_S, figures
     assert during and figures["tracks_live_min"] == N_VEHICLES, figures
+    assert figures["own_peak_mb"] <= OWN_MAX_MB, figures
     assert figures["rss_peak_mb"] <= RSS_MAX_MB and figures["rss_hwm_mb"] <= RSS_MAX_MB, figures
     assert received > 0.5 * sent, figures  # the flood did reach the companion
+    if record is not None:  # docs/SAFETY.md's figures
+        for key in ("flood_sent", "flood_rate_per_s", "flood_mb_per_s", "flood_s",
+                    "companion_bad_inputs", "decoded_invalid", "commands", "max_gap_s",
+                    "tracks_live_min", "genuine_fixes_handled", "rss_before_mb", "rss_peak_mb",
+                    "rss_hwm_mb", "own_before_mb", "own_peak_mb", "inbox_peak_kib", "missed_ticks",
+                    "commands_withheld"):
+            record(f"{prefix}.{key}", figures[key])
+        record(f"{prefix}.shed", sum(figures["shed"].values()))
+        record(f"{prefix}.nonzero_exits", sum(c != 0 for c in codes.values()))
     return figures
 
 
 @pytest.mark.timeout(400)
-def test_a_flood_on_genuine_keys_does_not_delay_a_command(tmp_path):
-    _run(tmp_path, SINGLE_KEYS, rate_per_s=1_000, duration_s=6.0)
+def test_a_flood_on_genuine_keys_does_not_delay_a_command(tmp_path, figures):
+    _run(tmp_path, SINGLE_KEYS, rate_per_s=1_000, duration_s=6.0,
+         record=figures, prefix="flood.genuine_keys")
 
 
 @pytest.mark.timeout(400)
-def test_a_flood_from_100_keys_does_not_delay_a_command(tmp_path):
-    _run(tmp_path, MANY_KEYS, rate_per_s=100 * 10, duration_s=6.0)
+def test_a_flood_from_100_keys_does_not_delay_a_command(tmp_path, figures):
+    _run(tmp_path, MANY_KEYS, rate_per_s=100 * 10, duration_s=6.0,
+         record=figures, prefix="flood.many_keys")
 
 
 @pytest.mark.slow
 @pytest.mark.timeout(600)
-def test_a_flood_on_genuine_keys_does_not_delay_a_command_full(tmp_path):
-    _run(tmp_path, SINGLE_KEYS, rate_per_s=5_000, duration_s=20.0, n_procs=2)
+def test_a_flood_on_genuine_keys_does_not_delay_a_command_full(tmp_path, figures):
+    _run(tmp_path, SINGLE_KEYS, rate_per_s=5_000, duration_s=20.0, n_procs=2,
+         record=figures, prefix="flood.genuine_keys_full")
 
 
 @pytest.mark.slow
 @pytest.mark.timeout(600)
-def test_a_flood_from_100_keys_does_not_delay_a_command_full(tmp_path):
-    _run(tmp_path, MANY_KEYS, rate_per_s=100 * 50, duration_s=20.0, n_procs=2)
+def test_a_flood_from_100_keys_does_not_delay_a_command_full(tmp_path, figures):
+    _run(tmp_path, MANY_KEYS, rate_per_s=100 * 50, duration_s=20.0, n_procs=2,
+         record=figures, prefix="flood.many_keys_full")

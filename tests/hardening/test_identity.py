@@ -51,7 +51,7 @@ def _error_lines(out: subprocess.CompletedProcess) -> list[str]:
     return [line for line in out.stderr.splitlines() if "error:" in line]
 
 
-def test_a_udpin_port_in_use_is_one_error_line_and_exit_2(tmp_path):
+def test_a_udpin_port_in_use_is_one_error_line_and_exit_2(tmp_path, figures):
     scenario = write_scenario(tmp_path)
     port = free_port()
     holder = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # plain bind, no SO_REUSEADDR
@@ -68,9 +68,12 @@ def test_a_udpin_port_in_use_is_one_error_line_and_exit_2(tmp_path):
     assert "Traceback" not in out.stderr
     assert "warmed up" not in out.stderr  # refused before any loading
     print(f"\nport in use: exit {out.returncode} after {took:.2f} s: {lines[0]}")
+    figures("identity.port_in_use.exit_code", out.returncode)
+    figures("identity.port_in_use.exit_after_s", took)
+    figures("identity.port_in_use.error_lines", len(lines))
 
 
-def test_a_second_companion_on_the_same_port_is_refused(tmp_path):
+def test_a_second_companion_on_the_same_port_is_refused(tmp_path, figures):
     scenario = write_scenario(tmp_path)
     port = free_port()
     first = companion(tmp_path, scenario, port, name="first")
@@ -84,9 +87,10 @@ def test_a_second_companion_on_the_same_port_is_refused(tmp_path):
         stop_all([first])
     lines = _error_lines(out)
     assert out.returncode == 2 and len(lines) == 1 and "already in use" in lines[0], out.stderr
+    figures("identity.second_companion.exit_code", out.returncode)
 
 
-def test_a_uav_id_already_alive_is_refused_unless_takeover(tmp_path):
+def test_a_uav_id_already_alive_is_refused_unless_takeover(tmp_path, figures):
     scenario = write_scenario(tmp_path)
     endpoint = zenoh_listen()
     session = zenoh_session(endpoint)
@@ -114,9 +118,11 @@ def test_a_uav_id_already_alive_is_refused_unless_takeover(tmp_path):
         stop_all([second, first])
         session.close()
     print(f"\nduplicate UAV id: exit 2 after {took:.2f} s: {lines[0]}")
+    figures("identity.duplicate_id.exit_code", out.returncode)
+    figures("identity.duplicate_id.exit_after_s", took)
 
 
-def test_a_restart_after_sigkill_is_not_refused_and_commands_within_5_s(tmp_path):
+def test_a_restart_after_sigkill_is_not_refused_and_commands_within_5_s(tmp_path, figures):
     scenario = write_scenario(tmp_path)
     endpoint = zenoh_listen()
     session = zenoh_session(endpoint)
@@ -141,6 +147,7 @@ def test_a_restart_after_sigkill_is_not_refused_and_commands_within_5_s(tmp_path
         relay.close()
         session.close()
     print(f"\nrestart after SIGKILL: first command {cmds[0] - t_start:.2f} s after the start")
+    figures("identity.restart_after_kill.first_command_s", float(cmds[0] - t_start))
 
 
 @pytest.mark.parametrize("args", [
@@ -154,7 +161,7 @@ def test_a_restart_after_sigkill_is_not_refused_and_commands_within_5_s(tmp_path
     [str(BIN / "relay-sim"), "router", "--list", "tcp/127.0.0.1:7447"],
 ], ids=["companion", "companion-fault", "companion-takeover", "sitl", "ground", "sim",
         "sim-bench", "sim-router"])
-def test_abbreviated_options_are_refused(args):
+def test_abbreviated_options_are_refused(args, figures, request):
     out, _ = _run(args)
     assert out.returncode == 2, (out.returncode, out.stderr[-2000:])
     # The prefix is not taken for the option it abbreviates: it is unknown, or the option
@@ -164,3 +171,5 @@ def test_abbreviated_options_are_refused(args):
     assert f"unrecognized arguments: {prefix}" in out.stderr or \
         "required: --uav-id" in out.stderr, out.stderr
     assert "Traceback" not in out.stderr
+    case = request.node.callspec.id.replace("-", "_")
+    figures(f"identity.abbreviated.{case}.exit_code", out.returncode)

@@ -395,7 +395,7 @@ def test_sitl_refuses_unsigned_forged_replayed_and_mavlink1_commands(tmp_path, f
 
 @pytest.mark.system
 @pytest.mark.timeout(120)
-def test_a_signing_sitl_sends_telemetry_only_to_validly_signed_senders(tmp_path):
+def test_a_signing_sitl_sends_telemetry_only_to_validly_signed_senders(tmp_path, figures):
     key_file = tmp_path / "fleet.key"
     key_file.write_bytes(KEY)
     os.chmod(key_file, 0o600)
@@ -438,6 +438,11 @@ def test_a_signing_sitl_sends_telemetry_only_to_validly_signed_senders(tmp_path)
     print(f"\nsigning SITL: {len(genuine.frames)} frames to the signed sender, 0 to the "
           f"unsigned and the wrongly signed ones ({counts['unsigned']} unsigned, "
           f"{counts['bad_signature']} wrongly signed frames refused)")
+    figures("signing.telemetry.to_unsigned", heard["after"][0])
+    figures("signing.telemetry.to_wrong_key", heard["after"][1])
+    figures("signing.telemetry.to_signed", len(genuine.frames))
+    figures("signing.telemetry.unsigned_refused", counts["unsigned"])
+    figures("signing.telemetry.bad_signature_refused", counts["bad_signature"])
 
 
 @pytest.mark.system
@@ -526,7 +531,7 @@ def test_companion_and_sitl_fly_signed_and_a_wrong_key_engages_nothing(tmp_path,
     figures(f"{name}.refused_same_key", good.get("mavlink_bad_signature", 0)
             + sitl_input_counters(ap.log())["bad_signature"])
     figures(f"{name}.commands_wrong_key", bad.get("commands_sent", 0))
-    figures(f"{name}.bad_signatures_companion", bad["mavlink_bad_signature"])
+    figures(f"{name}.bad_signatures_companion", bad.get("mavlink_bad_signature", 0))
     figures(f"{name}.bad_signatures_sitl", wrong["bad_signature"])
     for p in procs:
         text = p.log().lower()

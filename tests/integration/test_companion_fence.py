@@ -45,7 +45,7 @@ def _up(relay: Relay, kind: str, forwarded_only: bool = True):
 
 
 @pytest.mark.parametrize("profile", list(PROFILES))
-def test_the_fence_is_confirmed_before_the_first_mode_request(tmp_path, profile):
+def test_the_fence_is_confirmed_before_the_first_mode_request(tmp_path, profile, figures):
     p = PROFILES[profile]
     scenario = write_scenario(tmp_path, airspace=AIRSPACE_JSON)
     port = free_port()
@@ -78,9 +78,11 @@ def test_the_fence_is_confirmed_before_the_first_mode_request(tmp_path, profile)
     assert "fence: 7 item(s), 2 polygon(s) stored" in ap.log()
     print(f"\n[{profile}] first SET_MODE {first_set_mode - echoed[0].t_s:.3f} s after the "
           f"fence was confirmed")
+    figures(f"companion_fence.{profile}.items", len({s.msg.seq for s in items}))
+    figures(f"companion_fence.{profile}.first_set_mode_after_s", first_set_mode - echoed[0].t_s)
 
 
-def test_without_a_confirmed_fence_guided_is_never_requested(tmp_path):
+def test_without_a_confirmed_fence_guided_is_never_requested(tmp_path, figures):
     scenario = write_scenario(tmp_path, airspace=AIRSPACE_JSON)
     port = free_port()
     relay = Relay(port)
@@ -100,9 +102,16 @@ def test_without_a_confirmed_fence_guided_is_never_requested(tmp_path):
     assert {m for _, m in relay.modes()} == {LOITER}
     assert [s for s in seen if s.up and s.kind == "MISSION_COUNT"]  # it kept trying
     assert "fence not confirmed" in comp.log()
+    t_item = min(s.t_s for s in seen if s.up and s.kind == "MISSION_ITEM_INT")
+    figures("companion_fence.blocked.watched_s", seen[-1].t_s - t_item)
+    figures("companion_fence.blocked.set_mode", sum(s.up and s.kind == "SET_MODE" for s in seen))
+    figures("companion_fence.blocked.commands",
+            sum(s.up and s.kind == "SET_ATTITUDE_TARGET" for s in seen))
+    figures("companion_fence.blocked.mission_counts",
+            sum(s.up and s.kind == "MISSION_COUNT" for s in seen))
 
 
-def test_no_fence_upload_commands_without_a_fence(tmp_path):
+def test_no_fence_upload_commands_without_a_fence(tmp_path, figures):
     scenario = write_scenario(tmp_path, airspace=AIRSPACE_JSON)
     port = free_port()
     relay = Relay(port)
@@ -118,6 +127,10 @@ def test_no_fence_upload_commands_without_a_fence(tmp_path):
         stop_all([comp, ap])
         relay.close()
     assert not [s for s in seen if s.up and s.kind.startswith("MISSION")]
+    figures("companion_fence.no_upload.mission_messages",
+            sum(s.up and s.kind.startswith("MISSION") for s in seen))
+    figures("companion_fence.no_upload.commands",
+            sum(s.up and s.kind == "SET_ATTITUDE_TARGET" for s in seen))
 
 
 def test_a_release_without_guided_timeout_is_flown_with_its_3_s(tmp_path):

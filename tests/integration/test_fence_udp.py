@@ -61,7 +61,7 @@ def download(client: Client):
     return tuple(items)
 
 
-def test_fence_upload_round_trip_then_the_breach_action(tmp_path):
+def test_fence_upload_round_trip_then_the_breach_action(tmp_path, figures):
     sitl = Sitl(tmp_path)
     gcs = Client(f"udpout:127.0.0.1:{sitl.gcs_port}")
     try:
@@ -95,7 +95,8 @@ def test_fence_upload_round_trip_then_the_breach_action(tmp_path):
         assert text is not None
         hb = c.recv("HEARTBEAT", 5.0, lambda m: m.custom_mode == 11)  # RTL
         assert hb is not None
-        print(f"breach -> RTL {time.monotonic() - t0:.3f} s after the upload began")
+        rtl_s = time.monotonic() - t0
+        print(f"breach -> RTL {rtl_s:.3f} s after the upload began")
         fs = c.recv("FENCE_STATUS", 3.0, lambda m: m.breach_status == 1)
         assert fs is not None and fs.breach_type == M.FENCE_BREACH_BOUNDARY and \
             fs.breach_count >= 1
@@ -103,6 +104,12 @@ def test_fence_upload_round_trip_then_the_breach_action(tmp_path):
         assert st.onboard_control_sensors_present & bit and \
             st.onboard_control_sensors_enabled & bit and \
             not st.onboard_control_sensors_health & bit
+        figures("fence_udp.items", len(items))
+        figures("fence_udp.upload_s", took)
+        figures("fence_udp.rtl_after_upload_began_s", rtl_s)
+        figures("fence_udp.rtl_mode", hb.custom_mode)
+        figures("fence_udp.breach_status", fs.breach_status)
+        figures("fence_udp.breach_count", fs.breach_count)
     finally:
         gcs.close()
         sitl.close()

@@ -22,15 +22,35 @@ def _assert_safe(o):
     assert a["samples"] >= 10 * o.spec.duration_s - 1, what
 
 
+def _record(figures, prefix, outcomes):
+    """One scene's figures for docs/SAFETY.md, summed (or the least) over its missions."""
+    a = [o.airspace for o in outcomes]
+    figures(f"{prefix}.missions", len(outcomes))
+    figures(f"{prefix}.duration_s", outcomes[0].spec.duration_s)
+    figures(f"{prefix}.uavs", len(a[0]["per_uav"]))
+    figures(f"{prefix}.samples", sum(x["samples"] for x in a))
+    figures(f"{prefix}.separation_losses", sum(x["separation_losses"] for x in a))
+    figures(f"{prefix}.min_separation_m", min(x["min_separation_m"] for x in a))
+    for key in ("outside_keep_in_samples", "inside_no_fly_samples", "outside_band_samples",
+                "plan_conflicts", "plans_substituted"):
+        figures(f"{prefix}.{key}", sum(x[key] for x in a))
+    figures(f"{prefix}.plans", sum(o.counters.get("plans_made", 0) for o in outcomes))
+
+
 @pytest.mark.parametrize("scene, duration_s", [("crowded", 40.0), ("head-on", 30.0),
                                                ("delft", 30.0), ("wind", 40.0)])
-def test_short_missions_keep_the_airspace(scene, duration_s):
+def test_short_missions_keep_the_airspace(scene, duration_s, figures):
     (spec,) = airspace_specs(scene, [1], duration_s, True)
-    _assert_safe(run_mission(spec))
+    o = run_mission(spec)
+    _assert_safe(o)
+    _record(figures, f"airspace.fast.{scene.replace('-', '_')}", [o])
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("scene", ["grid", "crowded", "head-on", "delft", "wind"])
-def test_acceptance_missions_keep_the_airspace(scene):
+def test_acceptance_missions_keep_the_airspace(scene, figures):
+    outcomes = []
     for spec in airspace_specs(scene, [0, 1, 2, 3], 120.0, True):
-        _assert_safe(run_mission(spec))
+        outcomes.append(run_mission(spec))
+        _assert_safe(outcomes[-1])
+    _record(figures, f"airspace.acceptance.{scene.replace('-', '_')}", outcomes)

@@ -104,7 +104,8 @@ def test_ardupilot_flies_guided_one_command_per_tick(missions, scenario):
 
 
 @pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
-def test_the_airspace_is_the_autopilots_fence_before_guided(scenario, obstruction, autopilot):
+def test_the_airspace_is_the_autopilots_fence_before_guided(scenario, obstruction, autopilot,
+                                                           figures):
     sc = dataclasses.replace(scenario, airspace=AIRSPACE)
     worlds = []
 
@@ -138,3 +139,8 @@ def test_the_airspace_is_the_autopilots_fence_before_guided(scenario, obstructio
                                                                  abs=1e-3)
         assert ap.fence.breach_count == 0
         assert not math.isnan(float(np.sum(ap.state.pos_enu_m)))
+    prefix = f"fast_fence.{autopilot}"
+    figures(f"{prefix}.uavs", len(worlds[0].uavs))
+    figures(f"{prefix}.confirmed", sum(v == "confirmed" for v in r.extras["fence"].values()))
+    figures(f"{prefix}.breaches", sum(u.autopilot.fence.breach_count for u in worlds[0].uavs))
+    figures(f"{prefix}.items", len(expect))

@@ -1,6 +1,7 @@
 """docs/SAFETY.md is rendered from recorded figures: the renderer, the recorder, the file."""
 
 import json
+import re
 import subprocess
 import sys
 from datetime import UTC, datetime
@@ -15,6 +16,7 @@ from sitl_sim.harness.safety_report import (
     DEFAULT_TEMPLATE,
     load_figures,
     merge_figures,
+    prune_figures,
     render,
     typed_figures,
 )
@@ -81,6 +83,16 @@ def test_merge_keeps_other_figures_and_replaces_the_recorded_ones(tmp_path):
     assert list(path.parent.iterdir()) == [path]  # no temporary file left behind
 
 
+def test_prune_drops_exactly_the_figures_the_template_does_not_use(tmp_path):
+    path = tmp_path / "figures.json"
+    merge_figures(path, {"a.x": (1, "t"), "old.x": (2, "t"), "c.one.v": (3, "t"),
+                         "c.two.v": (4, "t"), "cx.v": (5, "t")}, NOW)
+    template = "| {{a.x}} | {{#c}} cases | {{missing.name}} |"
+    assert prune_figures(path, template) == ["cx.v", "old.x"]
+    assert set(load_figures(path)) == {"a.x", "c.one.v", "c.two.v"}
+    assert prune_figures(path, template) == []  # nothing more to drop
+
+
 @pytest.mark.parametrize(("name", "value", "match"), [
     ("Bad.Name", 1, "figure name"), ("single", 1, "figure name"),
     ("a.b", float("nan"), "finite"), ("a.b", [1, 2], "number or a short string"),
@@ -141,3 +153,16 @@ def test_the_command_names_a_missing_figure_and_exits_2(tmp_path):
                            "--figures", str(figures), "-o", str(tmp_path / "o.md")],
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and "typed by hand" in proc.stderr
+
+
+def test_make_safety_runs_every_test_file_that_records_a_figure():
+    # A test that records figures outside `make safety`'s list would leave SAFETY.md stale.
+    make = (ROOT / "Makefile").read_text()
+    listed = make[make.index("SAFETY_TESTS ="):make.index("safety:")]
+    listed = listed.replace("\\", " ").split()[2:]
+    pattern = re.compile(r"^def test\w*\([^)]*\bfigures\b", re.M)
+    recording = {p.relative_to(ROOT).as_posix() for p in (ROOT / "tests").rglob("test_*.py")
+                 if p.name != "test_safety_report.py" and pattern.search(p.read_text())}
+    missing = sorted(r for r in recording if not any(r == w or r.startswith(w.rstrip("/") + "/")
+                                                     for w in listed))
+    assert recording and not missing, missing

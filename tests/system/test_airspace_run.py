@@ -28,13 +28,23 @@ def assert_safe(summary, duration_s):
     assert a["min_separation_m"] >= 50.0
 
 
-def test_default_mission_keeps_the_airspace():
+def record(figures, prefix, summary, duration_s):
+    a = summary["airspace"]
+    figures(f"{prefix}.duration_s", duration_s)
+    figures(f"{prefix}.uavs", len(summary["uavs"]))
+    for key in ("samples", "separation_losses", "min_separation_m", "outside_keep_in_samples",
+                "inside_no_fly_samples", "outside_band_samples"):
+        figures(f"{prefix}.{key}", a[key])
+
+
+def test_default_mission_keeps_the_airspace(figures):
     m = cli_mission(*MISSION_ARGS)
     assert m.returncode == 0, tail(m.stderr)
     assert_safe(m.summary, MISSION_S)
+    record(figures, "airspace_run.default", m.summary, MISSION_S)
 
 
-def test_head_on_relays_pass_separated(tmp_path):
+def test_head_on_relays_pass_separated(tmp_path, figures):
     sc = scenario_for(MissionSpec(0, 30.0, n_uavs=2, scene="head-on", airspace=True,
                                   min_beta=2))
     path = tmp_path / "head-on.json"
@@ -45,3 +55,5 @@ def test_head_on_relays_pass_separated(tmp_path):
     # They did meet: the closest approach is within the encounter, not at the start.
     pair = m.summary["airspace"]["pairs"][0]
     assert pair["min_horizontal_m"] < 450.0 and pair["at_s"] > 1.0, pair
+    record(figures, "airspace_run.head_on", m.summary, 25.0)
+    figures("airspace_run.head_on.closest_at_s", pair["at_s"])

@@ -37,7 +37,8 @@ def mission(tmp_path_factory):
     return m
 
 
-def test_every_companion_confirms_its_fence_before_offboard(mission):
+def test_every_companion_confirms_its_fence_before_offboard(mission, figures):
+    n_confirmed = 0
     for uid in (1, 2, 3):
         log = (mission.out / "logs" / f"companion-{uid}.log").read_text()
         assert "fence uploaded: 7 item(s)" in log and "fence confirmed on the autopilot" in log
@@ -45,6 +46,9 @@ def test_every_companion_confirms_its_fence_before_offboard(mission):
         assert log.index("autopilot in OFFBOARD: commanding") > confirmed
         sitl = (mission.out / "logs" / f"sitl-{uid}.log").read_text()
         assert "fence: 7 item(s), 2 polygon(s) stored" in sitl
+        n_confirmed += 1
+    figures("mission_px4.fence_confirmed_before_offboard", n_confirmed)
+    figures("mission_px4.uavs", len(mission.summary["uavs"]))
 
 
 def test_offboard_setpoints_stream_at_20_hz_without_a_loss(mission):

@@ -46,7 +46,7 @@ def _released(log_text: str) -> list[tuple[float, float, float]]:
 
 
 @pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
-def test_killed_companion(tmp_path, autopilot):
+def test_killed_companion(tmp_path, autopilot, figures):
     scenario = load_scenario(DEFAULT_SCENARIO)
     guided = OFFBOARD_CUSTOM_MODE if autopilot == "px4" else int(PlaneMode.GUIDED)
     timeout_s = COM_OF_LOSS_T_S if autopilot == "px4" else scenario.sitl.guided_timeout_s
@@ -95,6 +95,11 @@ def test_killed_companion(tmp_path, autopilot):
         assert math.hypot(cx - start[0], cy - start[1]) < 40.0
         # ... not where the aircraft was when its companion died (8 s of flight away)
         assert math.hypot(cx - here[0], cy - here[1]) > 80.0
+        prefix = "peer_loss.ardupilot"
+        figures(f"{prefix}.released_after_s", t_rel - kill_unix)
+        figures(f"{prefix}.timeout_s", timeout_s)
+        figures(f"{prefix}.centre_from_entry_m", math.hypot(cx - start[0], cy - start[1]))
+        figures(f"{prefix}.centre_from_aircraft_m", math.hypot(cx - here[0], cy - here[1]))
     else:
         assert after, "the victim never left OFFBOARD"
         left = after[0]
@@ -102,8 +107,11 @@ def test_killed_companion(tmp_path, autopilot):
         print(f"UAV {VICTIM} left OFFBOARD {left.recv_unix_s - kill_unix:.3f} s after the kill "
               f"(COM_OF_LOSS_T {timeout_s:g} s)")
         assert left.recv_unix_s - kill_unix <= timeout_s + 0.5
+        figures("peer_loss.px4.left_offboard_after_s", left.recv_unix_s - kill_unix)
+        figures("peer_loss.px4.timeout_s", timeout_s)
 
     period = result.command_interval_s
+    drops = []
     for uid in (1, 3):
         log = mission.companion_log(uid)
         drop = log.first_drop_after(VICTIM, kill_unix - 0.01)
@@ -111,6 +119,7 @@ def test_killed_companion(tmp_path, autopilot):
         print(f"companion {uid} dropped UAV {VICTIM} {drop.unix_s - kill_unix:.3f} s after the "
               f"kill ({drop.kind})")
         assert drop.unix_s - kill_unix <= LEASE_S + 1.0
+        drops.append(drop.unix_s - kill_unix)
         # ... and kept commanding its own aircraft, without a gap, to the end.
         arrivals = result.command_arrivals_s[uid]
         later = np.sort(arrivals[arrivals > kill_t - 1.0])
@@ -120,3 +129,4 @@ def test_killed_companion(tmp_path, autopilot):
         # After the drop it plans around the one peer left.
         peers_after = [p for t, p in log.tick_peers if t > drop.unix_s + 0.6]
         assert peers_after and set(peers_after) == {1}
+    figures(f"peer_loss.{autopilot}.dropped_after_max_s", max(drops))

@@ -158,7 +158,7 @@ def _lapse(core, ap, gap_s):
     return [(t, m) for t, m in ap.received[n:] if m.get_type() == "COMMAND_INT"], where
 
 
-def test_after_a_lapse_the_guided_point_moves_to_here_before_commanding_again():
+def test_after_a_lapse_the_guided_point_moves_to_here_before_commanding_again(figures):
     core, ap = make()  # no GUIDED_TIMEOUT: 3 s
     reposition, where = _lapse(core, ap, 4.0)
     assert len(reposition) == 1 and core.counters.repositions == 1
@@ -172,20 +172,31 @@ def test_after_a_lapse_the_guided_point_moves_to_here_before_commanding_again():
     # where the aircraft is (the telemetry is at most 0.1 s old: 2 m at 20 m/s)
     here = where[round(t, 6)]
     assert math.hypot(e - here[0], n - here[1]) < 3.0
+    figures("autopilot_setup.lapse.gap_s", 4.0)
+    figures("autopilot_setup.lapse.guided_timeout_s", core.setup.guided_timeout_s)
+    figures("autopilot_setup.lapse.repositions", len(reposition))
+    figures("autopilot_setup.lapse.reposition_from_aircraft_m", math.hypot(e - here[0],
+                                                                           n - here[1]))
 
 
-def test_a_gap_shorter_than_the_guided_timeout_is_no_lapse():
+def test_a_gap_shorter_than_the_guided_timeout_is_no_lapse(figures):
     core, ap = make(params={"GUIDED_TIMEOUT": 10.0})
     assert _lapse(core, ap, 4.0)[0] == [] and core.counters.repositions == 0
+    figures("autopilot_setup.short_gap.gap_s", 4.0)
+    figures("autopilot_setup.short_gap.guided_timeout_s", core.setup.guided_timeout_s)
+    figures("autopilot_setup.short_gap.repositions", core.counters.repositions)
 
 
-def test_guided_is_not_requested_until_the_fence_is_confirmed():
+def test_guided_is_not_requested_until_the_fence_is_confirmed(figures):
     core, ap = make(AIRSPACE_JSON)  # the ideal autopilot has no mission protocol
     fly(core, ap, 0.0, 8.0)
     assert ap.sent_of("MISSION_REQUEST_LIST")  # the fence download was tried
     assert not ap.sent_of("SET_MODE") and not ap.sent_of("SET_ATTITUDE_TARGET")
     assert core.link_state is LinkState.ENGAGING and not core.setup.ready
     assert ap.mode == int(PlaneMode.LOITER)
+    figures("autopilot_setup.no_fence.flown_s", 8.0)
+    figures("autopilot_setup.no_fence.set_mode", len(ap.sent_of("SET_MODE")))
+    figures("autopilot_setup.no_fence.commands", len(ap.sent_of("SET_ATTITUDE_TARGET")))
 
 
 @pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
@@ -210,7 +221,7 @@ def test_fence_plan_per_autopilot():
 
 
 @pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
-def test_found_in_guided_the_guided_point_moves_to_here_first(autopilot):
+def test_found_in_guided_the_guided_point_moves_to_here_first(autopilot, figures):
     core, ap = make(autopilot=autopilot)
     ap.mode = ap.obeys_mode  # already in GUIDED / OFFBOARD: another companion put it there
     fly(core, ap, 0.0, 3.0)
@@ -218,7 +229,10 @@ def test_found_in_guided_the_guided_point_moves_to_here_first(autopilot):
     reposition = [(t, m) for t, m in ap.received if m.get_type() == "COMMAND_INT"]
     if autopilot == "px4":  # PX4's DO_REPOSITION would leave OFFBOARD: never sent
         assert reposition == [] and core.counters.repositions == 0
+        figures("autopilot_setup.found_in_guided.px4_repositions", len(reposition))
         return
     assert len(reposition) == 1 and reposition[0][1].command == 192
     assert ap.received.index(reposition[0]) < ap.received.index(first_cmd)
     assert not ap.sent_of("SET_MODE")  # it was in GUIDED already
+    figures("autopilot_setup.found_in_guided.repositions_before_first_command",
+            sum(ap.received.index(r) < ap.received.index(first_cmd) for r in reposition))

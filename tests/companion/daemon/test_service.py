@@ -248,7 +248,7 @@ def test_signal_handlers_only_set_flags():
 
 
 def test_a_repeated_handler_exception_logs_one_traceback_and_a_bounded_rate(tmp_path,
-                                                                            caplog):
+                                                                            caplog, figures):
     # A bug hit by every fix (the core's handler raising) must not flood the log: one
     # traceback for the site, then at most one line per invalid_log_interval_s.
     h = Harness(tmp_path, duration_s=20.0)
@@ -279,11 +279,15 @@ def test_a_repeated_handler_exception_logs_one_traceback_and_a_bounded_rate(tmp_
     assert "more since the last such line" in errors[-1].getMessage()
     print(f"\n{svc.counters.handler_errors} failing samples in 20 s: {len(errors)} lines, "
           f"{sum(r.exc_info is not None for r in errors)} traceback")
+    figures("service.handler_exceptions.failing", svc.counters.handler_errors)
+    figures("service.handler_exceptions.duration_s", 20.0)
+    figures("service.handler_exceptions.log_lines", len(errors))
+    figures("service.handler_exceptions.tracebacks", sum(r.exc_info is not None for r in errors))
     cmds = h.commands()  # and the loop kept its clock
     assert on_grid(cmds, 0.5, 0.0) and cmds[-1] >= 19.5
 
 
-def test_input_work_per_period_is_bounded_by_count(tmp_path):
+def test_input_work_per_period_is_bounded_by_count(tmp_path, figures):
     # 30,000 samples at once: each control period handles at most input_max_per_period of
     # them, the tick runs on time, and what waits is shed per key, never more than the
     # inbox's bound.
@@ -308,6 +312,10 @@ def test_input_work_per_period_is_bounded_by_count(tmp_path):
     per_period = np.bincount(np.floor((np.array(handled) - h.link.t0_s) / 0.5).astype(int))
     assert per_period.max() <= 500, per_period
     print(f"\n{len(handled)} samples handled, at most {per_period.max()} in a period")
+    figures("service.input_bound.samples_sent", 30_000)
+    figures("service.input_bound.handled", len(handled))
+    figures("service.input_bound.max_per_period", int(per_period.max()))
+    figures("service.input_bound.bound", 500)
     shed = svc._inbox.shed()
     assert shed.get("shed_fix_other_keys", 0) > 0  # only 128 made-up keys are held at once
     assert svc.counters.input_deferred > 0
