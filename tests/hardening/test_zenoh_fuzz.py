@@ -346,9 +346,13 @@ def _check_system(comp_log: Path, tlog: Path, plans: Recorder, expected: Counter
     shed = {lane: sum(v for k, v in c.items() if k.startswith(f"shed_{lane}_"))
             for lane in ("fix", "plan", "alive")}
     assert all(got[name] <= expected[name] for name in got), (got, expected)
-    for lane, names in (("fix", GPS_COUNTERS), ("plan", PLAN_COUNTERS)):
+    # What a lane shed is the bad inputs not counted, plus, on the plan lane, any of our
+    # own plans echoed back by the bus that went with them (a fuzzed key of ours holds
+    # only its newest samples): at most the plans made but never seen echoed.
+    own_unseen = c.get("plans_made", 0) - c.get("plans_own", 0)
+    for lane, names, slack in (("fix", GPS_COUNTERS, 0), ("plan", PLAN_COUNTERS, own_unseen)):
         missing = sum(expected[name] - got[name] for name in names)
-        assert missing == shed[lane], (lane, got, expected, shed)
+        assert missing <= shed[lane] <= missing + slack, (lane, got, expected, shed, slack)
     assert expected["liveliness_invalid"] - got["liveliness_invalid"] <= shed["alive"]
     assert sum(shed.values()) <= 0.02 * sum(expected.values()), shed  # bursts only
     assert c.get("fixes_accepted", 0) + c.get("fixes_rejected", 0) == good["fixes"]
