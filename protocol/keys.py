@@ -4,6 +4,7 @@
     relay/v1/<fleet>/truth/ground/<id>      ground truth, evaluation only (TruthSample)
     relay/v1/<fleet>/uav/<id>/plan          a UAV's planned trajectory   (Plan)
     relay/v1/<fleet>/uav/<id>/state         a UAV's flight state         (UavState)
+    relay/v1/<fleet>/uav/<id>/diag          a companion's diagnostics    (CompanionReport)
     relay/v1/<fleet>/alive/uav/<id>         liveliness token of a UAV's companion
 
 Scripts and external tools rely on these exact keys. The version segment changes only
@@ -27,6 +28,8 @@ __all__ = [
     "uav_plan_all",
     "uav_state",
     "uav_state_all",
+    "uav_diag",
+    "uav_diag_all",
     "alive_uav",
     "alive_uav_all",
     "parse_key",
@@ -82,6 +85,14 @@ def uav_state_all(fleet: str) -> str:
     return f"{_base(fleet)}/uav/*/state"
 
 
+def uav_diag(fleet: str, uav_id: int | str) -> str:
+    return f"{_base(fleet)}/uav/{check_name(uav_id, 'uav id')}/diag"
+
+
+def uav_diag_all(fleet: str) -> str:
+    return f"{_base(fleet)}/uav/*/diag"
+
+
 def alive_uav(fleet: str, uav_id: int | str) -> str:
     return f"{_base(fleet)}/alive/uav/{check_name(uav_id, 'uav id')}"
 
@@ -91,7 +102,7 @@ def alive_uav_all(fleet: str) -> str:
 
 
 def parse_key(key: str) -> tuple[str, str, str]:
-    """``(fleet, kind, id)`` of a v1 key; kind is gps, truth, plan, state or alive.
+    """``(fleet, kind, id)`` of a v1 key; kind is gps, truth, plan, state, diag or alive.
 
     Raises MessageError for anything that is not one of the keys above.
     """
@@ -103,7 +114,7 @@ def parse_key(key: str) -> tuple[str, str, str]:
         return fleet, "gps", rest[1]
     if len(rest) == 3 and rest[:2] == ["truth", "ground"]:
         return fleet, "truth", rest[2]
-    if len(rest) == 3 and rest[0] == "uav" and rest[2] in ("plan", "state"):
+    if len(rest) == 3 and rest[0] == "uav" and rest[2] in ("plan", "state", "diag"):
         return fleet, rest[2], rest[1]
     if len(rest) == 3 and rest[:2] == ["alive", "uav"]:
         return fleet, "alive", rest[2]

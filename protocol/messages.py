@@ -3,7 +3,7 @@
 Every payload is one UTF-8 JSON object with:
 
     "v":       schema version (1)
-    "type":    "gps" | "truth" | "plan" | "state"
+    "type":    "gps" | "truth" | "plan" | "state" | "diag"
     "seq":     sender's sequence number, a non-negative integer, +1 per message
     "stamp_s": UNIX time in seconds when the sender produced it
 
@@ -14,6 +14,8 @@ plus its own fields (units in the names):
     Plan         uav_id, times_s [T], positions_m [T][3], commands_rad_s [N],
                  cost, metric, beta                           (times are UNIX seconds)
     UavState     uav_id, position_m, heading_rad, turn_rate_rad_s, speed_m_s, mode
+    CompanionReport  uav_id, tick, link, peers_used [k], plan_seq, counters {name: n}
+                                                              (a companion's diagnostics)
 
 `encode` turns a message into bytes; `decode` (or the typed `decode_as`) validates
 strictly and raises `MessageError` naming the field for anything malformed: not UTF-8,
@@ -35,6 +37,7 @@ and boundary payloads); malformed input costs both decoders.
 from __future__ import annotations
 
 import json
+import re
 import sys
 from dataclasses import dataclass
 from typing import Annotated, Any, Literal, TypeVar
@@ -53,6 +56,10 @@ __all__ = [
     "TruthSample",
     "Plan",
     "UavState",
+    "CompanionReport",
+    "LINK_STATES",
+    "REQUIRED_COUNTERS",
+    "MAX_COUNTERS",
     "Message",
     "encode",
     "decode",
@@ -65,6 +72,14 @@ MAX_COORD_M = 1.0e6  # |ENU coordinate| beyond 1000 km is not a relay mission
 MAX_PLAN_POINTS = 256
 _MIN_STAMP_S = 0.0
 _MAX_STAMP_S = 1.0e11  # far beyond any real UNIX time, well inside float precision
+# CompanionReport: the autopilot link states (companion.daemon.core.LinkState), the
+# counters every report carries, and the bounds that keep a report under ~25 kB.
+LINK_STATES = ("waiting", "engaging", "engaged", "yielded", "lost")
+REQUIRED_COUNTERS = ("ticks", "plans_made", "plan_conflicts", "plans_substituted")
+MAX_COUNTERS = 256
+MAX_COUNTER_NAME = 64
+_COUNTER_NAME = re.compile(r"[a-z0-9_]{1,%d}" % MAX_COUNTER_NAME)
+_MAX_INT = 2**63 - 1
 
 
 @dataclass(frozen=True)
@@ -115,14 +130,36 @@ class UavState:
     TYPE = "state"
 
 
-Message = GroundFix | TruthSample | Plan | UavState
-M = TypeVar("M", GroundFix, TruthSample, Plan, UavState)
-_TYPES: dict[str, type] = {c.TYPE: c for c in (GroundFix, TruthSample, Plan, UavState)}
+@dataclass(frozen=True)
+class CompanionReport:
+    """One companion's diagnostics at one control tick (docs/PROTOCOL.md).
+
+    ``counters`` holds every counter and gauge of the companion's ``counters:`` log line,
+    zeros included (the ``shed_*`` ones only once non-zero); ``peers_used`` are the peer
+    UAVs of its latest plan request, ``tick`` its control tick index k and ``plan_seq``
+    the seq of its latest published Plan (0: none yet).
+    """
+
+    uav_id: int
+    tick: int
+    link: str
+    peers_used: tuple[int, ...]
+    plan_seq: int
+    counters: dict[str, int]
+    seq: int
+    stamp_s: float
+    TYPE = "diag"
+
+
+Message = GroundFix | TruthSample | Plan | UavState | CompanionReport
+M = TypeVar("M", GroundFix, TruthSample, Plan, UavState, CompanionReport)
 
 
 def _plain(value: Any) -> Any:
     if isinstance(value, tuple):
         return [_plain(v) for v in value]
+    if isinstance(value, dict):
+        return dict(value)
     return value
 
 
@@ -241,8 +278,49 @@ def _parse_state(f: Fields) -> UavState:
     )
 
 
+def _parse_diag(f: Fields) -> CompanionReport:
+    seq, stamp = _header(f)
+    uav_id = _uav_id(f)
+    peers_raw = f.array("peers_used")
+    if len(peers_raw) > 255:
+        f.fail("peers_used", f"too many peers ({len(peers_raw)} > 255)")
+    peers = []
+    for i, p in enumerate(peers_raw):
+        if isinstance(p, bool) or not isinstance(p, int) or not 1 <= p <= 255:
+            f.fail(f"peers_used[{i}]", f"expected a UAV id 1..255, got {fmt_value(p)}")
+        if p in peers:
+            f.fail(f"peers_used[{i}]", f"UAV {p} listed twice")
+        peers.append(p)
+    raw = f.raw("counters")
+    if not isinstance(raw, dict):
+        f.fail("counters", f"expected an object, got {fmt_value(raw)}")
+    if len(raw) > MAX_COUNTERS:
+        f.fail("counters", f"too many counters ({len(raw)} > {MAX_COUNTERS})")
+    counters: dict[str, int] = {}
+    for name, value in raw.items():
+        if not _COUNTER_NAME.fullmatch(name):
+            f.fail("counters", f"invalid counter name {fmt_value(name)}: 1-"
+                               f"{MAX_COUNTER_NAME} of a-z, 0-9 and _")
+        if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= _MAX_INT:
+            f.fail(f"counters.{name}", f"expected an integer 0..2^63-1, got {fmt_value(value)}")
+        counters[name] = value
+    for name in REQUIRED_COUNTERS:
+        if name not in counters:
+            f.fail(f"counters.{name}", "missing required counter")
+    return CompanionReport(
+        uav_id=uav_id,
+        tick=f.integer("tick", min=0, max=_MAX_INT),
+        link=f.string("link", choices=LINK_STATES),
+        peers_used=tuple(peers),
+        plan_seq=f.integer("plan_seq", min=0, max=_MAX_INT),
+        counters=counters,
+        seq=seq,
+        stamp_s=stamp,
+    )
+
+
 _PARSERS = {"gps": _parse_gps, "truth": _parse_truth, "plan": _parse_plan,
-            "state": _parse_state}
+            "state": _parse_state, "diag": _parse_diag}
 
 
 def decode_reference(data: bytes | bytearray | memoryview | str) -> Message:
@@ -329,8 +407,26 @@ class _FastState(msgspec.Struct, tag_field="type", tag="state", forbid_unknown_f
     stamp_s: _Stamp
 
 
+_Count = Annotated[int, msgspec.Meta(ge=0, le=_MAX_INT)]
+# \Z, not $: Python's $ also matches before a final newline.
+_CounterName = Annotated[str, msgspec.Meta(pattern=r"^[a-z0-9_]+\Z", min_length=1,
+                                           max_length=MAX_COUNTER_NAME)]
+
+
+class _FastDiag(msgspec.Struct, tag_field="type", tag="diag", forbid_unknown_fields=True):
+    v: Literal[1]
+    uav_id: _UavId
+    tick: _Count
+    link: Literal[LINK_STATES]  # type: ignore[valid-type]
+    peers_used: Annotated[tuple[_UavId, ...], msgspec.Meta(max_length=255)]
+    plan_seq: _Count
+    counters: Annotated[dict[_CounterName, _Count], msgspec.Meta(max_length=MAX_COUNTERS)]
+    seq: _Seq
+    stamp_s: _Stamp
+
+
 # Always the tagged union: decoding into one tagged struct alone would not require the tag.
-_FAST_DECODER = msgspec.json.Decoder(_FastGps | _FastTruth | _FastPlan | _FastState,
+_FAST_DECODER = msgspec.json.Decoder(_FastGps | _FastTruth | _FastPlan | _FastState | _FastDiag,
                                      strict=True)
 
 
@@ -351,6 +447,12 @@ def _from_fast(m) -> Message | None:
     if isinstance(m, _FastState):
         return UavState(m.uav_id, m.position_m, m.heading_rad, m.turn_rate_rad_s, m.speed_m_s,
                         m.mode, m.seq, m.stamp_s)
+    if isinstance(m, _FastDiag):
+        if len(set(m.peers_used)) != len(m.peers_used) or \
+                any(name not in m.counters for name in REQUIRED_COUNTERS):
+            return None
+        return CompanionReport(m.uav_id, m.tick, m.link, m.peers_used, m.plan_seq, m.counters,
+                               m.seq, m.stamp_s)
     if not _id_ok(m.id):
         return None
     return TruthSample(m.id, m.position_m, m.seq, m.stamp_s)

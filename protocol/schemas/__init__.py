@@ -5,7 +5,8 @@
     truth_sample.schema.json  TruthSample  "truth"
     plan.schema.json          Plan         "plan"
     uav_state.schema.json     UavState     "state"
-    payload.schema.json       any one of the four
+    companion_report.schema.json  CompanionReport  "diag"
+    payload.schema.json       any one of the five
 
 They state the same contract as the strict decoder `protocol.messages.decode`, for
 implementers in other languages; docs/PROTOCOL.md explains the fields and the few rules
@@ -27,6 +28,7 @@ SCHEMA_FILES: dict[str, str] = {
     "truth": "truth_sample.schema.json",
     "plan": "plan.schema.json",
     "state": "uav_state.schema.json",
+    "diag": "companion_report.schema.json",
 }
 PAYLOAD_SCHEMA = "payload.schema.json"
 _COMMON = "common.schema.json"

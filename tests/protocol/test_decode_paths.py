@@ -18,6 +18,8 @@ from hypothesis import strategies as st
 
 from protocol.errors import MessageError
 from protocol.messages import (
+    REQUIRED_COUNTERS,
+    CompanionReport,
     GroundFix,
     Plan,
     TruthSample,
@@ -32,7 +34,7 @@ from protocol.scenario import load_scenario
 from tests.hardening.fuzz_inputs import Fuzzer, good_fix, good_plan
 from tests.processes import ROOT
 
-CLASSES = (GroundFix, TruthSample, Plan, UavState)
+CLASSES = (GroundFix, TruthSample, Plan, UavState, CompanionReport)
 
 
 def _verdict(fn, *args):
@@ -92,11 +94,13 @@ _GENUINE = [
     Plan(2, (1.7e9, 1.7e9 + 0.5, 1.7e9 + 5.0), ((0.0, 0.0, 100.0), (10.0, 0.0, 100.0),
          (100.0, 0.0, 100.0)), (0.1, -0.1), 12.5, "mgmc", 3, 9, 1.7e9),
     UavState(2, (1.0, 2.0, 100.0), 0.5, 0.01, 20.0, "GUIDED", 4, 1.7e9),
+    CompanionReport(2, 9, "engaged", (1, 3), 8, {**{n: 4 for n in REQUIRED_COUNTERS},
+                                                 "shed_fix_other_keys": 2}, 9, 1.7e9),
 ]
 
 
 @settings(max_examples=600, deadline=None)
-@given(which=st.integers(0, 3), edits=st.lists(st.tuples(st.integers(0, 20), _VALUES),
+@given(which=st.integers(0, len(_GENUINE) - 1), edits=st.lists(st.tuples(st.integers(0, 20), _VALUES),
                                                 min_size=1, max_size=3),
        drop=st.booleans(), duplicate=st.booleans(), spaces=st.booleans())
 def test_mutated_genuine_payloads_get_the_same_verdicts(which, edits, drop, duplicate, spaces):
@@ -145,3 +149,19 @@ def test_every_bound_is_where_the_reference_puts_it(field, ok, bad):
 ])
 def test_odd_payloads_get_the_same_verdicts(data):
     _check(data)
+
+
+@pytest.mark.parametrize("counters", [
+    {"ticks": 1, "plans_made": 1, "plan_conflicts": 0, "plans_substituted": 0},
+    {"ticks": 1, "plans_made": 1, "plan_conflicts": 0},
+    {"ticks": 1, "plans_made": 1, "plan_conflicts": 0, "plans_substituted": 0, "x\n": 1},
+    {"ticks": 1, "plans_made": 1, "plan_conflicts": 0, "plans_substituted": 2**63},
+    {"ticks": 1, "plans_made": 1, "plan_conflicts": 0, "plans_substituted": 0, "": 1},
+    {"ticks": True, "plans_made": 1, "plan_conflicts": 0, "plans_substituted": 0},
+    {f"c{i}": 0 for i in range(257)},
+])
+@pytest.mark.parametrize("peers", [[], [1, 2], [2, 2], [0], list(range(1, 257))])
+def test_report_bounds_get_the_same_verdicts(counters, peers):
+    obj = json.loads(encode(_GENUINE[4]))
+    obj.update(counters=counters, peers_used=peers)
+    _check(json.dumps(obj).encode())

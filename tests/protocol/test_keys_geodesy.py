@@ -19,6 +19,8 @@ def test_exact_keys():
     assert keys.truth_ground("f", "g1") == "relay/v1/f/truth/ground/g1"
     assert keys.uav_plan("f", 2) == "relay/v1/f/uav/2/plan"
     assert keys.uav_state("f", 2) == "relay/v1/f/uav/2/state"
+    assert keys.uav_diag("f", 2) == "relay/v1/f/uav/2/diag"
+    assert keys.uav_diag_all("f") == "relay/v1/f/uav/*/diag"
     assert keys.alive_uav("f", 3) == "relay/v1/f/alive/uav/3"
     assert keys.ground_gps_all("f") == "relay/v1/f/ground/*/gps"
     assert keys.alive_uav_all("f") == "relay/v1/f/alive/uav/*"
@@ -31,6 +33,7 @@ def test_exact_keys():
         ("relay/v1/f/truth/ground/g7", ("f", "truth", "g7")),
         ("relay/v1/f/uav/2/plan", ("f", "plan", "2")),
         ("relay/v1/f/uav/2/state", ("f", "state", "2")),
+        ("relay/v1/f/uav/2/diag", ("f", "diag", "2")),
         ("relay/v1/f/alive/uav/9", ("f", "alive", "9")),
     ],
 )

@@ -9,7 +9,11 @@ from hypothesis import strategies as st
 
 from protocol.errors import MessageError
 from protocol.messages import (
+    LINK_STATES,
+    MAX_COUNTERS,
     MAX_PAYLOAD_BYTES,
+    REQUIRED_COUNTERS,
+    CompanionReport,
     GroundFix,
     Plan,
     TruthSample,
@@ -49,6 +53,22 @@ states = st.builds(
 )
 
 
+counter_names = st.text(alphabet="abcdefghijklmnopqrstuvwxyz0123456789_", min_size=1,
+                        max_size=64)
+
+
+@st.composite
+def reports(draw):
+    counters = draw(st.dictionaries(counter_names, st.integers(0, 2**63 - 1), max_size=40))
+    for name in REQUIRED_COUNTERS:
+        counters.setdefault(name, draw(st.integers(0, 2**40)))
+    return CompanionReport(
+        uav_id=draw(st.integers(1, 255)), tick=draw(seqs),
+        link=draw(st.sampled_from(LINK_STATES)),
+        peers_used=tuple(draw(st.lists(st.integers(1, 255), unique=True, max_size=10))),
+        plan_seq=draw(seqs), counters=counters, seq=draw(seqs), stamp_s=draw(stamps))
+
+
 @st.composite
 def plans(draw):
     n = draw(st.integers(1, 12))
@@ -72,7 +92,7 @@ def plans(draw):
 
 
 @settings(max_examples=200)
-@given(st.one_of(fixes, truths, states, plans()))
+@given(st.one_of(fixes, truths, states, plans(), reports()))
 def test_encode_decode_round_trips(msg):
     assert decode(encode(msg)) == msg
     assert decode_as(type(msg), encode(msg)) == msg
@@ -169,3 +189,44 @@ def test_decode_as_checks_the_type():
 def test_encoder_refuses_nan():
     with pytest.raises(MessageError):
         encode(TruthSample("g1", (math.nan, 0.0, 0.0), 0, 5.0))
+
+
+def good_report() -> dict:
+    counters = {name: 3 for name in REQUIRED_COUNTERS}
+    return json.loads(encode(CompanionReport(2, 7, "engaged", (1, 3), 6, counters, 7, 1.7e9)))
+
+
+@pytest.mark.parametrize(
+    "mutate, where",
+    [
+        (lambda d: d["counters"].pop("plan_conflicts"), "counters.plan_conflicts: missing"),
+        (lambda d: d["counters"].update(plans_made=-1), "counters.plans_made"),
+        (lambda d: d["counters"].update(plans_made=1.0), "counters.plans_made"),
+        (lambda d: d["counters"].update({"Ticks": 1}), "counters: invalid counter name"),
+        (lambda d: d["counters"].update({"a" * 65: 1}), "counters: invalid counter name"),
+        (lambda d: d["counters"].update({f"c{i}": 0 for i in range(MAX_COUNTERS)}),
+         "counters: too many"),
+        (lambda d: d.update(counters=[]), "counters: expected an object"),
+        (lambda d: d.update(peers_used=[1, 1]), "peers_used[1]: UAV 1 listed twice"),
+        (lambda d: d.update(peers_used=[0]), "peers_used[0]"),
+        (lambda d: d.update(peers_used=list(range(1, 256)) + [1]), "peers_used: too many"),
+        (lambda d: d.update(link="flying"), "link: must be one of"),
+        (lambda d: d.update(tick=-1), "tick"),
+        (lambda d: d.pop("plan_seq"), "plan_seq: missing"),
+    ],
+)
+def test_bad_report_fields_are_named(mutate, where):
+    d = good_report()
+    mutate(d)
+    with pytest.raises(MessageError) as err:
+        decode(json.dumps(d).encode())
+    assert where in str(err.value)
+
+
+def test_the_largest_report_fits_a_payload():
+    # MAX_COUNTERS names of the longest length with the largest values, every UAV a peer.
+    counters = {f"{i:03d}" + "x" * 61: 2**63 - 1 for i in range(MAX_COUNTERS - 4)}
+    counters.update({name: 2**63 - 1 for name in REQUIRED_COUNTERS})
+    big = CompanionReport(255, 2**63 - 1, "engaging", tuple(range(1, 256)), 2**63 - 1,
+                          counters, 2**63 - 1, 1.0e11)
+    assert len(encode(big)) < MAX_PAYLOAD_BYTES // 2

@@ -22,7 +22,10 @@ from jsonschema import Draft202012Validator
 
 from protocol.errors import MessageError
 from protocol.messages import (
+    MAX_COUNTERS,
     MAX_PAYLOAD_BYTES,
+    REQUIRED_COUNTERS,
+    CompanionReport,
     GroundFix,
     Plan,
     TruthSample,
@@ -66,7 +69,11 @@ PLAN = Plan(2, (T + 1.0, T + 1.5, T + 6.0), ((10.0, 20.0, 100.0), (20.0, 20.0, 1
                                               (110.0, 20.0, 100.0)),
             (0.0, 0.1), 12.5, "mgmc", 2, 8, T)
 STATE = UavState(2, (10.0, 20.0, 100.0), 1.5708, -0.05, 20.0, "GUIDED", 41, T)
-VALID = {"gps": FIX, "truth": TRUTH, "plan": PLAN, "state": STATE}
+DIAG = CompanionReport(2, 41, "engaged", (1, 3), 40,
+                       {"fixes_received": 492, "ticks": 42, "plans_made": 41,
+                        "plan_conflicts": 0, "plans_substituted": 1,
+                        "shed_fix_known_superseded": 3}, 42, T)
+VALID = {"gps": FIX, "truth": TRUTH, "plan": PLAN, "state": STATE, "diag": DIAG}
 
 
 def valid_obj(kind: str) -> dict:
@@ -79,7 +86,7 @@ def test_max_bytes_is_the_decoders():
 
 def test_schemas_are_valid_draft_2020_12_and_examples_are_valid_payloads():
     schemas = load_all()
-    assert len(schemas) == 6
+    assert len(schemas) == 7
     for schema in schemas.values():
         Draft202012Validator.check_schema(schema)
     for kind, name in SCHEMA_FILES.items():
@@ -163,6 +170,28 @@ def edge_cases() -> list[tuple[str, bytes]]:
         add(f"plan metric={metric!r}", "plan", metric=metric)
     for beta in (0, 1_000_000, 1_000_001, -1, 2.0):
         add(f"plan beta={beta!r}", "plan", beta=beta)
+    for name in ("tick", "plan_seq"):
+        for value in (0, 2**63 - 1, 2**63, -1, 3.0, True, "3", None):
+            add(f"diag {name}={value!r}", "diag", **{name: value})
+    for link in ("waiting", "engaging", "engaged", "yielded", "lost", "Engaged", "", 1, None):
+        add(f"diag link={link!r}", "diag", link=link)
+    for peers in ([], [1], [255, 1], [1, 1], [0], [256], [1.0], ["1"], [True], [[1]],
+                  list(range(1, 256)), list(range(1, 256)) + [1], None, 1):
+        add(f"diag peers={str(peers)[:20]}", "diag", peers_used=peers)
+    counters = valid_obj("diag")["counters"]
+    for name in REQUIRED_COUNTERS:
+        add(f"diag counters without {name}", "diag",
+            counters={k: v for k, v in counters.items() if k != name})
+    for name in ("a", "a" * 64, "a" * 65, "", "A", "a-b", "a b", "a\n", "\na", "é",
+                 "shed_plan_other_keys", "0_x"):
+        add(f"diag counter name={name!r}", "diag", counters={**counters, name: 1})
+    for value in (0, 2**63 - 1, 2**63, -1, 1.0, 1.5, True, "1", None, [1], {}):
+        add(f"diag counter value={value!r}", "diag", counters={**counters, "ticks": value})
+    for n in (MAX_COUNTERS - len(counters), MAX_COUNTERS - len(counters) + 1):
+        extra = {f"c{i}": i for i in range(n)}
+        add(f"diag {len(counters) + n} counters", "diag", counters={**counters, **extra})
+    for value in ([], None, 1, "x"):
+        add(f"diag counters={value!r}", "diag", counters=value)
 
     good = text(valid_obj("gps"))
     raw = [
@@ -252,8 +281,8 @@ def _values():
         st.floats(allow_nan=False, allow_infinity=False),
         st.sampled_from([0, 1, -1, 90, 90.0000001, -180, 255, 256, 1e4, 1e5, 1e6, 1e11,
                          1e6 + 1, 10.0, -10.0, 10.0001, 1.5, 2**63 - 1, 2**63, 5e-324]),
-        st.text(max_size=70), st.sampled_from(["gps", "plan", "truth", "state", "mgmc",
-                                               "g/1", "a" * 64, "a" * 65]))
+        st.text(max_size=70), st.sampled_from(["gps", "plan", "truth", "state", "diag",
+                                               "mgmc", "engaged", "g/1", "a" * 64, "a" * 65]))
     return st.recursive(scalars, lambda inner: st.lists(inner, max_size=5), max_leaves=12)
 
 
@@ -270,6 +299,14 @@ def test_mutated_payloads_agree(kind, data):
         i = data.draw(st.integers(0, len(items) - 1))
         items[i] = data.draw(_values())
         obj[name] = items
+    elif action == "element" and isinstance(obj.get(name), dict):
+        entries = dict(obj[name])  # the report's counters: change, add or drop one
+        key = data.draw(st.sampled_from(sorted(entries)) | st.text(max_size=66))
+        if data.draw(st.booleans()):
+            entries[key] = data.draw(_values())
+        else:
+            entries.pop(key, None)
+        obj[name] = entries
     else:
         obj[name] = data.draw(_values())
     assert_agree(text(obj))
