@@ -78,7 +78,7 @@ LINK_STATES = ("waiting", "engaging", "engaged", "yielded", "lost")
 REQUIRED_COUNTERS = ("ticks", "plans_made", "plan_conflicts", "plans_substituted")
 MAX_COUNTERS = 256
 MAX_COUNTER_NAME = 64
-_COUNTER_NAME = re.compile(r"[a-z0-9_]{1,%d}" % MAX_COUNTER_NAME)
+_COUNTER_NAME = re.compile(rf"[a-z0-9_]{{1,{MAX_COUNTER_NAME}}}")
 _MAX_INT = 2**63 - 1
 
 

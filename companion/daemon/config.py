@@ -153,6 +153,10 @@ class CompanionConfig:
     vfr_hud_rate_hz: float = 2.0  # VFR_HUD
     stream_retry_s: float = 5.0  # re-request streams this often while they are missing
     telemetry_timeout_s: float = 2.0  # older position / attitude is not planned from
+    # Diagnostics: a CompanionReport (protocol.messages) on uav/<id>/diag every this many
+    # control ticks, and one at shutdown. Every tick (1) by default: about 1.5 kB per
+    # period, and a receiver sees which peers each plan used, period by period.
+    diag_every_ticks: int = 1
     # Logging.
     counters_period_s: float = 10.0  # counters are logged this often and at shutdown
     invalid_log_interval_s: float = 5.0  # at most one warning per kind of bad input
@@ -215,6 +219,7 @@ class CompanionConfig:
                      "telemetry_timeout_s", "counters_period_s", "invalid_log_interval_s"):
             _positive(name, getattr(self, name))
         _integer("input_max_per_period", self.input_max_per_period, 1, 10**6)
+        _integer("diag_every_ticks", self.diag_every_ticks, 1, 10**6)
         if self.guided_custom_mode is not None:
             _integer("guided_custom_mode", self.guided_custom_mode, 0, 2**32 - 1)
         _integer("target_component", self.target_component, 0, 255)

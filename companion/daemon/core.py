@@ -17,6 +17,8 @@ and sends what it returns:
                                     worker thread so that no command is ever late)
     accept_plan(request, ...)    -> the Plan message to publish, and the pending command
     step(now_s, budget_s, clock) -> all of the above at once (tests, fast time)
+    report(now_s, tick, extra)   -> the CompanionReport of this tick (its counters, the
+                                    peers of the latest plan request, the link state)
 
 The pipeline. The control period T (scenario planner.control_period_s) defines the
 ticks t_k. The command sent at t_k was planned during period k-1 for the state
@@ -116,7 +118,7 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, fields
 from enum import StrEnum
 from functools import cached_property
@@ -147,7 +149,15 @@ from protocol.mavlink_commands import (
     set_message_interval,
     set_mode,
 )
-from protocol.messages import MAX_COORD_M, GroundFix, Plan, UavState, decode_as, encode
+from protocol.messages import (
+    MAX_COORD_M,
+    CompanionReport,
+    GroundFix,
+    Plan,
+    UavState,
+    decode_as,
+    encode,
+)
 from protocol.params import FleetParams
 from protocol.scenario import Scenario
 from protocol.telemetry import AircraftTelemetry, wrap_pi
@@ -760,8 +770,11 @@ class CompanionCore:
         self._hold_since_s: float | None = None  # first startup-hold tick
         self._plan_seq_out = 0
         self._state_seq_out = 0
+        self._diag_seq_out = 0
+        self._peers_used: tuple[int, ...] = ()  # the peers of the latest plan request
         self.plan_key = keys.uav_plan(self.fleet_name, self.uav_id)
         self.state_key = keys.uav_state(self.fleet_name, self.uav_id)
+        self.diag_key = keys.uav_diag(self.fleet_name, self.uav_id)
 
     # -- keys the service subscribes to ---------------------------------------------
     @property
@@ -1195,6 +1208,7 @@ class CompanionCore:
         prediction = self.tracker.predict(times)
         ground = prediction.positions_by_time_m()
         peers = self.active_peers(now_s, float(times[-1]))
+        self._peers_used = tuple(peers)
         tracks = tuple(extend_track(tr, float(times[-1])) for tr in peers.values())
         planner = self.planner if self.supervisor.commanding else self._hold_planner
         return PlanRequest(
@@ -1271,6 +1285,29 @@ class CompanionCore:
         except MessageError as exc:
             self._warn.warn("state-encode", now_s, "own state not publishable: %s", exc)
             return None
+
+    def counter_values(self, extra: Mapping[str, int] | None = None) -> dict[str, int]:
+        """Every counter (`Counters`), then ``extra`` (the service's own), then the track
+        gauges: the ``counters:`` log line and a CompanionReport's ``counters``."""
+        values = self.counters.as_dict()
+        if extra:
+            values.update(extra)
+        # Gauges: the tracks held now (stale: no fix for stale_timeout_s, as of the last
+        # tick).
+        tracker = self.tracker
+        stale = sum(tracker.track(v).stale for v in tracker.vehicle_ids)
+        values.update(tracks_live=len(tracker) - stale, tracks_stale=stale)
+        return values
+
+    def report(self, now_s: float, tick: int, extra: Mapping[str, int] | None = None
+               ) -> CompanionReport:
+        """The CompanionReport of tick ``tick`` at ``now_s``: `counter_values` (with the
+        service's ``extra``), the link state and the peers of the latest plan request."""
+        self._diag_seq_out += 1
+        return CompanionReport(
+            uav_id=self.uav_id, tick=int(tick), link=self.supervisor.state.value,
+            peers_used=self._peers_used, plan_seq=self._plan_seq_out,
+            counters=self.counter_values(extra), seq=self._diag_seq_out, stamp_s=float(now_s))
 
     def step(self, now_s: float, budget_s: float | None = None, clock: Clock | None = None
              ) -> StepOutput:

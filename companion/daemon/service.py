@@ -35,11 +35,15 @@ Theory of operation (the uvicorn shape). `CompanionService(config).run()` is
   A tick reached more than ``late_tick_fraction`` T late (the process was stalled) is
   skipped, and so is every grid tick already past: the loop moves to the next tick on
   the grid and counts the missed ones.
+  Every ``diag_every_ticks`` ticks, once the plan is on its way, the tick ends by
+  publishing a `CompanionReport` (``core.report``: the counters, the peers of the plan
+  just prepared, the link state) on the diag key: a few dozen counters copied into a
+  dict and one small JSON payload, after the command and never before it.
 * shutdown (SIGINT or SIGTERM; handlers only set flags) waits for a running plan (at
   most ``_PLAN_WAIT_S``: the worker is a daemon thread, so a hung planner cannot hold
-  the process), logs the counters, closes the bus (the token is withdrawn, peers see
-  the delete) and the link. A second signal skips the wait. Exit code 0; 130 after a
-  forced exit.
+  the process), publishes a last report and logs the same counters, closes the bus (the
+  token is withdrawn, peers see the delete) and the link. A second signal skips the
+  wait. Exit code 0; 130 after a forced exit.
 
 Fault injection (a test hook, never for flight). `FaultInjection` makes the planner
 hang on purpose, so that tests can check the companion's and the autopilot's answer
@@ -85,7 +89,8 @@ from companion.daemon.inbox import Inbox
 from companion.logs import LogLimiter
 from companion.planners import make_planner
 from protocol import keys
-from protocol.errors import ProtocolError
+from protocol.errors import MessageError, ProtocolError
+from protocol.messages import encode
 
 __all__ = ["CompanionService", "ThreadRunner", "InlineRunner", "ServiceCounters",
            "FaultInjection", "IdentityConflict"]
@@ -283,6 +288,7 @@ class CompanionService:
         self._future: Future | None = None
         self._request: PlanRequest | None = None
         self._tick_index = 0
+        self._ticks_to_report = 1  # ticks until the next CompanionReport
         self._loop_t0 = 0.0
         self._started = False
 
@@ -443,6 +449,15 @@ class CompanionService:
         payload = core.state_message(tick_unix)
         if payload is not None:
             self._publish(core.state_key, payload)
+        self._submit_plan(tick_mono, tick_unix, period)
+        self._ticks_to_report -= 1
+        if self._ticks_to_report <= 0:
+            self._ticks_to_report = self.config.diag_every_ticks
+            self._publish_report(self._tick_index)
+
+    def _submit_plan(self, tick_mono: float, tick_unix: float, period: float) -> None:
+        """Prepare the plan for the next tick and hand it to the planner thread."""
+        core = self.core
         if self._future is not None:
             self.counters.plans_overrun += 1
             return  # the previous plan is still running; it will come late
@@ -553,21 +568,41 @@ class CompanionService:
             self.counters.publish_errors += 1
             self._log.warn("publish", "publish on %s failed: %s", key, exc)
 
-    def log_counters(self) -> None:
-        if self.core is None:
-            return
-        values = self.core.counters.as_dict()
-        values.update(self.counters.__dict__)
-        values.update(self._inbox.shed())
-        # Gauges: the tracks held now (stale: no fix for stale_timeout_s, as of the last
-        # tick) and the most the inbox has held.
-        tracker = self.core.tracker
-        stale = sum(tracker.track(v).stale for v in tracker.vehicle_ids)
-        values.update(tracks_live=len(tracker) - stale, tracks_stale=stale,
-                      inbox_peak_kib=self._inbox.peak_bytes // 1024)
+    def counter_values(self) -> dict[str, int]:
+        """The core's counters, this shell's, the inbox's shed samples, the inbox peak (a
+        gauge: the most it has held), the MAVLink link's, then the track gauges
+        (`CompanionCore.counter_values`)."""
+        extra = dict(self.counters.__dict__)
+        extra.update(self._inbox.shed())
+        extra["inbox_peak_kib"] = self._inbox.peak_bytes // 1024
         link = getattr(self.link, "counters", None)
         if link is not None:
-            values.update({f"mavlink_{k}": v for k, v in link.__dict__.items()})
+            extra.update({f"mavlink_{k}": v for k, v in link.__dict__.items()})
+        return self.core.counter_values(extra)
+
+    def _publish_report(self, tick: int, values: dict[str, int] | None = None) -> None:
+        """One CompanionReport of tick ``tick`` on the diag key, with ``values`` (default:
+        `counter_values` now) as its counters."""
+        core = self.core
+        try:
+            report = core.report(self.unix(self._clock()), tick,
+                                 self.counter_values() if values is None else values)
+            payload = encode(report)
+        except MessageError as exc:  # a counter set beyond the message's bounds
+            self.counters.publish_errors += 1
+            self._log.warn("diag", "diagnostics not publishable: %s", exc)
+            return
+        except Exception:  # a bug in the report must not stop the loop
+            self.counters.handler_errors += 1
+            self._log.exception("diag", "building the diagnostics of tick %d failed", tick)
+            return
+        self._publish(core.diag_key, payload)
+
+    def log_counters(self, values: dict[str, int] | None = None) -> None:
+        if self.core is None:
+            return
+        if values is None:
+            values = self.counter_values()
         text = ", ".join(f"{k} {v}" for k, v in values.items() if v)
         log.info("counters: %s", text or "all zero")
 
@@ -575,7 +610,11 @@ class CompanionService:
         if self._runner is not None:
             self._runner.shutdown(wait=not self.force_exit)
         if self._started:
-            self.log_counters()
+            # The last report and the last counters line: the same values.
+            values = self.counter_values()
+            if self.bus is not None:
+                self._publish_report(max(0, self._tick_index - 1), values)
+            self.log_counters(values)
         if self._token is not None:
             try:
                 self._token.undeclare()

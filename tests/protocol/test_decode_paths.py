@@ -100,8 +100,8 @@ _GENUINE = [
 
 
 @settings(max_examples=600, deadline=None)
-@given(which=st.integers(0, len(_GENUINE) - 1), edits=st.lists(st.tuples(st.integers(0, 20), _VALUES),
-                                                min_size=1, max_size=3),
+@given(which=st.integers(0, len(_GENUINE) - 1),
+       edits=st.lists(st.tuples(st.integers(0, 20), _VALUES), min_size=1, max_size=3),
        drop=st.booleans(), duplicate=st.booleans(), spaces=st.booleans())
 def test_mutated_genuine_payloads_get_the_same_verdicts(which, edits, drop, duplicate, spaces):
     obj = json.loads(encode(_GENUINE[which]))

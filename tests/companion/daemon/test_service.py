@@ -17,7 +17,7 @@ from companion.daemon.config import CompanionConfig
 from companion.daemon.service import CompanionService, InlineRunner
 from protocol import keys
 from protocol.mavlink_commands import PlaneMode
-from protocol.messages import Plan, UavState, decode_as
+from protocol.messages import LINK_STATES, CompanionReport, Plan, UavState, decode_as
 from protocol.scenario import load_scenario
 from tests.companion.daemon.fakes import (
     FakeClock,
@@ -174,6 +174,85 @@ def test_peers_over_the_bus_are_planned_around_then_dropped(tmp_path):
     assert c.plans_used == 8 and c.peers_dropped == 1
     assert h.service.core.active_peers(UNIX_OFFSET_S + h.clock()) == {}
     assert c.plans_own > 10  # our own plans echoed back, ignored
+
+
+def _peer_comes_and_goes(h: Harness, up_s: float, down_s: float) -> None:
+    """UAV 2's token from ``up_s``, a plan every 0.5 s, its bus closed at ``down_s``."""
+    peer = {}
+
+    def up():
+        peer["bus"] = h.net.bus()
+        peer["bus"].declare_token(keys.alive_uav("default", 2))
+
+    def plan(k):
+        t = UNIX_OFFSET_S + h.clock()
+        key, payload = plan_payload(2, [t, t + 0.5, t + 5.0], [[0, 200, 100], [10, 200, 100],
+                                                                [100, 200, 100]], k, t)
+        peer["bus"].publish(key, payload)
+
+    h.events.append((up_s, up))
+    n = int((down_s - up_s) / 0.5)
+    h.events += [(up_s + 0.5 * k, lambda k=k: plan(k + 1)) for k in range(n)]
+    h.events.append((down_s, lambda: peer["bus"].close()))
+
+
+def test_a_report_every_tick_and_a_last_one_with_the_logged_counters(tmp_path, caplog):
+    h = Harness(tmp_path, duration_s=9.0)
+    reports: list[CompanionReport] = []
+    h.net.bus().subscribe(keys.uav_diag_all("default"),
+                          lambda k, p: reports.append((k, decode_as(CompanionReport, p))))
+    _peer_comes_and_goes(h, 1.0, 5.2)
+    with caplog.at_level(logging.INFO, logger="companion.daemon.service"):
+        h.run()
+    assert {k for k, _ in reports} == {keys.uav_diag("default", 1)}
+    reports = [r for _, r in reports]
+    core = h.service.core
+    ticks = core.counters.ticks
+    # One per tick (indices 0, 1, ...), stamped at its tick, then the last one at shutdown.
+    assert len(reports) == ticks + 1
+    assert [r.seq for r in reports] == list(range(1, ticks + 2))
+    assert [r.tick for r in reports[:-1]] == list(range(ticks))
+    assert reports[-1].tick == ticks - 1
+    t0_unix = UNIX_OFFSET_S + h.link.t0_s
+    for r in reports[:-1]:
+        assert r.stamp_s - (t0_unix + 0.5 * r.tick) == pytest.approx(0.0, abs=1e-6)
+        assert r.counters["ticks"] == r.tick + 1 and r.uav_id == 1
+    # The link: waiting for the first heartbeat (0.3 s), then engaged.
+    assert reports[0].link == "waiting" and reports[-1].link == "engaged"
+    # The peers of each tick's plan: UAV 2 while its plans come, none once it has gone.
+    used = {round(r.stamp_s - t0_unix, 3): r.peers_used for r in reports[:-1]}
+    assert used[0.5] == () and used[2.0] == (2,) and used[5.0] == (2,)
+    assert used[5.5] == () and used[8.5] == ()
+    assert reports[-1].plan_seq == core._plan_seq_out > 10
+    assert all(b.plan_seq >= a.plan_seq for a, b in zip(reports, reports[1:], strict=False))
+    # Counters only grow; the last report's are the last counters line's, zeros aside.
+    for a, b in zip(reports, reports[1:], strict=False):
+        assert all(b.counters.get(k, 0) >= v for k, v in a.counters.items())
+    last = reports[-1].counters
+    assert last == h.service.counter_values()
+    line = [r.getMessage() for r in caplog.records if r.getMessage().startswith("counters: ")][-1]
+    logged = {k: int(v) for k, v in (item.rsplit(" ", 1) for item in
+                                     line.removeprefix("counters: ").split(", "))}
+    assert logged == {k: v for k, v in last.items() if v}
+    assert last["peers_dropped"] == 1 and last["plans_used"] == 8
+    assert last["tracks_live"] == 3 and "inbox_peak_kib" in last
+
+
+def test_reports_every_few_ticks(tmp_path):
+    h = Harness(tmp_path, duration_s=6.0, diag_every_ticks=4)
+    reports = []
+    h.net.bus().subscribe(keys.uav_diag("default", 1),
+                          lambda k, p: reports.append(decode_as(CompanionReport, p)))
+    h.run()
+    ticks = h.service.core.counters.ticks
+    assert [r.tick for r in reports[:-1]] == list(range(0, ticks, 4))
+    assert reports[-1].tick == ticks - 1 and reports[-1].counters["ticks"] == ticks
+
+
+def test_the_report_link_states_are_the_supervisors():
+    from companion.daemon.core import LinkState
+
+    assert tuple(s.value for s in LinkState) == LINK_STATES
 
 
 def test_a_stall_skips_to_the_next_tick_on_the_grid(tmp_path):
