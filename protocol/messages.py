@@ -14,7 +14,8 @@ plus its own fields (units in the names):
     Plan         uav_id, times_s [T], positions_m [T][3], commands_rad_s [N],
                  cost, metric, beta                           (times are UNIX seconds)
     UavState     uav_id, position_m, heading_rad, turn_rate_rad_s, speed_m_s, mode
-    CompanionReport  uav_id, tick, link, peers_used [k], plan_seq, counters {name: n}
+    CompanionReport  uav_id, tick, link, peers_used [k], plan_seq, counters {name: n},
+                     final (true on the last one, sent at shutdown)
                                                               (a companion's diagnostics)
 
 `encode` turns a message into bytes; `decode` (or the typed `decode_as`) validates
@@ -137,7 +138,8 @@ class CompanionReport:
     ``counters`` holds every counter and gauge of the companion's ``counters:`` log line,
     zeros included (the ``shed_*`` ones only once non-zero); ``peers_used`` are the peer
     UAVs of its latest plan request, ``tick`` its control tick index k and ``plan_seq``
-    the seq of its latest published Plan (0: none yet).
+    the seq of its latest published Plan (0: none yet). ``final`` marks the last report,
+    sent at shutdown.
     """
 
     uav_id: int
@@ -146,6 +148,7 @@ class CompanionReport:
     peers_used: tuple[int, ...]
     plan_seq: int
     counters: dict[str, int]
+    final: bool
     seq: int
     stamp_s: float
     TYPE = "diag"
@@ -314,6 +317,7 @@ def _parse_diag(f: Fields) -> CompanionReport:
         peers_used=tuple(peers),
         plan_seq=f.integer("plan_seq", min=0, max=_MAX_INT),
         counters=counters,
+        final=f.boolean("final"),
         seq=seq,
         stamp_s=stamp,
     )
@@ -421,6 +425,7 @@ class _FastDiag(msgspec.Struct, tag_field="type", tag="diag", forbid_unknown_fie
     peers_used: Annotated[tuple[_UavId, ...], msgspec.Meta(max_length=255)]
     plan_seq: _Count
     counters: Annotated[dict[_CounterName, _Count], msgspec.Meta(max_length=MAX_COUNTERS)]
+    final: bool
     seq: _Seq
     stamp_s: _Stamp
 
@@ -452,7 +457,7 @@ def _from_fast(m) -> Message | None:
                 any(name not in m.counters for name in REQUIRED_COUNTERS):
             return None
         return CompanionReport(m.uav_id, m.tick, m.link, m.peers_used, m.plan_seq, m.counters,
-                               m.seq, m.stamp_s)
+                               m.final, m.seq, m.stamp_s)
     if not _id_ok(m.id):
         return None
     return TruthSample(m.id, m.position_m, m.seq, m.stamp_s)

@@ -1299,15 +1299,17 @@ class CompanionCore:
         values.update(tracks_live=len(tracker) - stale, tracks_stale=stale)
         return values
 
-    def report(self, now_s: float, tick: int, extra: Mapping[str, int] | None = None
-               ) -> CompanionReport:
+    def report(self, now_s: float, tick: int, extra: Mapping[str, int] | None = None, *,
+               final: bool = False) -> CompanionReport:
         """The CompanionReport of tick ``tick`` at ``now_s``: `counter_values` (with the
-        service's ``extra``), the link state and the peers of the latest plan request."""
+        service's ``extra``), the link state and the peers of the latest plan request;
+        ``final`` on the last one."""
         self._diag_seq_out += 1
         return CompanionReport(
             uav_id=self.uav_id, tick=int(tick), link=self.supervisor.state.value,
             peers_used=self._peers_used, plan_seq=self._plan_seq_out,
-            counters=self.counter_values(extra), seq=self._diag_seq_out, stamp_s=float(now_s))
+            counters=self.counter_values(extra), final=bool(final), seq=self._diag_seq_out,
+            stamp_s=float(now_s))
 
     def step(self, now_s: float, budget_s: float | None = None, clock: Clock | None = None
              ) -> StepOutput:

@@ -580,13 +580,15 @@ class CompanionService:
             extra.update({f"mavlink_{k}": v for k, v in link.__dict__.items()})
         return self.core.counter_values(extra)
 
-    def _publish_report(self, tick: int, values: dict[str, int] | None = None) -> None:
+    def _publish_report(self, tick: int, values: dict[str, int] | None = None, *,
+                        final: bool = False) -> None:
         """One CompanionReport of tick ``tick`` on the diag key, with ``values`` (default:
         `counter_values` now) as its counters."""
         core = self.core
         try:
             report = core.report(self.unix(self._clock()), tick,
-                                 self.counter_values() if values is None else values)
+                                 self.counter_values() if values is None else values,
+                                 final=final)
             payload = encode(report)
         except MessageError as exc:  # a counter set beyond the message's bounds
             self.counters.publish_errors += 1
@@ -613,7 +615,7 @@ class CompanionService:
             # The last report and the last counters line: the same values.
             values = self.counter_values()
             if self.bus is not None:
-                self._publish_report(max(0, self._tick_index - 1), values)
+                self._publish_report(max(0, self._tick_index - 1), values, final=True)
             self.log_counters(values)
         if self._token is not None:
             try:

@@ -27,7 +27,10 @@ One control period [t_k, t_(k+1)) of T_s:
     2. the recorder scores the TRUE network at t_k (`MissionRecorder`);
     3. every companion steps at t_k (`CompanionCore.step`): the command of tick t_k goes
        to its autopilot at once, then it plans for t_(k+1) and its Plan goes to every
-       peer (the bus delivers within milliseconds, long before the next tick);
+       peer (the bus delivers within milliseconds, long before the next tick); its
+       CompanionReport of the tick (`CompanionCore.report`, every ``diag_every_ticks``)
+       goes to its `sitl_sim.harness.diagnostics.ReportLog`, as the diag topic's do in
+       a real-time run, and a last one when the mission ends;
     4. the autopilots fly to t_(k+1), one physics step at a time; their telemetry
        reaches the companions with the simulated time it was produced at. A HEARTBEAT
        (or a reply) is handed over at once and the companion's link supervision runs
@@ -72,6 +75,7 @@ from protocol.mavlink_commands import companion_heartbeat, mavlink2
 from protocol.messages import TruthSample, decode_as
 from protocol.params import HORIZON_PRESETS_S, METRICS
 from protocol.scenario import Scenario
+from sitl_sim.harness.diagnostics import ReportLog
 
 __all__ = ["FAST_EPOCH_UNIX_S", "TELEMETRY_TYPES", "apply_overrides", "FastWorld", "run_fast",
            "replay_aircraft_starts"]
@@ -156,7 +160,7 @@ class _Uav:
     pending: dict = field(default_factory=dict)
     booted: bool = False
     arrivals_s: list[float] = field(default_factory=list)  # commands received, mission time
-    peers_seen: set[int] = field(default_factory=set)
+    reports: ReportLog | None = None  # what its companion reported
 
 
 class FastWorld:
@@ -227,7 +231,8 @@ class FastWorld:
             ap_mav = mavlink2.MAVLink(None, srcSystem=u.id, srcComponent=ap.component_id)
             co_mav = mavlink2.MAVLink(None, srcSystem=u.id,
                                       srcComponent=config.source_component)
-            self.uavs.append(_Uav(u.id, ap, core, ap_mav, co_mav, starts[u.id]))
+            self.uavs.append(_Uav(u.id, ap, core, ap_mav, co_mav, starts[u.id],
+                                  reports=ReportLog(u.id)))
         self._gcs_mav = mavlink2.MAVLink(None, srcSystem=_GCS_SYSTEM, srcComponent=_GCS_COMPONENT)
         self._order = 0  # production order of pending telemetry
         for a in self.uavs:
@@ -356,7 +361,8 @@ class FastWorld:
             self._exchange(uav, sent, t)
             if out.plan is not None and out.plan.payload is not None:
                 plans.append((uav, out.plan.key, out.plan.payload))
-                uav.peers_seen.update(out.plan.request.peer_ids)
+            if self.k % uav.core.config.diag_every_ticks == 0:
+                uav.reports.add(uav.core.report(now, self.k))
         for sender, key, payload in plans:
             for uav in self.uavs:
                 if uav is not sender:
@@ -371,6 +377,12 @@ class FastWorld:
         self.k += 1
         self.t_s = self.k * self.period_s
         return rec
+
+    def finish(self) -> None:
+        """End the mission: every companion's last report, as at its shutdown."""
+        now = self.epoch_s + self.t_s
+        for uav in self.uavs:
+            uav.reports.add(uav.core.report(now, max(0, self.k - 1), final=True))
 
     def _fly(self, t0: float, t1: float) -> None:
         """Step the world's physics grid over (t0, t1]; each autopilot runs on its own
@@ -504,15 +516,14 @@ def run_fast(
         if bar is not None:
             bar.close()
     wall = time.perf_counter() - wall0
+    world.finish()
     world.airspace_monitor.finish()
     extras = {
         "wall_time_s": wall,
-        "peers_seen": {str(u.id): sorted(u.peers_seen) for u in world.uavs},
-        "companion_counters": {str(u.id): u.core.counters.as_dict() for u in world.uavs},
         "final_modes": {str(u.id): u.autopilot.mode.name for u in world.uavs},
         "aircraft_start_s": {str(u.id): u.start_s for u in world.uavs},
-        "airspace": airspace_summary(world.airspace_monitor, sc, [
-            u.core.counters.as_dict() for u in world.uavs]),
+        "airspace": airspace_summary(world.airspace_monitor, sc,
+                                     [u.reports.counters for u in world.uavs]),
         "autopilot": autopilot,
         "fence": {str(u.id): u.core.setup.fence_state for u in world.uavs},
     }
@@ -522,4 +533,5 @@ def run_fast(
         records=list(world.recorder.records),
         command_arrivals_s={u.id: np.asarray(u.arrivals_s) for u in world.uavs},
         final_network=world.recorder.last_network, extras=extras,
-        command_period_s=world.command_period_s)
+        command_period_s=world.command_period_s,
+        diagnostics={u.id: u.reports.diagnostics(world.epoch_s) for u in world.uavs})

@@ -3,14 +3,16 @@
 Theory of operation. Two thin adapters feed the pure `MissionRecorder`:
 
 - `TruthFollower` subscribes to ``keys.truth_ground_all`` (and, for the record, to the
-  companions' plans and liveliness tokens). Zenoh callbacks never block: they decode
-  nothing and only put ``(key, payload, recv time)`` on a queue; `poll` drains it on the
-  harness's thread, decodes strictly (a bad payload is counted and dropped) and groups
-  the truth by epoch. relay-ground stamps a truth sample of simulated time t with
-  ``epoch_unix_s + t`` and numbers its samples per vehicle, so with the truth rate set
-  to 1 / T_s, sample ``seq`` k of every vehicle is the ground at mission time k T_s. An
-  epoch is complete when every vehicle's sample k has arrived (or a later epoch has
-  completed, in which case a vehicle missing from it keeps its previous position).
+  companions' plans, liveliness tokens and diagnostics). Zenoh callbacks never block:
+  they decode nothing and only put ``(key, payload, recv time)`` on a queue; `poll`
+  drains it on the harness's thread, decodes strictly (a bad payload is counted and
+  dropped), hands each companion's `CompanionReport` to its
+  `sitl_sim.harness.diagnostics.ReportLog` and groups the truth by epoch. relay-ground
+  stamps a truth sample of simulated time t with ``epoch_unix_s + t`` and numbers its
+  samples per vehicle, so with the truth rate set to 1 / T_s, sample ``seq`` k of every
+  vehicle is the ground at mission time k T_s. An epoch is complete when every
+  vehicle's sample k has arrived (or a later epoch has completed, in which case a
+  vehicle missing from it keeps its previous position).
 - `AircraftListener` owns one UDP socket per UAV, the port each relay-sitl's second
   ``--link udpout`` sends to. Datagrams are parsed with pymavlink's pure parser and
   folded into `protocol.telemetry.AircraftTelemetry` snapshots. Every position is kept
@@ -36,9 +38,10 @@ import numpy as np
 
 from protocol import keys
 from protocol.errors import MessageError
-from protocol.messages import Plan, TruthSample, decode
+from protocol.messages import CompanionReport, Plan, TruthSample, decode
 from protocol.scenario import Origin
 from protocol.telemetry import AircraftTelemetry
+from sitl_sim.harness.diagnostics import ReportLog
 
 __all__ = ["TruthEpoch", "TruthFollower", "ModeChange", "AircraftListener"]
 
@@ -57,7 +60,7 @@ class TruthEpoch:
 
 
 class TruthFollower:
-    """Ground truth, plans and companion tokens, from one Zenoh session."""
+    """Ground truth, plans, companion tokens and reports, from one Zenoh session."""
 
     def __init__(self, session, ground_ids: list[str], fleet: str = keys.DEFAULT_FLEET) -> None:
         self.ground_ids = list(ground_ids)
@@ -72,6 +75,7 @@ class TruthFollower:
         self.last_plan: dict[int, Plan] = {}
         self.alive: dict[int, bool] = {}  # UAV id -> token alive
         self.alive_events: list[tuple[float, int, bool]] = []  # (monotonic, uav, alive)
+        self.reports: dict[int, ReportLog] = {}  # UAV id -> its CompanionReports
         put = self._q.put
         self._subs = [
             session.declare_subscriber(
@@ -83,6 +87,9 @@ class TruthFollower:
             session.liveliness().declare_subscriber(
                 keys.alive_uav_all(fleet),
                 lambda s: put(("alive", str(s.key_expr), s.kind)), history=True),
+            session.declare_subscriber(
+                keys.uav_diag_all(fleet),
+                lambda s: put(("diag", str(s.key_expr), s.payload.to_bytes()))),
         ]
 
     def close(self) -> None:
@@ -113,6 +120,9 @@ class TruthFollower:
                 self.last_plan[msg.uav_id] = msg
             elif kind == "truth" and isinstance(msg, TruthSample):
                 self._on_truth(msg)
+            elif kind == "diag" and isinstance(msg, CompanionReport) and \
+                    key.split("/")[-2] == str(msg.uav_id):
+                self.reports.setdefault(msg.uav_id, ReportLog(msg.uav_id)).add(msg)
             else:
                 self.invalid += 1
         return self._complete_epochs()

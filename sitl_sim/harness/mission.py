@@ -2,13 +2,17 @@
 
 Theory of operation. Both modes end in one `MissionResult`: the scenario, the options,
 the recorder's `PeriodRecord` series (true metrics every control period, with the UAVs
-and for the ground nodes alone), the final network, every UAV's command arrival times
-and free-form extras (child exit codes, peers seen, wall time). `summary` turns it into
-the JSON contract, and `write_outputs` into the output folder:
+and for the ground nodes alone), the final network, every UAV's command arrival times,
+every companion's diagnostics from its CompanionReports (`UavDiagnostics`: counters,
+peers used, link state) and free-form extras (child exit codes, wall time). `summary`
+turns it into the JSON contract, and `write_outputs` into the output folder:
 
     summary.json     duration_s; uavs [{id, commands_sent, max_command_gap_s, ...}];
                      mean_mgmc_with_uavs, mean_mgmc_ground_only, mean_weak_links_with_uavs,
-                     mean_weak_links_ground_only (and GMC / WCC means, jitter, extras)
+                     mean_weak_links_ground_only (and GMC / WCC means, jitter, extras);
+                     diagnostics {id: {reports, peers_seen, max_peers, link, ticks,
+                     plans_made, plan_conflicts, plans_substituted, inputs_shed,
+                     counters, ...}}
     timeseries.csv   t_s, gmc / wcc / mgmc / beta / weak_links with and without UAVs, and
                      every UAV's position
     map.png, metrics.png   (`sitl_sim.harness.plots`)
@@ -30,6 +34,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from sitl_sim.harness.diagnostics import UavDiagnostics
 from sitl_sim.harness.recorder import CommandStats, PeriodRecord, command_stats, series_means
 from sitl_sim.scenarios import DEFAULT_SCENARIO
 
@@ -76,6 +81,8 @@ class MissionResult:
     # The expected interval between commands: the control period (ArduPlane, one per
     # tick), or the setpoint period (PX4, streamed between ticks).
     command_period_s: float | None = None
+    # UAV id -> what its companion reported (`sitl_sim.harness.diagnostics`).
+    diagnostics: dict[int, UavDiagnostics] = field(default_factory=dict)
 
     @property
     def uav_ids(self) -> tuple[int, ...]:
@@ -137,6 +144,7 @@ def summary(result: MissionResult) -> dict[str, Any]:
         "command_jitter_max_s": float(pooled.max()) if len(pooled) else None,
     }
     out.update({k: _finite_or_none(v) for k, v in result.means().items()})
+    out["diagnostics"] = {str(uid): d.to_json() for uid, d in sorted(result.diagnostics.items())}
     out.update(result.extras)
     return out
 

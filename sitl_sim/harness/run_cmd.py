@@ -36,8 +36,10 @@ shutdown
     every child is stopped (SIGINT, then SIGTERM / SIGKILL after a grace period;
     `sitl_sim.harness.processes`) and its exit code recorded; the SET_ATTITUDE_TARGET
     arrivals in each tlog give commands_sent, the largest gap and the period jitter;
-    the companions' logs give the peers each one saw (`sitl_sim.harness.companion_log`);
-    summary.json, timeseries.csv and the plots go to DIR (`sitl_sim.harness.mission`).
+    each companion's CompanionReports on its diag key, the last one sent at its
+    shutdown, give its diagnostics: counters, peers used, link state
+    (`sitl_sim.harness.diagnostics`); summary.json, timeseries.csv and the plots go to
+    DIR (`sitl_sim.harness.mission`).
 
 ``on_period(mission, record)`` (optional) is called after every recorded period, for
 experiments and tests that act on a running mission (e.g. kill a companion).
@@ -61,7 +63,7 @@ import numpy as np
 
 from protocol import keys
 from protocol.errors import ProtocolError
-from sitl_sim.harness.companion_log import CompanionLog, parse_companion_log
+from sitl_sim.harness.diagnostics import ReportLog
 from sitl_sim.harness.mission import add_common_arguments, default_out_dir, planner_seed
 
 if TYPE_CHECKING:
@@ -78,6 +80,7 @@ _MONITOR_PERIOD_S = 0.1  # the true positions are scored at the telemetry rate
 _POSITION_WAIT_S = 0.3  # how long an epoch waits for telemetry past its stamp
 _PROGRESS_EVERY_S = 1.0
 _PROGRESS_EVERY_S_NO_TTY = 10.0
+_FINAL_REPORT_WAIT_S = 2.0  # after the children stopped, the longest wait for their last reports
 
 
 @dataclass(frozen=True)
@@ -375,7 +378,7 @@ class LiveMission:
         if self.processes is not None:
             codes = self.processes.stop_all()
         if self.truth is not None:
-            self.truth.poll()
+            self._wait_for_final_reports(codes)
             self.truth.close()
         if self.session is not None:
             self.session.close()
@@ -391,7 +394,9 @@ class LiveMission:
             mode="run", scenario=sc, duration_s=self.config.duration_s, seed=self.config.seed,
             planner=self.config.planner, records=list(self.recorder.records),
             command_arrivals_s=arrivals, final_network=self.recorder.last_network,
-            extras=self._extras(codes), command_period_s=self.command_period_s)
+            extras=self._extras(codes), command_period_s=self.command_period_s,
+            diagnostics={u.id: self.reports(u.id).diagnostics(self.epoch0_unix_s)
+                         for u in sc.uavs})
         if self.recorder.records:
             summ = write_outputs(result, self.config.out_dir, self.city,
                                  plots=self.config.plots)
@@ -400,6 +405,23 @@ class LiveMission:
         else:
             log.error("no period was recorded (%s); nothing to summarise", self.end_reason)
         return result
+
+    def _wait_for_final_reports(self, codes: dict[str, int]) -> None:
+        """Every companion that stopped cleanly sent a last report at its shutdown; take
+        them in (waiting at most ``_FINAL_REPORT_WAIT_S`` for one still on its way)."""
+        ids = [u.id for u in self.scenario.uavs if codes.get(f"companion-{u.id}") == 0] \
+            if self.scenario is not None else []
+        deadline = time.monotonic() + _FINAL_REPORT_WAIT_S
+        while True:
+            self.truth.poll()
+            missing = [i for i in ids if not self.reports(i).final]
+            if not missing:
+                return
+            if time.monotonic() >= deadline:
+                log.warning("no last diagnostics from companions %s after %.1f s", missing,
+                            _FINAL_REPORT_WAIT_S)
+                return
+            time.sleep(0.01)
 
     # -- after the run -------------------------------------------------------------------
     def to_mission_time(self, unix_s: float) -> float:
@@ -456,9 +478,11 @@ class LiveMission:
         return [(self.to_mission_time(m.recv_unix_s), name(m.mode_number))
                 for m in self.aircraft.modes(uav_id)]
 
-    def companion_log(self, uav_id: int) -> CompanionLog:
-        """The peer events in companion ``uav_id``'s log (`parse_companion_log`)."""
-        return parse_companion_log(self.config.out_dir / "logs" / f"companion-{uav_id}.log")
+    def reports(self, uav_id: int) -> ReportLog:
+        """Companion ``uav_id``'s CompanionReports so far (empty before the first)."""
+        if self.truth is None:
+            return ReportLog(uav_id)
+        return self.truth.reports.get(uav_id) or ReportLog(uav_id)
 
     def _extras(self, codes: dict[str, int]) -> dict[str, Any]:
         sc = self.scenario
@@ -475,24 +499,17 @@ class LiveMission:
             "truth_invalid_payloads": self.truth.invalid,
             "mode_changes": {str(u.id): [[round(t, 3), m] for t, m in self.mode_changes(u.id)]
                              for u in sc.uavs},
-            "peers_seen": {str(u.id): self.companion_log(u.id).peers_seen()
-                           for u in sc.uavs},
-            "max_peers_per_tick": {str(u.id): self.companion_log(u.id).max_peers
-                                   for u in sc.uavs},
             "aircraft_start_s": {str(u.id): None if self.aircraft.boot_unix_s(u.id) is None
                                  else round(self.to_mission_time(
                                      self.aircraft.boot_unix_s(u.id)), 3) for u in sc.uavs},
             "events": self.events,
         }
         if self.airspace_monitor is not None:
-            from sitl_sim.harness.companion_log import counters_of
             from sitl_sim.harness.fast_time import airspace_summary
 
             self.airspace_monitor.finish()
-            logs = self.config.out_dir / "logs"
             extras["airspace"] = airspace_summary(
-                self.airspace_monitor, sc, [counters_of(logs / f"companion-{u.id}.log")
-                                            for u in sc.uavs])
+                self.airspace_monitor, sc, [self.reports(u.id).counters for u in sc.uavs])
         return extras
 
     # -- helpers ---------------------------------------------------------------------

@@ -95,7 +95,7 @@ _GENUINE = [
          (100.0, 0.0, 100.0)), (0.1, -0.1), 12.5, "mgmc", 3, 9, 1.7e9),
     UavState(2, (1.0, 2.0, 100.0), 0.5, 0.01, 20.0, "GUIDED", 4, 1.7e9),
     CompanionReport(2, 9, "engaged", (1, 3), 8, {**{n: 4 for n in REQUIRED_COUNTERS},
-                                                 "shed_fix_other_keys": 2}, 9, 1.7e9),
+                                                 "shed_fix_other_keys": 2}, True, 9, 1.7e9),
 ]
 
 

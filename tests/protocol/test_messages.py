@@ -66,7 +66,8 @@ def reports(draw):
         uav_id=draw(st.integers(1, 255)), tick=draw(seqs),
         link=draw(st.sampled_from(LINK_STATES)),
         peers_used=tuple(draw(st.lists(st.integers(1, 255), unique=True, max_size=10))),
-        plan_seq=draw(seqs), counters=counters, seq=draw(seqs), stamp_s=draw(stamps))
+        plan_seq=draw(seqs), counters=counters, final=draw(st.booleans()), seq=draw(seqs),
+        stamp_s=draw(stamps))
 
 
 @st.composite
@@ -193,7 +194,8 @@ def test_encoder_refuses_nan():
 
 def good_report() -> dict:
     counters = {name: 3 for name in REQUIRED_COUNTERS}
-    return json.loads(encode(CompanionReport(2, 7, "engaged", (1, 3), 6, counters, 7, 1.7e9)))
+    return json.loads(encode(CompanionReport(2, 7, "engaged", (1, 3), 6, counters, False, 7,
+                                             1.7e9)))
 
 
 @pytest.mark.parametrize(
@@ -213,6 +215,7 @@ def good_report() -> dict:
         (lambda d: d.update(link="flying"), "link: must be one of"),
         (lambda d: d.update(tick=-1), "tick"),
         (lambda d: d.pop("plan_seq"), "plan_seq: missing"),
+        (lambda d: d.update(final=1), "final: expected true or false"),
     ],
 )
 def test_bad_report_fields_are_named(mutate, where):
@@ -228,5 +231,5 @@ def test_the_largest_report_fits_a_payload():
     counters = {f"{i:03d}" + "x" * 61: 2**63 - 1 for i in range(MAX_COUNTERS - 4)}
     counters.update({name: 2**63 - 1 for name in REQUIRED_COUNTERS})
     big = CompanionReport(255, 2**63 - 1, "engaging", tuple(range(1, 256)), 2**63 - 1,
-                          counters, 2**63 - 1, 1.0e11)
+                          counters, True, 2**63 - 1, 1.0e11)
     assert len(encode(big)) < MAX_PAYLOAD_BYTES // 2

@@ -72,7 +72,7 @@ STATE = UavState(2, (10.0, 20.0, 100.0), 1.5708, -0.05, 20.0, "GUIDED", 41, T)
 DIAG = CompanionReport(2, 41, "engaged", (1, 3), 40,
                        {"fixes_received": 492, "ticks": 42, "plans_made": 41,
                         "plan_conflicts": 0, "plans_substituted": 1,
-                        "shed_fix_known_superseded": 3}, 42, T)
+                        "shed_fix_known_superseded": 3}, False, 42, T)
 VALID = {"gps": FIX, "truth": TRUTH, "plan": PLAN, "state": STATE, "diag": DIAG}
 
 
@@ -192,6 +192,8 @@ def edge_cases() -> list[tuple[str, bytes]]:
         add(f"diag {len(counters) + n} counters", "diag", counters={**counters, **extra})
     for value in ([], None, 1, "x"):
         add(f"diag counters={value!r}", "diag", counters=value)
+    for value in (True, False, 0, 1, "true", None):
+        add(f"diag final={value!r}", "diag", final=value)
 
     good = text(valid_obj("gps"))
     raw = [

@@ -43,8 +43,16 @@ def obstruction(city):
 
 
 @pytest.fixture(scope="module")
-def ga_mission(scenario, city, obstruction):
-    return run_fast(scenario, 8.0, seed=3, planner="ga", city=city, obstruction=obstruction)
+def ga_run(scenario, city, obstruction):
+    worlds = []
+    result = run_fast(scenario, 8.0, seed=3, planner="ga", city=city, obstruction=obstruction,
+                      on_period=lambda world, rec: worlds.append(world))
+    return result, worlds[-1]
+
+
+@pytest.fixture(scope="module")
+def ga_mission(ga_run):
+    return ga_run[0]
 
 
 def _series(result):
@@ -86,9 +94,18 @@ def test_one_command_per_tick(ga_mission):
         assert stats.jitter_max_s == pytest.approx(0.0, abs=1e-9)
 
 
-def test_companions_plan_around_each_other(ga_mission):
-    assert ga_mission.extras["peers_seen"] == {"1": [2, 3], "2": [1, 3], "3": [1, 2]}
-    for uid, c in ga_mission.extras["companion_counters"].items():
+def test_companions_plan_around_each_other(ga_run, ga_mission):
+    ga_mission_cores = {u.id: u.core for u in ga_run[1].uavs}
+    diag = ga_mission.diagnostics
+    assert {u: d.peers_seen for u, d in diag.items()} == {1: (2, 3), 2: (1, 3), 3: (1, 2)}
+    assert {d.max_peers for d in diag.values()} == {2}
+    for uid, d in diag.items():
+        # A report per period and the last one; its counters are the core's own.
+        assert (d.reports, d.reports_missed, d.final, d.last_tick) == (17, 0, True, 15), uid
+        c = d.counters
+        assert c == ga_mission_cores[uid].counter_values(), uid
+        assert (d.ticks, d.plans_made, d.plan_conflicts) == (c["ticks"], c["plans_made"], 0)
+        assert d.link == "engaged" and [s for _, s in d.link_changes][-1] == "engaged"
         assert c["plans_made"] >= 14, uid
         assert c["plans_used"] >= 2 * 13, uid
         assert c["commands_planned"] >= 13, uid
@@ -179,6 +196,11 @@ def test_outputs(ga_mission, city, tmp_path):
     assert on_disk["mode"] == "fast" and on_disk["duration_s"] == 8.0
     assert [u["id"] for u in on_disk["uavs"]] == [1, 2, 3]
     assert all(u["commands_sent"] == 15 for u in on_disk["uavs"])
+    assert sorted(on_disk["diagnostics"]) == ["1", "2", "3"]
+    for uid, d in on_disk["diagnostics"].items():
+        assert d == ga_mission.diagnostics[int(uid)].to_json()
+        assert d["peers_seen"] == sorted({1, 2, 3} - {int(uid)}) and d["final"] is True
+        assert d["link_changes"][0][0] == 0.0  # mission time of the first report
     means = ga_mission.means()
     assert on_disk["mean_mgmc_with_uavs"] == pytest.approx(means["mean_mgmc_with_uavs"])
     assert on_disk["mean_weak_links_ground_only"] == \

@@ -1,5 +1,5 @@
 """The mission recorder: true metrics per period, command statistics, and its live inputs
-(tlogs, the companions' logs, ground truth over Zenoh, telemetry over UDP)."""
+(tlogs, the companions' reports, ground truth over Zenoh, telemetry over UDP)."""
 
 import math
 import socket
@@ -11,10 +11,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from protocol.messages import TruthSample, encode
+from protocol.messages import CompanionReport, TruthSample, encode
 from protocol.params import RadioParams
 from protocol.scenario import Origin
-from sitl_sim.harness.companion_log import parse_companion_log
+from sitl_sim.harness.diagnostics import ReportLog
 from sitl_sim.harness.recorder import (
     MissionRecorder,
     NetworkMetrics,
@@ -258,40 +258,58 @@ def test_garbage_is_a_format_error(tmp_path):
     assert f.poll() == [] and f.broken
 
 
-# -- the companions' logs ----------------------------------------------------------------
+# -- the companions' reports -------------------------------------------------------------
 
-COMPANION_LOG = """\
-2026-12-13 03:54:30,100 INFO companion.daemon.service: relay-companion UAV 1 ready
-2026-12-13 03:54:31,105 INFO companion.daemon.service: tick 0: no command (autopilot link waiting)
-2026-12-13 03:54:32,010 INFO companion.daemon.core: peer UAV 2: first plan (seq 1)
-2026-12-13 03:54:32,108 INFO companion.daemon.service: tick 2: u=-0.10 rad/s (hold), J=- beta=-, \
-plan - (-), tracks -, peers -, link engaged
-2026-12-13 03:54:32,300 INFO companion.daemon.core: peer UAV 3: first plan (seq 1)
-2026-12-13 03:54:32,610 INFO companion.daemon.service: tick 3: u=-0.10 rad/s (plan), \
-J=3.101e+08 beta=2, plan 3 ms (generations), tracks 12, peers 2, link engaged
-2026-12-13 03:54:40,250 INFO companion.daemon.core: peer UAV 2 withdrew its token: dropped
-2026-12-13 03:54:40,610 INFO companion.daemon.service: tick 19: u=+0.00 rad/s (plan), J=0 \
-beta=0, plan 2 ms (generations), tracks 12, peers 1, link engaged
-2026-12-13 03:54:45,000 INFO companion.daemon.core: peer UAV 3 dropped: no plan for 2.1 s
-2026-12-13 03:54:46,000 INFO companion.daemon.core: peer UAV 3 is back: plan seq 40
-"""
+def _report(seq: int, t: float, peers: tuple[int, ...], link: str = "engaged", *,
+            final: bool = False, uav_id: int = 1) -> CompanionReport:
+    counters = {"ticks": seq, "plans_made": seq - 1, "plan_conflicts": 0,
+                "plans_substituted": 0, "shed_fix_other_keys": 2, "shed_plan_known_bytes": 1}
+    return CompanionReport(uav_id, seq - 1, link, peers, seq - 1, counters, final, seq, t)
 
 
-def test_companion_log_peer_events(tmp_path):
-    path = tmp_path / "companion-1.log"
-    path.write_text(COMPANION_LOG)
-    log = parse_companion_log(path)
-    assert [(e.uav_id, e.kind) for e in log.peer_events] == [
-        (2, "first_plan"), (3, "first_plan"), (2, "withdrawn"), (3, "timeout"), (3, "back")]
-    assert log.peers_seen() == [2, 3]
-    assert log.ticks_commanded == 3
-    assert [p for _, p in log.tick_peers] == [2, 1]
-    assert log.max_peers == 2
-    t_first = log.peer_events[0].unix_s
-    drop = log.first_drop_after(2, t_first)
-    assert drop.kind == "withdrawn" and drop.unix_s - t_first == pytest.approx(8.24)
-    assert log.first_drop_after(2, drop.unix_s + 0.001) is None
-    assert parse_companion_log(tmp_path / "missing.log").peer_events == []
+T0 = 1.7e9
+
+
+def test_report_log_answers_what_the_companion_used():
+    log = ReportLog(1)
+    # Ticks every 0.5 s: UAV 2 from the second, UAV 3 from the third; 2 withdrawn at
+    # 8.0 s, 3 timed out at 13.0 s and back at 14.0 s; one report (seq 20) lost.
+    peers = {k: tuple(p for p, up in ((2, 1 <= k < 16), (3, 2 <= k < 26 or k >= 28)) if up)
+             for k in range(32)}
+    for k in range(32):
+        if k != 19:
+            assert log.add(_report(k + 1, T0 + 0.5 * k, peers[k],
+                                   "waiting" if k == 0 else "engaged"))
+    assert log.add(_report(33, T0 + 16.0, peers[31], final=True))
+    assert not log.add(_report(33, T0 + 16.0, peers[31]))  # a duplicate
+    assert not log.add(_report(5, T0 + 2.0, ()))  # an old one
+    assert not log.add(_report(34, T0 + 16.5, (), uav_id=2))  # another UAV's
+    assert (log.reports, log.missed, log.dropped, log.restarts) == (32, 1, 3, 0)
+    assert log.peers_seen == (2, 3) and log.max_peers == 2
+    assert log.first_drop_after(2, T0) == T0 + 8.0
+    assert log.first_drop_after(3, T0) == T0 + 13.0
+    assert log.first_drop_after(3, T0 + 13.5) is None  # back at 14.0, never dropped again
+    assert log.first_drop_after(2, T0 + 8.001) is None
+    assert log.peers_from(T0 + 8.0) == {(3,), ()}
+    assert log.peers_from(T0 + 14.0) == {(3,)}
+    d = log.diagnostics(T0)
+    assert (d.reports, d.reports_missed, d.final, d.last_tick, d.link) == (32, 1, True, 32,
+                                                                            "engaged")
+    assert d.link_changes == ((0.0, "waiting"), (0.5, "engaged"))
+    assert (d.ticks, d.plans_made, d.inputs_shed) == (33, 32, 3)
+    assert d.to_json()["peers_seen"] == [2, 3]
+    # Memory: one run per change of the peer set, not one per report.
+    assert len(log.peer_runs) == 6
+
+
+def test_report_log_takes_a_restarted_companion():
+    log = ReportLog(1)
+    for k in range(4):
+        log.add(_report(k + 1, T0 + 0.5 * k, (2,)))
+    assert log.add(_report(1, T0 + 10.0, ()))  # seq 1 again, later: a restart
+    assert (log.reports, log.restarts, log.last.seq) == (5, 1, 1)
+    assert not log.add(_report(3, T0 + 1.0, (2,)))  # the previous run's, late
+    assert ReportLog(4).diagnostics(None).to_json()["reports"] == 0
 
 
 # -- live inputs -----------------------------------------------------------------------

@@ -2,8 +2,9 @@
 
 The main test runs ONE 32 s mission of the default scenario (3 UAVs, 12 ground
 vehicles, 30 buildings) through the real CLI and checks most of the acceptance
-properties on it: 2 Hz commands without gaps, peers seen, the relays' benefit, clean
-exits, jitter, outputs and plots. `test_fast_vs_run` reuses the same mission.
+properties on it: 2 Hz commands without gaps, peers seen, the companions' diagnostics
+against their own counters, the relays' benefit, clean exits, jitter, outputs and plots.
+`test_fast_vs_run` reuses the same mission.
 """
 
 import json
@@ -16,8 +17,8 @@ from pathlib import Path
 
 import pytest
 
-from sitl_sim.harness.companion_log import parse_companion_log
 from sitl_sim.harness.processes import ChildSpec, ProcessGroup
+from tests.processes import counters_of
 from tests.system import RELAY_SIM, cli_mission, tail
 
 pytestmark = pytest.mark.system
@@ -49,14 +50,35 @@ def test_every_sitl_is_commanded_at_2_hz_without_gaps(mission):
 
 def test_every_companion_plans_around_both_peers(mission):
     ids = {1, 2, 3}
+    diag = mission.summary["diagnostics"]
+    assert sorted(diag) == ["1", "2", "3"]
     for uid in ids:
-        log = parse_companion_log(mission.out / "logs" / f"companion-{uid}.log")
-        assert log.peers_seen() == sorted(ids - {uid})
-        assert log.max_peers == 2
-        assert log.ticks_commanded >= MISSION_S / 0.5 - 10
-    assert mission.summary["peers_seen"] == {str(u): sorted(ids - {u}) for u in ids}
+        d = diag[str(uid)]
+        assert d["peers_seen"] == sorted(ids - {uid})
+        assert d["max_peers"] == 2
+        # A report every tick reached the recorder, and the last one at shutdown.
+        assert d["final"] and d["reports_missed"] == 0 and d["restarts"] == 0
+        assert d["reports"] == d["last_tick"] + 2 and d["ticks"] == d["last_tick"] + 1
+        assert d["counters"]["commands_sent"] >= MISSION_S / 0.5 - 10
+        assert d["link"] == "engaged" and d["link_changes"][-1][1] == "engaged"
+        assert d["plan_conflicts"] == d["plans_substituted"] == 0
     # The recorder saw every companion's plans on the bus too.
     assert all(n >= MISSION_S / 0.5 - 10 for n in mission.summary["plans_seen"].values())
+
+
+def test_diagnostics_are_the_companions_own_counters(mission):
+    # The last report each companion published (at its shutdown, on the diag key) holds
+    # exactly the counters of the last counters line it logged.
+    for uid in (1, 2, 3):
+        logged = counters_of(mission.out / "logs" / f"companion-{uid}.log")
+        d = mission.summary["diagnostics"][str(uid)]
+        assert {k: v for k, v in d["counters"].items() if v} == logged, uid
+        assert logged["ticks"] == d["ticks"] and logged["plans_made"] == d["plans_made"]
+        assert d["inputs_shed"] == sum(v for k, v in logged.items() if k.startswith("shed_"))
+        # Every command the companion counted reached its SITL's tlog, but for at most
+        # the last one or two (every child gets its SIGINT at once; a SITL may stop first).
+        sent = next(u for u in mission.summary["uavs"] if u["id"] == uid)["commands_sent"]
+        assert 0 <= logged["commands_sent"] - sent <= 2, (uid, logged["commands_sent"], sent)
 
 
 def test_relays_improve_the_true_network(mission):

@@ -6,7 +6,8 @@ recorder's MAVLink link, HEARTBEAT.custom_mode 15) and, GUIDED_TIMEOUT after the
 command, loiters about its guided point, the point where GUIDED was entered, not where
 the aircraft is (relay-sitl's log; ArduPlane sends nothing); PX4 leaves OFFBOARD
 COM_OF_LOSS_T after the last setpoint. The other companions drop the victim within the
-Zenoh lease + 1 s (their logs) and keep commanding their own aircraft.
+Zenoh lease + 1 s (their CompanionReports: the peers each tick's plan used) and keep
+commanding their own aircraft.
 """
 
 import math
@@ -113,20 +114,22 @@ def test_killed_companion(tmp_path, autopilot, figures):
     period = result.command_interval_s
     drops = []
     for uid in (1, 3):
-        log = mission.companion_log(uid)
-        drop = log.first_drop_after(VICTIM, kill_unix - 0.01)
-        assert drop is not None, f"companion {uid} never dropped UAV {VICTIM}"
-        print(f"companion {uid} dropped UAV {VICTIM} {drop.unix_s - kill_unix:.3f} s after the "
-              f"kill ({drop.kind})")
-        assert drop.unix_s - kill_unix <= LEASE_S + 1.0
-        drops.append(drop.unix_s - kill_unix)
+        # Its reports (one per tick, over the bus) say which peers each plan used.
+        reports = mission.reports(uid)
+        assert reports.final and reports.missed == 0
+        drop_unix = reports.first_drop_after(VICTIM, kill_unix - 0.01)
+        assert drop_unix is not None, f"companion {uid} never dropped UAV {VICTIM}"
+        print(f"companion {uid} planned without UAV {VICTIM} from "
+              f"{drop_unix - kill_unix:.3f} s after the kill")
+        assert drop_unix - kill_unix <= LEASE_S + 1.0
+        drops.append(drop_unix - kill_unix)
         # ... and kept commanding its own aircraft, without a gap, to the end.
         arrivals = result.command_arrivals_s[uid]
         later = np.sort(arrivals[arrivals > kill_t - 1.0])
         assert later.max() >= DURATION_S - 1.0
         assert np.diff(later).max() <= 1.5 * period + 0.05
         assert mission.aircraft.mode_number(uid) == guided
-        # After the drop it plans around the one peer left.
-        peers_after = [p for t, p in log.tick_peers if t > drop.unix_s + 0.6]
-        assert peers_after and set(peers_after) == {1}
+        # From the drop on it plans around the one peer left.
+        assert reports.peers_from(drop_unix) == {tuple({1, 3} - {uid})}
+        assert result.diagnostics[uid].counters["peers_dropped"] >= 1
     figures(f"peer_loss.{autopilot}.dropped_after_max_s", max(drops))

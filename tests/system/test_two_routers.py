@@ -39,8 +39,12 @@ def test_companions_on_two_routers_see_each_other(tmp_path):
     assert ex["embedded_router"] is False
     assert ex["zenoh_routers"] == [r1.endpoint, r2.endpoint]
     assert all(c == 0 for c in ex["exit_codes"].values()), ex["exit_codes"]
-    assert ex["peers_seen"] == {"1": [2, 3], "2": [1, 3], "3": [1, 2]}
-    assert ex["max_peers_per_tick"] == {"1": 2, "2": 2, "3": 2}
+    # Every companion planned around both peers (its reports, over the bus), and its
+    # reports crossed the routers too: the recorder is a client of router 1 only.
+    diag = result.diagnostics
+    assert {u: d.peers_seen for u, d in diag.items()} == {1: (2, 3), 2: (1, 3), 3: (1, 2)}
+    assert {u: d.max_peers for u, d in diag.items()} == {1: 2, 2: 2, 3: 2}
+    assert all(d.final and d.reports_missed == 0 for d in diag.values()), diag
     for uid, stats in result.command_stats().items():
         assert stats.commands_sent >= (DURATION_S - stats.first_s) / 0.5 - 2, uid
         assert stats.max_command_gap_s <= 0.75, uid

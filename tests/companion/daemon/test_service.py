@@ -213,6 +213,7 @@ def test_a_report_every_tick_and_a_last_one_with_the_logged_counters(tmp_path, c
     assert [r.seq for r in reports] == list(range(1, ticks + 2))
     assert [r.tick for r in reports[:-1]] == list(range(ticks))
     assert reports[-1].tick == ticks - 1
+    assert [r.final for r in reports] == [False] * ticks + [True]
     t0_unix = UNIX_OFFSET_S + h.link.t0_s
     for r in reports[:-1]:
         assert r.stamp_s - (t0_unix + 0.5 * r.tick) == pytest.approx(0.0, abs=1e-6)
