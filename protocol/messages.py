@@ -412,9 +412,10 @@ class _FastState(msgspec.Struct, tag_field="type", tag="state", forbid_unknown_f
 
 
 _Count = Annotated[int, msgspec.Meta(ge=0, le=_MAX_INT)]
-# \Z, not $: Python's $ also matches before a final newline.
-_CounterName = Annotated[str, msgspec.Meta(pattern=r"^[a-z0-9_]+\Z", min_length=1,
-                                           max_length=MAX_COUNTER_NAME)]
+# The names' characters are checked in _from_fast: one str.translate over all of them
+# costs 3 us where msgspec's per-key pattern cost 100 (60 counters).
+_CounterName = Annotated[str, msgspec.Meta(min_length=1, max_length=MAX_COUNTER_NAME)]
+_NOT_NAME_CHARS = str.maketrans("", "", "abcdefghijklmnopqrstuvwxyz0123456789_")
 
 
 class _FastDiag(msgspec.Struct, tag_field="type", tag="diag", forbid_unknown_fields=True):
@@ -454,7 +455,8 @@ def _from_fast(m) -> Message | None:
                         m.mode, m.seq, m.stamp_s)
     if isinstance(m, _FastDiag):
         if len(set(m.peers_used)) != len(m.peers_used) or \
-                any(name not in m.counters for name in REQUIRED_COUNTERS):
+                any(name not in m.counters for name in REQUIRED_COUNTERS) or \
+                "".join(m.counters).translate(_NOT_NAME_CHARS):
             return None
         return CompanionReport(m.uav_id, m.tick, m.link, m.peers_used, m.plan_seq, m.counters,
                                m.final, m.seq, m.stamp_s)
