@@ -154,7 +154,7 @@ class CompanionConfig:
     stream_retry_s: float = 5.0  # re-request streams this often while they are missing
     telemetry_timeout_s: float = 2.0  # older position / attitude is not planned from
     # Diagnostics: a CompanionReport (protocol.messages) on uav/<id>/diag every this many
-    # control ticks, and one at shutdown. Every tick (1) by default: about 1.5 kB per
+    # control ticks, and one at shutdown. Every tick (1) by default: about 1.4 kB per
     # period, and a receiver sees which peers each plan used, period by period.
     diag_every_ticks: int = 1
     # Logging.
