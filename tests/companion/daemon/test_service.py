@@ -146,36 +146,6 @@ def test_bad_bus_input_is_counted_and_the_loop_goes_on(tmp_path):
     assert on_grid(cmds, 0.5, 0.0) and cmds[-1] >= 5.5 and len(cmds) == 11
 
 
-def test_peers_over_the_bus_are_planned_around_then_dropped(tmp_path):
-    h = Harness(tmp_path, duration_s=9.0)
-    peer = {}
-    seen = {}
-
-    def peer_up():
-        peer["bus"] = h.net.bus()
-        peer["bus"].declare_token(keys.alive_uav("default", 2))
-
-    def peer_plan(k):
-        t = UNIX_OFFSET_S + h.clock()
-        key, payload = plan_payload(2, [t, t + 0.5, t + 5.0], [[0, 200, 100], [10, 200, 100],
-                                                                [100, 200, 100]], k, t)
-        peer["bus"].publish(key, payload)
-
-    def look():
-        seen["peers"] = tuple(h.service.core.active_peers(UNIX_OFFSET_S + h.clock()))
-
-    h.events.append((1.0, peer_up))
-    h.events += [(1.0 + 0.5 * k, lambda k=k: peer_plan(k + 1)) for k in range(8)]
-    h.events.append((4.2, look))
-    h.events.append((5.2, lambda: peer["bus"].close()))  # token withdrawn
-    h.run()
-    c = h.service.core.counters
-    assert seen["peers"] == (2,)
-    assert c.plans_used == 8 and c.peers_dropped == 1
-    assert h.service.core.active_peers(UNIX_OFFSET_S + h.clock()) == {}
-    assert c.plans_own > 10  # our own plans echoed back, ignored
-
-
 def _peer_comes_and_goes(h: Harness, up_s: float, down_s: float) -> None:
     """UAV 2's token from ``up_s``, a plan every 0.5 s, its bus closed at ``down_s``."""
     peer = {}
@@ -194,6 +164,23 @@ def _peer_comes_and_goes(h: Harness, up_s: float, down_s: float) -> None:
     n = int((down_s - up_s) / 0.5)
     h.events += [(up_s + 0.5 * k, lambda k=k: plan(k + 1)) for k in range(n)]
     h.events.append((down_s, lambda: peer["bus"].close()))
+
+
+def test_peers_over_the_bus_are_planned_around_then_dropped(tmp_path):
+    h = Harness(tmp_path, duration_s=9.0)
+    seen = {}
+
+    def look():
+        seen["peers"] = tuple(h.service.core.active_peers(UNIX_OFFSET_S + h.clock()))
+
+    _peer_comes_and_goes(h, 1.0, 5.2)  # 8 plans, then its token is withdrawn
+    h.events.append((4.2, look))
+    h.run()
+    c = h.service.core.counters
+    assert seen["peers"] == (2,)
+    assert c.plans_used == 8 and c.peers_dropped == 1
+    assert h.service.core.active_peers(UNIX_OFFSET_S + h.clock()) == {}
+    assert c.plans_own > 10  # our own plans echoed back, ignored
 
 
 def test_a_report_every_tick_and_a_last_one_with_the_logged_counters(tmp_path, caplog):
