@@ -74,7 +74,7 @@ _FAULT_KEYS = {"planner-hang-after": "planner_hang_after_s",
 
 def parse_fault(text: str):
     """The `FaultInjection` of ``planner-hang-after=S[,hang-for=D][,hang-every=P]``."""
-    from companion.daemon.service import FaultInjection
+    from companion.daemon.fault import FaultInjection
 
     values: dict[str, float] = {}
     for part in text.split(","):

@@ -45,10 +45,8 @@ Theory of operation (the uvicorn shape). `CompanionService(config).run()` is
   token is withdrawn, peers see the delete) and the link. A second signal skips the
   wait. Exit code 0; 130 after a forced exit.
 
-Fault injection (a test hook, never for flight). `FaultInjection` makes the planner
-hang on purpose, so that tests can check the companion's and the autopilot's answer
-to a hung planner with real processes; relay-companion's hidden ``--fault`` flag sets
-it (docs/COMPANION.md, "Test hooks"). Without it nothing is injected.
+Fault injection (a test hook, never for flight): `companion.daemon.fault.FaultInjection`
+makes the planner hang on purpose; relay-companion's hidden ``--fault`` flag sets it.
 
 Logging: every repeated warning or error is rate-limited (`companion.logs`); an
 unexpected exception logs its traceback once per site, then one line per interval.
@@ -85,11 +83,12 @@ from companion.daemon.core import (
     solve,
     warm_up_request,
 )
+from companion.daemon.fault import FaultInjection
 from companion.daemon.inbox import Inbox
 from companion.logs import LogLimiter
 from companion.planners import make_planner
 from protocol import keys
-from protocol.errors import MessageError, ProtocolError
+from protocol.errors import ProtocolError
 from protocol.messages import encode
 
 __all__ = ["CompanionService", "ThreadRunner", "InlineRunner", "ServiceCounters",
@@ -161,61 +160,6 @@ class InlineRunner:
 
     def shutdown(self, wait: bool) -> None:
         return None
-
-
-@dataclass(frozen=True)
-class FaultInjection:
-    """Test hook: plans started in a hang window block until it ends (or forever).
-
-    Windows start ``planner_hang_after_s`` after the main loop starts, last
-    ``planner_hang_for_s`` (None: forever) and repeat every ``planner_hang_every_s``
-    (None: once). A plan started inside one blocks in the worker thread, as a real
-    hang would; the main thread, the commands and the heartbeats are untouched.
-    """
-
-    planner_hang_after_s: float
-    planner_hang_for_s: float | None = None
-    planner_hang_every_s: float | None = None
-
-    def __post_init__(self) -> None:
-        for name in ("planner_hang_after_s", "planner_hang_for_s", "planner_hang_every_s"):
-            value = getattr(self, name)
-            if value is None and name != "planner_hang_after_s":
-                continue
-            if isinstance(value, bool) or not isinstance(value, int | float) or \
-                    not math.isfinite(value) or value < 0:
-                raise ConfigError("--fault", f"{name}: must be a number >= 0, got {value!r}")
-        every, duration = self.planner_hang_every_s, self.planner_hang_for_s
-        if every is not None and (duration is None or not 0 < duration < every):
-            raise ConfigError("--fault", "hang-every needs 0 < hang-for < hang-every")
-
-    def hang_until(self, t_s: float) -> float | None:
-        """End of the hang window holding ``t_s`` (seconds since the loop started):
-        inf for a hang without end, None outside every window."""
-        start = self.planner_hang_after_s
-        if t_s < start:
-            return None
-        if self.planner_hang_for_s is None:
-            return math.inf
-        if self.planner_hang_every_s is not None:
-            start += math.floor((t_s - start) / self.planner_hang_every_s) * \
-                self.planner_hang_every_s
-        end = start + self.planner_hang_for_s
-        return end if t_s < end else None
-
-    def wrap(self, job: Callable[[], object], clock: Callable[[], float], t0_s: float
-             ) -> Callable[[], object]:
-        def hanging():
-            end = self.hang_until(clock() - t0_s)
-            if end == math.inf:
-                log.warning("fault injection: the planner hangs for good")
-                threading.Event().wait()
-            elif end is not None:
-                log.warning("fault injection: the planner hangs for %.2f s",
-                            end - (clock() - t0_s))
-                time.sleep(max(0.0, end - (clock() - t0_s)))
-            return job()
-        return hanging
 
 
 @dataclass
@@ -427,6 +371,10 @@ class CompanionService:
                     next_tick = t0 + k_next * period
                 else:
                     self._tick(next_tick, period)
+                    self._ticks_to_report -= 1
+                    if self._ticks_to_report <= 0:  # the tick's command and plan are out
+                        self._ticks_to_report = self.config.diag_every_ticks
+                        self._publish_report(self._tick_index)
                     self._tick_index += 1
                     next_tick = t0 + self._tick_index * period
                 self._input_spent_s = 0.0  # a new control period: a new input budget
@@ -449,15 +397,6 @@ class CompanionService:
         payload = core.state_message(tick_unix)
         if payload is not None:
             self._publish(core.state_key, payload)
-        self._submit_plan(tick_mono, tick_unix, period)
-        self._ticks_to_report -= 1
-        if self._ticks_to_report <= 0:
-            self._ticks_to_report = self.config.diag_every_ticks
-            self._publish_report(self._tick_index)
-
-    def _submit_plan(self, tick_mono: float, tick_unix: float, period: float) -> None:
-        """Prepare the plan for the next tick and hand it to the planner thread."""
-        core = self.core
         if self._future is not None:
             self.counters.plans_overrun += 1
             return  # the previous plan is still running; it will come late
@@ -582,23 +521,16 @@ class CompanionService:
 
     def _publish_report(self, tick: int, values: dict[str, int] | None = None, *,
                         final: bool = False) -> None:
-        """One CompanionReport of tick ``tick`` on the diag key, with ``values`` (default:
-        `counter_values` now) as its counters."""
-        core = self.core
+        """One CompanionReport of tick ``tick`` (counters: ``values``, default now)."""
         try:
-            report = core.report(self.unix(self._clock()), tick,
-                                 self.counter_values() if values is None else values,
-                                 final=final)
-            payload = encode(report)
-        except MessageError as exc:  # a counter set beyond the message's bounds
+            payload = encode(self.core.report(
+                self.unix(self._clock()), tick,
+                self.counter_values() if values is None else values, final=final))
+        except Exception:  # beyond the message's bounds, or a bug: never stop the loop
             self.counters.publish_errors += 1
-            self._log.warn("diag", "diagnostics not publishable: %s", exc)
+            self._log.exception("diag", "the diagnostics of tick %d were not published", tick)
             return
-        except Exception:  # a bug in the report must not stop the loop
-            self.counters.handler_errors += 1
-            self._log.exception("diag", "building the diagnostics of tick %d failed", tick)
-            return
-        self._publish(core.diag_key, payload)
+        self._publish(self.core.diag_key, payload)
 
     def log_counters(self, values: dict[str, int] | None = None) -> None:
         if self.core is None:
