@@ -407,21 +407,18 @@ class LiveMission:
         return result
 
     def _wait_for_final_reports(self, codes: dict[str, int]) -> None:
-        """Every companion that stopped cleanly sent a last report at its shutdown; take
-        them in (waiting at most ``_FINAL_REPORT_WAIT_S`` for one still on its way)."""
-        ids = [u.id for u in self.scenario.uavs if codes.get(f"companion-{u.id}") == 0] \
-            if self.scenario is not None else []
+        """Take in the last report each companion that stopped cleanly sent at its
+        shutdown (waiting at most ``_FINAL_REPORT_WAIT_S`` for one still on its way)."""
+        ids = [u.id for u in self.scenario.uavs if codes.get(f"companion-{u.id}") == 0]
         deadline = time.monotonic() + _FINAL_REPORT_WAIT_S
         while True:
             self.truth.poll()
             missing = [i for i in ids if not self.reports(i).final]
-            if not missing:
-                return
-            if time.monotonic() >= deadline:
-                log.warning("no last diagnostics from companions %s after %.1f s", missing,
-                            _FINAL_REPORT_WAIT_S)
-                return
+            if not missing or time.monotonic() >= deadline:
+                break
             time.sleep(0.01)
+        if missing:
+            log.warning("no last diagnostics from companions %s", missing)
 
     # -- after the run -------------------------------------------------------------------
     def to_mission_time(self, unix_s: float) -> float:
@@ -480,9 +477,8 @@ class LiveMission:
 
     def reports(self, uav_id: int) -> ReportLog:
         """Companion ``uav_id``'s CompanionReports so far (empty before the first)."""
-        if self.truth is None:
-            return ReportLog(uav_id)
-        return self.truth.reports.get(uav_id) or ReportLog(uav_id)
+        got = self.truth.reports.get(uav_id) if self.truth is not None else None
+        return got if got is not None else ReportLog(uav_id)
 
     def _extras(self, codes: dict[str, int]) -> dict[str, Any]:
         sc = self.scenario
