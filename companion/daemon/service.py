@@ -35,16 +35,18 @@ Theory of operation (the uvicorn shape). `CompanionService(config).run()` is
   A tick reached more than ``late_tick_fraction`` T late (the process was stalled) is
   skipped, and so is every grid tick already past: the loop moves to the next tick on
   the grid and counts the missed ones.
+  Every ``diag_every_ticks`` ticks, once the plan is on its way, the tick ends by
+  publishing a `CompanionReport` (``core.report``: the counters, the peers of the plan
+  just prepared, the link state) on the diag key: a few dozen counters copied into a
+  dict and one small JSON payload, after the command and never before it.
 * shutdown (SIGINT or SIGTERM; handlers only set flags) waits for a running plan (at
   most ``_PLAN_WAIT_S``: the worker is a daemon thread, so a hung planner cannot hold
-  the process), logs the counters, closes the bus (the token is withdrawn, peers see
-  the delete) and the link. A second signal skips the wait. Exit code 0; 130 after a
-  forced exit.
+  the process), publishes a last report and logs the same counters, closes the bus (the
+  token is withdrawn, peers see the delete) and the link. A second signal skips the
+  wait. Exit code 0; 130 after a forced exit.
 
-Fault injection (a test hook, never for flight). `FaultInjection` makes the planner
-hang on purpose, so that tests can check the companion's and the autopilot's answer
-to a hung planner with real processes; relay-companion's hidden ``--fault`` flag sets
-it (docs/COMPANION.md, "Test hooks"). Without it nothing is injected.
+Fault injection (a test hook, never for flight): `companion.daemon.fault.FaultInjection`
+makes the planner hang on purpose; relay-companion's hidden ``--fault`` flag sets it.
 
 Logging: every repeated warning or error is rate-limited (`companion.logs`); an
 unexpected exception logs its traceback once per site, then one line per interval.
@@ -81,11 +83,13 @@ from companion.daemon.core import (
     solve,
     warm_up_request,
 )
+from companion.daemon.fault import FaultInjection
 from companion.daemon.inbox import Inbox
 from companion.logs import LogLimiter
 from companion.planners import make_planner
 from protocol import keys
 from protocol.errors import ProtocolError
+from protocol.messages import encode
 
 __all__ = ["CompanionService", "ThreadRunner", "InlineRunner", "ServiceCounters",
            "FaultInjection", "IdentityConflict"]
@@ -158,61 +162,6 @@ class InlineRunner:
         return None
 
 
-@dataclass(frozen=True)
-class FaultInjection:
-    """Test hook: plans started in a hang window block until it ends (or forever).
-
-    Windows start ``planner_hang_after_s`` after the main loop starts, last
-    ``planner_hang_for_s`` (None: forever) and repeat every ``planner_hang_every_s``
-    (None: once). A plan started inside one blocks in the worker thread, as a real
-    hang would; the main thread, the commands and the heartbeats are untouched.
-    """
-
-    planner_hang_after_s: float
-    planner_hang_for_s: float | None = None
-    planner_hang_every_s: float | None = None
-
-    def __post_init__(self) -> None:
-        for name in ("planner_hang_after_s", "planner_hang_for_s", "planner_hang_every_s"):
-            value = getattr(self, name)
-            if value is None and name != "planner_hang_after_s":
-                continue
-            if isinstance(value, bool) or not isinstance(value, int | float) or \
-                    not math.isfinite(value) or value < 0:
-                raise ConfigError("--fault", f"{name}: must be a number >= 0, got {value!r}")
-        every, duration = self.planner_hang_every_s, self.planner_hang_for_s
-        if every is not None and (duration is None or not 0 < duration < every):
-            raise ConfigError("--fault", "hang-every needs 0 < hang-for < hang-every")
-
-    def hang_until(self, t_s: float) -> float | None:
-        """End of the hang window holding ``t_s`` (seconds since the loop started):
-        inf for a hang without end, None outside every window."""
-        start = self.planner_hang_after_s
-        if t_s < start:
-            return None
-        if self.planner_hang_for_s is None:
-            return math.inf
-        if self.planner_hang_every_s is not None:
-            start += math.floor((t_s - start) / self.planner_hang_every_s) * \
-                self.planner_hang_every_s
-        end = start + self.planner_hang_for_s
-        return end if t_s < end else None
-
-    def wrap(self, job: Callable[[], object], clock: Callable[[], float], t0_s: float
-             ) -> Callable[[], object]:
-        def hanging():
-            end = self.hang_until(clock() - t0_s)
-            if end == math.inf:
-                log.warning("fault injection: the planner hangs for good")
-                threading.Event().wait()
-            elif end is not None:
-                log.warning("fault injection: the planner hangs for %.2f s",
-                            end - (clock() - t0_s))
-                time.sleep(max(0.0, end - (clock() - t0_s)))
-            return job()
-        return hanging
-
-
 @dataclass
 class ServiceCounters:
     handler_errors: int = 0  # unexpected errors while handling one input
@@ -283,6 +232,7 @@ class CompanionService:
         self._future: Future | None = None
         self._request: PlanRequest | None = None
         self._tick_index = 0
+        self._ticks_to_report = 1  # ticks until the next CompanionReport
         self._loop_t0 = 0.0
         self._started = False
 
@@ -421,6 +371,10 @@ class CompanionService:
                     next_tick = t0 + k_next * period
                 else:
                     self._tick(next_tick, period)
+                    self._ticks_to_report -= 1
+                    if self._ticks_to_report <= 0:  # the tick's command and plan are out
+                        self._ticks_to_report = self.config.diag_every_ticks
+                        self._publish_report(self._tick_index)
                     self._tick_index += 1
                     next_tick = t0 + self._tick_index * period
                 self._input_spent_s = 0.0  # a new control period: a new input budget
@@ -553,21 +507,36 @@ class CompanionService:
             self.counters.publish_errors += 1
             self._log.warn("publish", "publish on %s failed: %s", key, exc)
 
-    def log_counters(self) -> None:
-        if self.core is None:
-            return
-        values = self.core.counters.as_dict()
-        values.update(self.counters.__dict__)
-        values.update(self._inbox.shed())
-        # Gauges: the tracks held now (stale: no fix for stale_timeout_s, as of the last
-        # tick) and the most the inbox has held.
-        tracker = self.core.tracker
-        stale = sum(tracker.track(v).stale for v in tracker.vehicle_ids)
-        values.update(tracks_live=len(tracker) - stale, tracks_stale=stale,
-                      inbox_peak_kib=self._inbox.peak_bytes // 1024)
+    def counter_values(self) -> dict[str, int]:
+        """The core's counters, this shell's, the inbox's shed samples, the inbox peak (a
+        gauge: the most it has held), the MAVLink link's, then the track gauges
+        (`CompanionCore.counter_values`)."""
+        extra = dict(self.counters.__dict__)
+        extra.update(self._inbox.shed())
+        extra["inbox_peak_kib"] = self._inbox.peak_bytes // 1024
         link = getattr(self.link, "counters", None)
         if link is not None:
-            values.update({f"mavlink_{k}": v for k, v in link.__dict__.items()})
+            extra.update({f"mavlink_{k}": v for k, v in link.__dict__.items()})
+        return self.core.counter_values(extra)
+
+    def _publish_report(self, tick: int, values: dict[str, int] | None = None, *,
+                        final: bool = False) -> None:
+        """One CompanionReport of tick ``tick`` (counters: ``values``, default now)."""
+        try:
+            payload = encode(self.core.report(
+                self.unix(self._clock()), tick,
+                self.counter_values() if values is None else values, final=final))
+        except Exception:  # beyond the message's bounds, or a bug: never stop the loop
+            self.counters.publish_errors += 1
+            self._log.exception("diag", "the diagnostics of tick %d were not published", tick)
+            return
+        self._publish(self.core.diag_key, payload)
+
+    def log_counters(self, values: dict[str, int] | None = None) -> None:
+        if self.core is None:
+            return
+        if values is None:
+            values = self.counter_values()
         text = ", ".join(f"{k} {v}" for k, v in values.items() if v)
         log.info("counters: %s", text or "all zero")
 
@@ -575,7 +544,11 @@ class CompanionService:
         if self._runner is not None:
             self._runner.shutdown(wait=not self.force_exit)
         if self._started:
-            self.log_counters()
+            # The last report and the last counters line: the same values.
+            values = self.counter_values()
+            if self.bus is not None:
+                self._publish_report(max(0, self._tick_index - 1), values, final=True)
+            self.log_counters(values)
         if self._token is not None:
             try:
                 self._token.undeclare()
