@@ -372,7 +372,11 @@ def _check_system(comp_log: Path, tlog: Path, plans: Recorder, expected: Counter
     assert np.diff([t for t, _ in ours]).max() < 1.5
     assert all(b.seq > a.seq for (_, a), (_, b) in zip(ours, ours[1:], strict=False))
     # -- the log did not flood: rate-limited warnings ------------------------------------
-    window = [(t, level) for t, level, _ in log_lines(comp_log) if t0 <= t <= t1]
+    # From the first commanded tick on: the start-up lines (ready, the fence, the mode),
+    # a fixed burst, may fall into the fuzz's first second on a loaded machine.
+    lines = log_lines(comp_log)
+    t_engaged = next((t for t, _, line in lines if "autopilot in GUIDED" in line), t0)
+    window = [(t, level) for t, level, _ in lines if max(t0, t_engaged) <= t <= t1]
     per_second = Counter(int(t) for t, _ in window)
     warnings = sum(level == "WARNING" for _, level in window)
     assert max(per_second.values()) <= 15, per_second.most_common(3)
