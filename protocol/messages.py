@@ -19,6 +19,9 @@ plus its own fields (units in the names):
 strictly and raises `MessageError` naming the field for anything malformed: not UTF-8,
 not JSON, NaN or infinity, a wrong type, a missing or unknown field, an absurd value, or
 a payload over `MAX_PAYLOAD_BYTES`. Receivers log, count and drop such payloads.
+A transport hands on a sample larger than its limit as an `Oversized` record of its
+size instead of its bytes (`protocol.links.bus`), so that a flood of huge samples is
+never copied; receivers count it as one more invalid payload.
 
 Two decoders, one verdict. The reference is hand-written (`decode_reference`, on
 `protocol.fields`): it says what is valid and names the bad field. In front of it,
@@ -49,6 +52,7 @@ __all__ = [
     "SCHEMA_VERSION",
     "MAX_PAYLOAD_BYTES",
     "MAX_COORD_M",
+    "Oversized",
     "GroundFix",
     "TruthSample",
     "Plan",
@@ -65,6 +69,14 @@ MAX_COORD_M = 1.0e6  # |ENU coordinate| beyond 1000 km is not a relay mission
 MAX_PLAN_POINTS = 256
 _MIN_STAMP_S = 0.0
 _MAX_STAMP_S = 1.0e11  # far beyond any real UNIX time, well inside float precision
+
+
+@dataclass(frozen=True)
+class Oversized:
+    """Stands for a sample too large to copy: its size, and the transport's limit."""
+
+    size_bytes: int
+    limit_bytes: int
 
 
 @dataclass(frozen=True)

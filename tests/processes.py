@@ -62,11 +62,10 @@ class Recorder:
 
 
 def mavutil():
-    os.environ["MAVLINK20"] = "1"
-    from pymavlink import mavutil as mu
+    """pymavlink's mavutil set to MAVLink 2 and the ardupilotmega dialect."""
+    from protocol.links.mavlink import open_mavutil
 
-    mu.set_dialect("ardupilotmega")
-    return mu
+    return open_mavutil()
 
 
 def log_lines(path: Path) -> list[tuple[float, str, str]]:

@@ -29,16 +29,15 @@ found again. Until the first pin a udpin link cannot send; what is written is co
 ``unsent``. Without signing the pin is only as good as the first heartbeat heard; with
 it, only a key holder can pin.
 
-MAVLink 2 signing (``signing``, `protocol.signing`): outgoing frames are signed with
-link id 0 and timestamps from a `protocol.signing.TimestampClock` persisted beside the
-key (``KEYFILE.<uav id>-191.timestamp``), incoming frames are verified by the guarded
-`SigningVerifier`.
+MAVLink 2 signing (``signing``, `protocol.links.signing.LinkSigning`): outgoing frames
+are signed with link id 0 and timestamps from a `protocol.signing.TimestampClock`
+persisted beside the key (``KEYFILE.<uav id>-191.timestamp``), incoming frames are
+verified by the guarded `protocol.signing.SigningVerifier`.
 
-`check_mavlink_url` validates a URL before anything is opened (pymavlink would print
-or raise something obscure), raising `AutopilotLinkError` naming ``--mavlink``. A
-``udpin:`` port already bound on this host is such an error too: the socket is bound
-without ``SO_REUSEADDR``, so a second process cannot share the port and take the
-autopilot's datagrams.
+`open` validates the URL before anything is opened (`protocol.links.mavlink`), raising
+`AutopilotLinkError` naming ``--mavlink``. A ``udpin:`` port already bound on this host
+is such an error too: the socket is bound without ``SO_REUSEADDR``, so a second process
+cannot share the port and take the autopilot's datagrams.
 """
 
 from __future__ import annotations
@@ -46,7 +45,6 @@ from __future__ import annotations
 import errno
 import logging
 import math
-import os
 import select
 import socket
 import time
@@ -56,19 +54,18 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Protocol
 
-from protocol.errors import ProtocolError
-from protocol.mavlink_commands import companion_heartbeat, mavlink2
-from protocol.mavlink_input import FrameReader, Verdict, WarnLimiter
-from protocol.signing import (
-    SigningVerifier,
-    TimestampClock,
-    enable_outgoing,
-    key_file_warning,
-    load_key,
-    read_timestamp_file,
-    timestamp_path,
-    write_timestamp_file,
+from protocol.links.logs import DropWarner
+from protocol.links.mavlink import (
+    LinkError,
+    check_mavlink_url,
+    drain,
+    open_connection,
+    open_mavutil,
+    parse_mavlink_url,
 )
+from protocol.links.signing import LinkSigning
+from protocol.mavlink_commands import companion_heartbeat, mavlink2
+from protocol.mavlink_input import FrameReader, Verdict
 
 __all__ = ["AutopilotLinkError", "LinkCounters", "Transport", "UdpTransport",
            "MavutilTransport", "MemoryTransport", "LinkSigning", "AutopilotLink",
@@ -76,57 +73,11 @@ __all__ = ["AutopilotLinkError", "LinkCounters", "Transport", "UdpTransport",
 
 log = logging.getLogger(__name__)
 
-_NET_SCHEMES = ("udpin", "udpout", "udp", "tcpin", "tcp")
 _RX_BUDGET = 500  # reads per receive() call, so a flood cannot stall the loop
 _UDP_MAX = 65535
 _CHUNK = 4096  # bytes per read of a stream transport
 
-
-class AutopilotLinkError(ProtocolError):
-    """A --mavlink URL that cannot be used or opened."""
-
-
-def check_mavlink_url(url: str) -> str:
-    """``url`` if pymavlink can open it as a network link or a serial device."""
-    if not isinstance(url, str) or not url:
-        raise AutopilotLinkError("--mavlink", f"expected a URL, got {url!r}")
-    scheme, sep, rest = url.partition(":")
-    if scheme in _NET_SCHEMES and sep:
-        host, sep2, port_text = rest.rpartition(":")
-        if not sep2 or not host:
-            raise AutopilotLinkError("--mavlink", f"{url!r}: expected {scheme}:HOST:PORT")
-        try:
-            port = int(port_text)
-        except ValueError:
-            raise AutopilotLinkError("--mavlink", f"{url!r}: port {port_text!r} is not a "
-                                                  "number") from None
-        listening = scheme in ("udpin", "udp", "tcpin")
-        if not (0 if listening else 1) <= port <= 65535:
-            raise AutopilotLinkError("--mavlink", f"{url!r}: port {port} out of range")
-        try:
-            socket.getaddrinfo(host, port)
-        except OSError as exc:
-            raise AutopilotLinkError("--mavlink", f"{url!r}: cannot resolve host {host!r} "
-                                                  f"({exc})") from None
-        return url
-    device = url.split(",", 1)[0]
-    if device.startswith("/dev/") or device.upper().startswith("COM"):
-        baud = url.split(",", 1)[1] if "," in url else "115200"
-        if not baud.isdigit() or int(baud) <= 0:
-            raise AutopilotLinkError("--mavlink", f"{url!r}: baud {baud!r} is not a number")
-        return url
-    raise AutopilotLinkError("--mavlink", f"{url!r}: unsupported URL; use udpin:HOST:PORT, "
-                             "udpout:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT or a serial "
-                             "device such as /dev/ttyACM0,921600")
-
-
-def open_mavutil():
-    """pymavlink's mavutil set to MAVLink 2 and the ardupilotmega dialect."""
-    os.environ["MAVLINK20"] = "1"
-    from pymavlink import mavutil
-
-    mavutil.set_dialect("ardupilotmega")
-    return mavutil
+AutopilotLinkError = LinkError  # a --mavlink URL that cannot be used or opened
 
 
 # -- transports -------------------------------------------------------------------------
@@ -299,30 +250,6 @@ _VERDICT_COUNTER = {Verdict.BAD_DATA: "bad_frames", Verdict.TRUNCATED: "truncate
                     Verdict.REPLAYED: "replayed", Verdict.STALE: "stale"}
 
 
-@dataclass(eq=False)
-class LinkSigning:
-    """MAVLink 2 signing of one link: the key, our timestamp clock, where it persists."""
-
-    key: bytes
-    clock: TimestampClock
-    timestamp_file: Path | None = None
-
-    def __repr__(self) -> str:  # never show the key
-        return f"LinkSigning(timestamp_file={self.timestamp_file})"
-
-    @classmethod
-    def from_key_file(cls, path: str | Path, system_id: int, component_id: int
-                      ) -> LinkSigning:
-        """Load the key (`protocol.signing.load_key`) and the persisted timestamp."""
-        key = load_key(path)
-        warning = key_file_warning(path)
-        if warning:
-            log.warning("%s", warning)
-        ts_file = timestamp_path(path, system_id, component_id)
-        floor = read_timestamp_file(ts_file) or 0
-        return cls(key, TimestampClock(floor), ts_file)
-
-
 class _TransportWriter:
     """The file-like object pymavlink's MAVLink.send writes the packed frame to."""
 
@@ -370,13 +297,12 @@ class AutopilotLink:
                                      srcComponent=int(component_id))
         verifier = None
         if signing is not None:
-            enable_outgoing(self._mav, signing.key, link_id=0)
-            verifier = SigningVerifier(signing.key, signing.clock)
+            signing.sign_outgoing(self._mav, link_id=0)
+            verifier = signing.verifier()
         self._reader = FrameReader(verifier, datagrams=transport.datagrams)
         self._pinned: Address | None = None
         self._pinned_heard_s = -math.inf
-        self._warn = WarnLimiter(warn_interval_s)
-        self._warned: dict[str, int] = {}
+        self._drops = DropWarner(log, "MAVLink input", warn_interval_s)
         self._next_heartbeat_s: float | None = None
         self._last_write_ok = True
         self._closed = False
@@ -388,23 +314,16 @@ class AutopilotLink:
              warn_interval_s: float = 5.0) -> AutopilotLink:
         """Open ``url`` (validated first); `AutopilotLinkError` if it cannot be opened,
         `protocol.signing.SigningKeyError` for a bad key file."""
-        check_mavlink_url(url)
+        parsed = parse_mavlink_url(url)
         signing = None
         if signing_key is not None:
             signing = LinkSigning.from_key_file(signing_key, source_system, source_component)
-        scheme = url.partition(":")[0]
         try:
-            if scheme in ("udpin", "udp", "udpout"):
+            if parsed.scheme in ("udpin", "udp", "udpout"):
                 transport: Transport = UdpTransport(url)
             else:
-                mavutil = open_mavutil()
-                device, baud = url, 115200
-                if "," in url and scheme not in _NET_SCHEMES:
-                    device, baud_text = url.split(",", 1)
-                    baud = int(baud_text)
-                transport = MavutilTransport(mavutil.mavlink_connection(
-                    device, baud=baud, source_system=source_system,
-                    source_component=source_component))
+                transport = MavutilTransport(open_connection(
+                    parsed, source_system=source_system, source_component=source_component))
         except AutopilotLinkError:
             raise
         except Exception as exc:  # OSError, SerialException, pymavlink's own errors
@@ -448,14 +367,7 @@ class AutopilotLink:
         """The accepted messages that have arrived (at most ``budget`` reads)."""
         out = []
         c = self.counters
-        for _ in range(budget):
-            try:
-                data, address = self.transport.recv()
-            except Exception as exc:  # a reset TCP peer, a serial error: try next pass
-                log.debug("MAVLink receive error: %s", exc)
-                break
-            if not data:
-                break
+        for data, address in drain(self.transport.recv, budget):
             now_s = self._clock()
             if not self._accepts(address, now_s):
                 c.foreign += 1
@@ -471,44 +383,15 @@ class AutopilotLink:
                         (msg.get_srcSystem(), msg.get_srcComponent()) == self.autopilot:
                     self._pin(address, now_s)
                 out.append(msg)
-        self._warn_bad_input()
+        self._drops.warn(c.as_dict(), _BAD_KINDS, self._clock())
         return out
 
-    def _warn_bad_input(self) -> None:
-        now_s = self._clock()
-        for kind in _BAD_KINDS:
-            total = getattr(self.counters, kind)
-            previous = self._warned.get(kind, 0)
-            if total > previous and self._warn.due(kind, now_s) is not None:
-                log.warning("MAVLink input: %d %s frame(s) dropped since the last warning "
-                            "(%d in all)", total - previous, kind, total)
-                self._warned[kind] = total
-
     # -- output -----------------------------------------------------------------------
-    def _next_timestamp(self) -> int:
-        clock = self.signing.clock
-        ts = clock.next(self._unix_clock())
-        mark = clock.lease()
-        if mark is not None:
-            self._persist_timestamp(mark)
-        return ts
-
-    def _persist_timestamp(self, value: int) -> None:
-        path = self.signing.timestamp_file if self.signing is not None else None
-        if path is None:
-            return
-        try:
-            write_timestamp_file(path, value)
-        except OSError as exc:
-            if self._warn.due("timestamp-file", self._clock()) is not None:
-                log.warning("cannot persist the signing timestamp in %s: %s (timestamps "
-                            "still follow the wall clock)", path, exc)
-
     def send(self, msg) -> bool:
         """Send one message; False (and counted) if it could not be sent."""
         try:
             if self.signing is not None:
-                self._mav.signing.timestamp = self._next_timestamp()
+                self.signing.stamp(self._mav, self._unix_clock())
             self._mav.send(msg)
         except Exception as exc:  # a dead TCP peer, a full buffer, a bad field: drop
             self.counters.send_errors += 1
@@ -550,7 +433,7 @@ class AutopilotLink:
             return
         self._closed = True
         if self.signing is not None:
-            self._persist_timestamp(self.signing.clock.last)
+            self.signing.close()
         try:
             self.transport.close()
         except OSError as exc:

@@ -28,12 +28,12 @@ import logging
 import sys
 from pathlib import Path
 
-from companion.daemon.autopilot_link import check_mavlink_url
 from companion.daemon.autopilot_setup import AUTOPILOTS, STYLES
-from companion.daemon.bus import zenoh_config
 from companion.daemon.config import LOG_LEVELS, build_config, load_toml
 from companion.planners import PLANNERS
 from protocol.errors import ProtocolError
+from protocol.links.mavlink import check_mavlink_url
+from protocol.links.zenoh_config import zenoh_config
 from protocol.signing import load_key
 
 __all__ = ["build_parser", "config_from_args", "parse_fault", "main"]

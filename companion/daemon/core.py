@@ -90,7 +90,7 @@ match the payload, and replayed or old sequence numbers (`SequenceGuard`) are co
 logged at most once per ``invalid_log_interval_s`` per kind, and dropped; nothing
 already received is lost. On top of the schema (`protocol.messages`):
 
-* a payload the bus did not copy because it was too large (`bus.Oversized`) is invalid;
+* a payload the bus did not copy because it was too large (`Oversized`) is invalid;
 * time: a fix is taken only if its stamp lies within the tracker's ``dead_timeout_s``
   of its arrival, a plan only if its stamp lies within ``peer_timeout_s`` and its
   trajectory overlaps [now - peer_timeout_s, now + peer_timeout_s] (counted
@@ -130,7 +130,6 @@ from companion.daemon.autopilot_setup import (
     ardupilot_mode_name,
     profile_of,
 )
-from companion.daemon.bus import Oversized
 from companion.daemon.config import CompanionConfig
 from companion.fixed_wing import advance
 from companion.network import Obstructing
@@ -147,7 +146,7 @@ from protocol.mavlink_commands import (
     set_message_interval,
     set_mode,
 )
-from protocol.messages import MAX_COORD_M, GroundFix, Plan, UavState, decode_as, encode
+from protocol.messages import MAX_COORD_M, GroundFix, Oversized, Plan, UavState, decode_as, encode
 from protocol.params import FleetParams
 from protocol.scenario import Scenario
 from protocol.telemetry import AircraftTelemetry, wrap_pi

@@ -24,7 +24,7 @@ shed per key, so that one flooding key cannot starve the others:
 Why not Zenoh's own `RingChannel` handler: it keeps the newest N samples of a
 subscriber, not of a key, so one flooding key would push every other key's samples out
 of the ring, and what it drops it drops uncounted. The bus runs the callback on Zenoh's
-receiving thread (`companion.daemon.bus`), which costs a few microseconds a sample.
+receiving thread (`protocol.links.bus`), which costs a few microseconds a sample.
 
 Memory: at most (``max_keys`` + number of known keys) x ``key_bytes`` bytes of
 samples, whatever the input rate (each sample is charged its length plus

@@ -46,7 +46,7 @@ hang on purpose, so that tests can check the companion's and the autopilot's ans
 to a hung planner with real processes; relay-companion's hidden ``--fault`` flag sets
 it (docs/COMPANION.md, "Test hooks"). Without it nothing is injected.
 
-Logging: every repeated warning or error is rate-limited (`companion.logs`); an
+Logging: every repeated warning or error is rate-limited (`protocol.links.logs`); an
 unexpected exception logs its traceback once per site, then one line per interval.
 
 Time base: the core works in UNIX seconds (fix stamps and plans are UNIX times), taken
@@ -71,7 +71,6 @@ import numpy as np
 
 from companion import kalman
 from companion.daemon.autopilot_link import AutopilotLink
-from companion.daemon.bus import Bus, ZenohBus, zenoh_config
 from companion.daemon.config import CompanionConfig, ConfigError
 from companion.daemon.core import (
     CompanionCore,
@@ -82,10 +81,12 @@ from companion.daemon.core import (
     warm_up_request,
 )
 from companion.daemon.inbox import Inbox
-from companion.logs import LogLimiter
 from companion.planners import make_planner
 from protocol import keys
 from protocol.errors import ProtocolError
+from protocol.links.bus import Bus, ZenohBus
+from protocol.links.logs import LogLimiter
+from protocol.links.zenoh_config import zenoh_config
 
 __all__ = ["CompanionService", "ThreadRunner", "InlineRunner", "ServiceCounters",
            "FaultInjection", "IdentityConflict"]

@@ -45,10 +45,8 @@ import argparse
 import errno
 import logging
 import math
-import os
 import select
 import signal
-import socket
 import struct
 import sys
 import time
@@ -56,26 +54,27 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from protocol.errors import ProtocolError
-from protocol.mavlink_commands import mode_number
-from protocol.mavlink_input import Frame, FrameReader, Verdict, WarnLimiter
-from protocol.signing import (
-    SigningVerifier,
-    TimestampClock,
-    enable_outgoing,
-    key_file_warning,
-    load_key,
-    read_timestamp_file,
-    timestamp_path,
-    write_timestamp_file,
+from protocol.links.logs import DropWarner
+from protocol.links.mavlink import (
+    LinkError,
+    check_mavlink_url,
+    drain,
+    is_datagram_link,
+    open_connection,
+    parse_mavlink_url,
 )
+from protocol.links.signing import LinkSigning, load_signing_key
+from protocol.mavlink_commands import mode_number
+from protocol.mavlink_input import Frame, FrameReader, Verdict
 from sitl_sim.autopilot.param_sets import ARDUPILOT_RELEASES, PROFILES, PX4_RELEASES
 
 __all__ = ["SitlConfig", "SitlServer", "LinkError", "check_link_url", "build_parser", "main"]
 
 log = logging.getLogger(__name__)
 
-_NET_SCHEMES = ("udpin", "udpout", "udp", "udpbcast", "tcpin", "tcp")
-_OTHER_SCHEMES = ("mcast", "uds", "unix", "ws", "wss", "wsserver")  # passed to pymavlink
+# Beyond the companion's URLs: UDP broadcast, and schemes handed to pymavlink unchecked.
+_URL_RULES = {"extra_schemes": ("udpbcast",),
+              "passthrough": ("mcast", "uds", "unix", "ws", "wss", "wsserver")}
 _RX_BUDGET = 500  # datagrams (or stream chunks) per link per pass
 _CHUNK = 4096  # bytes per read of a stream link
 _WARN_INTERVAL_S = 5.0  # at most one warning per kind of bad input this often
@@ -87,51 +86,14 @@ _STATS_EVERY_S = 10.0
 _KEY_PROVEN = frozenset({Verdict.OK, Verdict.UNKNOWN, Verdict.REPLAYED, Verdict.STALE})
 
 
-class LinkError(ProtocolError):
-    """A --link URL that cannot be used."""
-
-
 def default_link(uav_id: int) -> str:
     """``udpout:127.0.0.1:<14540 + N - 1>``, where a companion listens for UAV N."""
     return f"udpout:127.0.0.1:{14540 + uav_id - 1}"
 
 
 def check_link_url(url: str) -> str:
-    """Validate a pymavlink connection URL; raise `LinkError` with the reason if bad."""
-    scheme, sep, rest = url.partition(":")
-    if scheme in _NET_SCHEMES and sep:
-        host, sep2, port_text = rest.rpartition(":")
-        if not sep2 or not host:
-            raise LinkError("--link", f"{url!r}: expected {scheme}:HOST:PORT")
-        try:
-            port = int(port_text)
-        except ValueError:
-            raise LinkError("--link", f"{url!r}: port {port_text!r} is not a number") from None
-        listening = scheme in ("udpin", "udp", "tcpin")
-        if not (0 if listening else 1) <= port <= 65535:
-            raise LinkError("--link", f"{url!r}: port {port} out of range")
-        try:
-            socket.getaddrinfo(host, port)
-        except OSError as exc:
-            raise LinkError("--link", f"{url!r}: cannot resolve host {host!r} ({exc})") from None
-        return url
-    if scheme in _OTHER_SCHEMES and sep:
-        return url
-    device, _ = _split_baud(url)
-    if device.startswith("/dev/") or device.upper().startswith("COM"):
-        return url  # a serial device, optionally ",BAUD"
-    raise LinkError("--link", f"{url!r}: unsupported URL; use udpin:HOST:PORT, "
-                    "udpout:HOST:PORT, tcpin:HOST:PORT, tcp:HOST:PORT or a serial device")
-
-
-def _split_baud(url: str) -> tuple[str, int]:
-    """A serial ``DEVICE,BAUD`` split in two (115200 by default); other URLs unchanged."""
-    device, sep, baud = url.partition(",")
-    if sep and (device.startswith("/dev/") or device.upper().startswith("COM")):
-        if not baud.isdigit() or int(baud) == 0:
-            raise LinkError("--link", f"{url!r}: baud rate {baud!r} is not a positive integer")
-        return device, int(baud)
-    return url, 115200
+    """Validate a pymavlink connection URL; raise `LinkError` naming ``--link`` if bad."""
+    return check_mavlink_url(url, "--link", **_URL_RULES)
 
 
 def _wind(text: str) -> tuple[float, float]:
@@ -306,10 +268,8 @@ class SitlServer:
         self._tlog: _Tlog | None = None
         self._unix0 = time.time()
         self._key: bytes | None = None
-        self._clock: TimestampClock | None = None
-        self._timestamp_file: Path | None = None
-        self._warn = WarnLimiter(_WARN_INTERVAL_S)
-        self._warned_counts: dict[str, int] = {}
+        self._signing: LinkSigning | None = None
+        self._drops = DropWarner(log, "input", _WARN_INTERVAL_S)
 
     # -- lifecycle -------------------------------------------------------------------
     def run(self) -> int:
@@ -329,10 +289,7 @@ class SitlServer:
         for url in cfg.links:
             check_link_url(url)
         if cfg.signing_key is not None:  # first, so that a bad key file fails at once
-            self._key = load_key(cfg.signing_key)
-            warning = key_file_warning(cfg.signing_key)
-            if warning:
-                log.warning("%s", warning)
+            self._key = load_signing_key(cfg.signing_key)
         scenario = load_scenario(cfg.scenario_path)
         ap_config = AutopilotConfig.from_scenario(scenario, cfg.uav_id, n_links=len(cfg.links),
                                                   wind_enu_m_s=cfg.wind_enu_m_s,
@@ -340,24 +297,21 @@ class SitlServer:
         if cfg.initial_mode is not None:
             ap_config = replace(ap_config, initial_mode=cfg.initial_mode)
         self.autopilot = make_autopilot(ap_config)
-        verifier = self._signing(ap_config.component_id) if self._key is not None else None
-        mavutil = _mavutil()
+        verifier = None
+        if self._key is not None:
+            self._signing = LinkSigning.from_key(self._key, cfg.signing_key, cfg.uav_id,
+                                                 ap_config.component_id)
+            log.info("MAVLink 2 signing on every link; timestamps persist in %s",
+                     self._signing.timestamp_file)
+            verifier = self._signing.verifier()
         for url in cfg.links:
-            device, baud = _split_baud(url)
-            try:
-                conn = mavutil.mavlink_connection(device, baud=baud, source_system=cfg.uav_id,
-                                                  source_component=ap_config.component_id)
-            except ModuleNotFoundError as exc:  # serial links need pyserial
-                raise LinkError("--link", f"{url!r}: cannot open: {exc} (install pyserial "
-                                "for serial links)") from None
-            except Exception as exc:  # pymavlink raises anything from OSError to SerialException
-                raise LinkError("--link", f"{url!r}: cannot open: {exc}") from None
-            if self._key is not None:
-                enable_outgoing(conn.mav, self._key, link_id=len(self._links))
-            # UDP keeps message boundaries: parse each datagram on its own.
-            datagrams = isinstance(conn, mavutil.mavudp | mavutil.mavmcast)
+            conn = open_connection(parse_mavlink_url(url, "--link", **_URL_RULES), "--link",
+                                   source_system=cfg.uav_id,
+                                   source_component=ap_config.component_id)
+            if self._signing is not None:
+                self._signing.sign_outgoing(conn.mav, link_id=len(self._links))
             self._links.append(conn)
-            self._readers.append(FrameReader(verifier, datagrams=datagrams))
+            self._readers.append(FrameReader(verifier, datagrams=is_datagram_link(conn)))
             log.info("link %d: %s", len(self._links) - 1, url)
         if cfg.tlog_path is not None:
             try:
@@ -369,15 +323,6 @@ class SitlServer:
                  cfg.scenario_path, scenario.sitl.rate_hz, cfg.speedup,
                  ", MAVLink 2 signing" if self._key is not None else "")
         self._send(self.autopilot.startup())
-
-    def _signing(self, component_id: int) -> SigningVerifier:
-        self._timestamp_file = timestamp_path(self.config.signing_key, self.config.uav_id,
-                                              component_id)
-        floor = read_timestamp_file(self._timestamp_file) or 0
-        self._clock = TimestampClock(floor)
-        log.info("MAVLink 2 signing on every link; timestamps persist in %s",
-                 self._timestamp_file)
-        return SigningVerifier(self._key, self._clock)
 
     def main_loop(self) -> None:
         ap = self.autopilot
@@ -413,8 +358,8 @@ class SitlServer:
         if self.autopilot is not None:
             log.info("relay-sitl: stopping at t=%.2f s; input %s", self.autopilot.now_s,
                      self.autopilot.counters.as_dict())
-        if self._clock is not None and self._timestamp_file is not None:
-            self._persist_timestamp(self._clock.last)
+        if self._signing is not None:
+            self._signing.close()
         for conn in self._links:
             try:
                 conn.close()
@@ -440,17 +385,13 @@ class SitlServer:
         out: list[Frame] = []
         reader = self._readers[i]
         signed_server = self._key is not None and getattr(conn, "udp_server", False)
-        for _ in range(_RX_BUDGET):
-            try:
-                if signed_server:
-                    data, address = _recv_datagram(conn)
-                else:
-                    data = conn.recv(_CHUNK)
-            except Exception as exc:  # a reset TCP peer, a serial error: next pass
-                log.debug("link %d: receive error: %s", i, exc)
-                break
-            if not data:
-                break
+        if signed_server:
+            def recv():
+                return _recv_datagram(conn)
+        else:
+            def recv():
+                return conn.recv(_CHUNK), None
+        for data, address in drain(recv, _RX_BUDGET, what=f"link {i}"):
             frames = reader.feed(bytes(data), time.time())
             if signed_server and any(f.verdict in _KEY_PROVEN for f in frames):
                 # Signed with the key: this address may hear the telemetry from now on.
@@ -473,43 +414,22 @@ class SitlServer:
 
     def _warn_bad_input(self) -> None:
         """One WARNING per kind of bad input per interval, with the count since."""
-        counts = self.autopilot.counters.as_dict()
-        now = time.monotonic()
-        for kind in ("bad_frames", "bad_messages", "unknown_messages", *self.autopilot.REJECTIONS):
-            total = counts[kind]
-            previous = self._warned_counts.get(kind, 0)
-            if total > previous and self._warn.due(kind, now) is not None:
-                log.warning("input: %d %s frame(s) dropped since the last warning (%d in all)",
-                            total - previous, kind, total)
-                self._warned_counts[kind] = total
+        self._drops.warn(self.autopilot.counters.as_dict(),
+                         ("bad_frames", "bad_messages", "unknown_messages",
+                          *self.autopilot.REJECTIONS), time.monotonic())
 
     def _send(self, outgoing) -> None:
         for item in outgoing:
             targets = self._links if item.link is None else [self._links[item.link]]
             for conn in targets:
-                if self._clock is not None:
-                    conn.mav.signing.timestamp = self._next_timestamp()
+                if self._signing is not None:
+                    self._signing.stamp(conn.mav, time.time())
                 try:
                     conn.mav.send(item.msg)
                 except Exception as exc:  # a dead TCP peer or a full buffer: drop
                     log.debug("send error: %s", exc)
                     continue
                 self._log_packet(item.msg.get_msgbuf())
-
-    def _next_timestamp(self) -> int:
-        ts = self._clock.next(time.time())
-        mark = self._clock.lease()
-        if mark is not None:
-            self._persist_timestamp(mark)
-        return ts
-
-    def _persist_timestamp(self, value: int) -> None:
-        try:
-            write_timestamp_file(self._timestamp_file, value)
-        except OSError as exc:
-            if self._warn.due("timestamp-file", time.monotonic()) is not None:
-                log.warning("cannot persist the signing timestamp in %s: %s (timestamps "
-                            "still follow the wall clock)", self._timestamp_file, exc)
 
     def _log_packet(self, buf) -> None:
         if self._tlog is not None and buf:
@@ -538,15 +458,6 @@ def _recv_datagram(conn) -> tuple[bytes, tuple | None]:
             return b"", None
         raise
     return data, address
-
-
-def _mavutil():
-    """pymavlink's mavutil with MAVLink 2 and the ardupilotmega dialect."""
-    os.environ["MAVLINK20"] = "1"
-    from pymavlink import mavutil
-
-    mavutil.set_dialect("ardupilotmega")
-    return mavutil
 
 
 def main(argv: list[str] | None = None) -> int:

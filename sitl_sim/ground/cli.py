@@ -4,9 +4,10 @@
                  [--rate-hz R] [--noise-m S] [--seed S] [--duration S] [--speedup K]
 
 The shell around `GroundPublisher`: it maps the flags onto the scenario's traffic
-parameters, opens a Zenoh session (``--zenoh-config`` JSON5 file, then the endpoint
-flags; giving an endpoint turns multicast scouting off), declares one publisher per
-key, and waits for each scheduled epoch on the monotonic clock. Deadlines are absolute
+parameters, opens a Zenoh `protocol.links.bus.ZenohBus` (``--zenoh-config`` JSON5 file,
+then the mode and endpoint flags; giving an endpoint turns multicast scouting off,
+`protocol.links.zenoh_config`), publishes on it, and waits for each scheduled epoch on
+the monotonic clock. Deadlines are absolute
 (start + t / speedup), so the rate does not drift; a late tick publishes everything due
 with its scheduled stamp. SIGINT or SIGTERM ends the run after the current tick and
 closes the session (exit 0); a second signal exits at once. Bad input (scenario, flag
@@ -17,20 +18,20 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import logging
 import signal
 import sys
 import threading
 import time
 from collections.abc import Callable
-from pathlib import Path
 
 from protocol import keys
 from protocol.errors import ProtocolError
+from protocol.links.bus import Bus, ZenohBus
+from protocol.links.zenoh_config import zenoh_config
 
-__all__ = ["build_parser", "add_zenoh_arguments", "traffic_from_args", "zenoh_config",
-           "ZenohSink", "open_session", "install_signals", "serve", "main"]
+__all__ = ["build_parser", "add_zenoh_arguments", "traffic_from_args", "config_from_args",
+           "BusSink", "install_signals", "serve", "main"]
 
 log = logging.getLogger(__name__)
 
@@ -68,7 +69,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def add_zenoh_arguments(p: argparse.ArgumentParser) -> None:
-    """--fleet and the Zenoh flags that `zenoh_config` reads (shared by the bridges)."""
+    """--fleet and the Zenoh flags that `config_from_args` reads (shared by the bridges)."""
     p.add_argument("--fleet", default=keys.DEFAULT_FLEET, help="fleet name in the keys")
     p.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT", default=[],
                    help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
@@ -96,58 +97,20 @@ def traffic_from_args(base, args: argparse.Namespace):
         raise ProtocolError(flag, exc.message) from None
 
 
-def zenoh_config(args: argparse.Namespace):
-    """A zenoh.Config from ``--zenoh-config`` and the endpoint flags."""
-    import zenoh
-
-    if args.zenoh_config:
-        if not Path(args.zenoh_config).is_file():
-            raise ProtocolError("--zenoh-config", f"file not found: {args.zenoh_config}")
-        try:
-            conf = zenoh.Config.from_file(args.zenoh_config)
-        except Exception as exc:  # zenoh raises its own ZError for a malformed file
-            raise ProtocolError("--zenoh-config", f"cannot load {args.zenoh_config}: {exc}"
-                                ) from None
-    else:
-        conf = zenoh.Config()
-    try:
-        if args.zenoh_mode:
-            conf.insert_json5("mode", json.dumps(args.zenoh_mode))
-        if args.zenoh_connect:
-            conf.insert_json5("connect/endpoints", json.dumps(args.zenoh_connect))
-        if args.zenoh_listen:
-            conf.insert_json5("listen/endpoints", json.dumps(args.zenoh_listen))
-        if args.zenoh_connect or args.zenoh_listen:
-            # Explicit endpoints: do not also join whatever answers on multicast.
-            conf.insert_json5("scouting/multicast/enabled", "false")
-    except Exception as exc:
-        raise ProtocolError("--zenoh-connect/--zenoh-listen", f"rejected by Zenoh: {exc}"
-                            ) from None
-    return conf
+def config_from_args(args: argparse.Namespace):
+    """The zenoh.Config of ``--zenoh-config``, ``--zenoh-mode`` and the endpoint flags."""
+    return zenoh_config(args.zenoh_config, args.zenoh_connect, args.zenoh_listen,
+                        mode=args.zenoh_mode)
 
 
-def open_session(conf):
-    """``zenoh.open(conf)``, a failure raising ProtocolError (one line, exit 2)."""
-    import zenoh
+class BusSink:
+    """`Sink` over a `protocol.links.bus.Bus`: every put is a publish."""
 
-    try:
-        return zenoh.open(conf)
-    except zenoh.ZError as exc:
-        raise ProtocolError("zenoh", f"cannot open a session: {exc}") from None
-
-
-class ZenohSink:
-    """`Sink` over a Zenoh session: one declared publisher per key."""
-
-    def __init__(self, session, key_list: list[str]) -> None:
-        self._pubs = {k: session.declare_publisher(k) for k in key_list}
+    def __init__(self, bus: Bus) -> None:
+        self.bus = bus
 
     def put(self, key: str, payload: bytes) -> None:
-        self._pubs[key].put(payload)
-
-    def undeclare(self) -> None:
-        for pub in self._pubs.values():
-            pub.undeclare()
+        self.bus.publish(key, payload)
 
 
 def _check_run_args(args: argparse.Namespace) -> None:
@@ -214,7 +177,7 @@ def run(args: argparse.Namespace, stop: threading.Event | None = None) -> int:
     stop = stop or threading.Event()
     scenario = load_scenario(args.scenario)
     traffic_params = traffic_from_args(scenario.traffic, args)
-    conf = zenoh_config(args)
+    conf = config_from_args(args)
     t_build = time.perf_counter()
     traffic = Traffic.from_scenario(scenario, np.random.default_rng(args.seed),
                                     traffic=traffic_params)
@@ -223,20 +186,19 @@ def run(args: argparse.Namespace, stop: threading.Event | None = None) -> int:
              "" if traffic.graph is None else
              f" on {traffic.graph.total_length_m:.0f} m of road ({traffic.graph.n_edges} edges)",
              time.perf_counter() - t_build)
-    with open_session(conf) as session:
-        sink = ZenohSink(session, GroundPublisher.keys_for(traffic.ids, args.fleet))
-        publisher = GroundPublisher(traffic, sink, scenario.origin, fleet=args.fleet,
+    bus = ZenohBus(conf)
+    try:
+        publisher = GroundPublisher(traffic, BusSink(bus), scenario.origin, fleet=args.fleet,
                                     truth_rate_hz=args.truth_rate_hz, epoch_unix_s=time.time())
         log.info("publishing fleet %r: GPS at %g Hz (sigma %g m, dropout %g, outliers %g), "
                  "truth at %g Hz, speedup %g, zenoh id %s", args.fleet, publisher.gps_rate_hz,
                  traffic_params.gps_noise_m, traffic_params.gps_dropout_prob,
                  traffic_params.gps_outlier_prob, publisher.truth_rate_hz, args.speedup,
-                 session.zid())
-        try:
-            serve(publisher, stop, speedup=args.speedup, duration_s=args.duration,
-                  summary_s=args.summary_s)
-        finally:
-            sink.undeclare()
+                 bus.zid())
+        serve(publisher, stop, speedup=args.speedup, duration_s=args.duration,
+              summary_s=args.summary_s)
+    finally:
+        bus.close()
     s = publisher.stats
     log.info("stopped: %d fixes, %d truth samples published", s.fixes, s.truths)
     return 0

@@ -36,14 +36,9 @@ from pathlib import Path
 
 from protocol import keys
 from protocol.errors import ProtocolError
+from protocol.links.bus import ZenohBus
 from protocol.mavlink_input import WarnLimiter
-from sitl_sim.ground.cli import (
-    ZenohSink,
-    add_zenoh_arguments,
-    install_signals,
-    open_session,
-    zenoh_config,
-)
+from sitl_sim.ground.cli import BusSink, add_zenoh_arguments, config_from_args, install_signals
 from sitl_sim.ground.gps_bridge import DEFAULT_MAX_ACCURACY_M, STAMP_SOURCES, GpsBridge
 from sitl_sim.ground.gpsd_client import GpsdClient, SourceLost, parse_endpoint
 from sitl_sim.ground.nmea import DEFAULT_UERE_M, NmeaReader
@@ -198,19 +193,18 @@ def configure_logging(args: argparse.Namespace) -> None:
 
 
 def run_bridge(args: argparse.Namespace, source, stop: threading.Event, **bridge_kw) -> int:
-    """Open the Zenoh session and serve ``source`` through a `GpsBridge` until ``stop``."""
-    conf = zenoh_config(args)
-    with open_session(conf) as session:
+    """Open the Zenoh bus and serve ``source`` through a `GpsBridge` until ``stop``."""
+    bus = ZenohBus(config_from_args(args))
+    try:
         key = keys.ground_gps(args.fleet, args.id)
-        sink = ZenohSink(session, [key])
-        bridge = GpsBridge(args.id, sink, fleet=args.fleet, max_accuracy_m=args.max_accuracy_m,
+        bridge = GpsBridge(args.id, BusSink(bus), fleet=args.fleet,
+                           max_accuracy_m=args.max_accuracy_m,
                            warn_interval_s=args.warn_interval_s, **bridge_kw)
-        log.info("vehicle %s: %s -> %s (zenoh id %s)", args.id, source.name, key, session.zid())
-        try:
-            serve_source(source, bridge, stop, retry_s=args.retry_s, summary_s=args.summary_s,
-                         warn_interval_s=args.warn_interval_s)
-        finally:
-            sink.undeclare()
+        log.info("vehicle %s: %s -> %s (zenoh id %s)", args.id, source.name, key, bus.zid())
+        serve_source(source, bridge, stop, retry_s=args.retry_s, summary_s=args.summary_s,
+                     warn_interval_s=args.warn_interval_s)
+    finally:
+        bus.close()
     _summary(source, bridge)
     log.info("stopped")
     return 0

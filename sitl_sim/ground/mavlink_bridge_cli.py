@@ -36,8 +36,17 @@ from collections import Counter
 from collections.abc import Callable
 
 from protocol.errors import ProtocolError
+from protocol.links.mavlink import (
+    LinkError,
+    check_mavlink_url,
+    drain,
+    is_datagram_link,
+    open_connection,
+    parse_mavlink_url,
+)
+from protocol.links.signing import load_signing_key
 from protocol.mavlink_input import FrameReader, WarnLimiter
-from protocol.signing import SigningVerifier, TimestampClock, key_file_warning, load_key
+from protocol.signing import SigningVerifier, TimestampClock
 from sitl_sim.ground.gps_bridge import NoFix, Reading
 from sitl_sim.ground.gps_bridge_cli import (
     OneLineParser,
@@ -59,16 +68,6 @@ _RX_BUDGET = 200  # reads per read() call
 _SILENCE_S = 5.0
 
 
-def _mavutil():
-    import os
-
-    os.environ["MAVLINK20"] = "1"
-    from pymavlink import mavutil
-
-    mavutil.set_dialect("ardupilotmega")
-    return mavutil
-
-
 def _system(text: str) -> int:
     try:
         n = int(text)
@@ -79,21 +78,10 @@ def _system(text: str) -> int:
     return n
 
 
-_SCHEMES = ("udpin", "udpout", "udp", "tcpin", "tcp")
-
-
 def check_url(url: str) -> str:
-    """``url`` if it is a network URL with a port or a serial device, else ProtocolError."""
-    scheme, sep, rest = url.partition(":")
-    if scheme in _SCHEMES and sep:
-        host, sep2, port = rest.rpartition(":")
-        if not (sep2 and host and port.isdigit() and int(port) < 65536):
-            raise ProtocolError("--mavlink", f"{url!r}: expected {scheme}:HOST:PORT")
-        return url
-    if url.startswith("/dev/") or url.upper().startswith("COM"):
-        return url
-    raise ProtocolError("--mavlink", f"{url!r}: use udpin:HOST:PORT, udpout:HOST:PORT, "
-                                     "tcp:HOST:PORT, tcpin:HOST:PORT or a serial device")
+    """``url`` if it is a network URL with a port or a serial device, else ProtocolError.
+    The host need not resolve yet: the bridge retries a link that is not there."""
+    return check_mavlink_url(url, "--mavlink", resolve=False)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -155,14 +143,13 @@ class MavlinkSource:
         return self.fixes.counters
 
     def open(self) -> None:
-        mavutil = _mavutil()
         try:
-            self._conn = mavutil.mavlink_connection(self.url, baud=self.baud,
-                                                    source_system=255, autoreconnect=False)
-        except Exception as exc:  # pymavlink raises OSError, SerialException, ValueError
-            raise SourceLost(f"cannot open {self.url}: {exc}") from None
-        datagrams = self.url.startswith(("udp", "udpin", "udpout"))
-        self._reader = FrameReader(self.verifier, datagrams=datagrams)
+            self._conn = open_connection(parse_mavlink_url(self.url, resolve=False),
+                                         baud=self.baud, source_system=255,
+                                         autoreconnect=False)
+        except LinkError as exc:  # pymavlink raises OSError, SerialException, ValueError
+            raise SourceLost(exc.message) from None
+        self._reader = FrameReader(self.verifier, datagrams=is_datagram_link(self._conn))
         self._last_position_s = self._silence_reported_s = self.clock()
 
     def close(self) -> None:
@@ -181,17 +168,17 @@ class MavlinkSource:
             ready, _, _ = select.select([conn.fd], [], [], timeout_s)
         except (OSError, ValueError) as exc:
             raise SourceLost(f"{self.url}: {exc}") from None
+        def lost(exc: Exception) -> None:  # a serial device unplugged, a socket reset
+            raise SourceLost(f"{self.url}: {exc}") from None
+
         out: list[Reading] = []
-        for i in range(_RX_BUDGET if ready else 0):
-            try:
-                data = conn.recv()
-            except Exception as exc:  # a serial device unplugged, a socket reset
-                raise SourceLost(f"{self.url}: {exc}") from None
-            if not data:
-                if i == 0 and self.url.startswith("tcp"):
-                    raise SourceLost(f"{self.url}: the peer closed the connection")
-                break
+        reads = 0
+        for data, _ in drain(lambda: (conn.recv(), None), _RX_BUDGET if ready else 0,
+                             on_error=lost):
+            reads += 1
             out += self._frames(bytes(data))
+        if ready and reads == 0 and self.url.startswith("tcp"):
+            raise SourceLost(f"{self.url}: the peer closed the connection")
         now = self.clock()
         if any(not isinstance(r, NoFix) for r in out):
             self._last_position_s = now
@@ -228,11 +215,7 @@ def run(args: argparse.Namespace, stop: threading.Event) -> int:
         raise ProtocolError("--baud", f"must be > 0, got {args.baud}")
     verifier = None
     if args.signing_key is not None:
-        key = load_key(args.signing_key)
-        warning = key_file_warning(args.signing_key)
-        if warning:
-            log.warning("%s", warning)
-        verifier = SigningVerifier(key, TimestampClock())
+        verifier = SigningVerifier(load_signing_key(args.signing_key), TimestampClock())
     fixes = MavlinkFixes(args.system, component_id=args.component,
                          max_rate_hz=args.max_rate_hz, uere_m=args.uere_m,
                          default_accuracy_m=args.accuracy_m)

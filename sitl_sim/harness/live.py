@@ -2,9 +2,10 @@
 
 Theory of operation. Two thin adapters feed the pure `MissionRecorder`:
 
-- `TruthFollower` subscribes to ``keys.truth_ground_all`` (and, for the record, to the
-  companions' plans and liveliness tokens). Zenoh callbacks never block: they decode
-  nothing and only put ``(key, payload, recv time)`` on a queue; `poll` drains it on the
+- `TruthFollower` subscribes, on the harness's `protocol.links.bus.Bus`, to
+  ``keys.truth_ground_all`` (and, for the record, to the companions' plans and liveliness
+  tokens). The bus's handlers never block: they decode nothing and only put
+  ``(kind, key, payload)`` on a queue; `poll` drains it on the
   harness's thread, decodes strictly (a bad payload is counted and dropped) and groups
   the truth by epoch. relay-ground stamps a truth sample of simulated time t with
   ``epoch_unix_s + t`` and numbers its samples per vehicle, so with the truth rate set
@@ -36,7 +37,8 @@ import numpy as np
 
 from protocol import keys
 from protocol.errors import MessageError
-from protocol.messages import Plan, TruthSample, decode
+from protocol.links.bus import Bus
+from protocol.messages import Oversized, Plan, TruthSample, decode
 from protocol.scenario import Origin
 from protocol.telemetry import AircraftTelemetry
 
@@ -57,9 +59,9 @@ class TruthEpoch:
 
 
 class TruthFollower:
-    """Ground truth, plans and companion tokens, from one Zenoh session."""
+    """Ground truth, plans and companion tokens, from one bus."""
 
-    def __init__(self, session, ground_ids: list[str], fleet: str = keys.DEFAULT_FLEET) -> None:
+    def __init__(self, bus: Bus, ground_ids: list[str], fleet: str = keys.DEFAULT_FLEET) -> None:
         self.ground_ids = list(ground_ids)
         self._index = {gid: k for k, gid in enumerate(self.ground_ids)}
         self._q: queue.SimpleQueue = queue.SimpleQueue()
@@ -74,15 +76,13 @@ class TruthFollower:
         self.alive_events: list[tuple[float, int, bool]] = []  # (monotonic, uav, alive)
         put = self._q.put
         self._subs = [
-            session.declare_subscriber(
-                keys.truth_ground_all(fleet),
-                lambda s: put(("truth", str(s.key_expr), s.payload.to_bytes()))),
-            session.declare_subscriber(
-                keys.uav_plan_all(fleet),
-                lambda s: put(("plan", str(s.key_expr), s.payload.to_bytes()))),
-            session.liveliness().declare_subscriber(
-                keys.alive_uav_all(fleet),
-                lambda s: put(("alive", str(s.key_expr), s.kind)), history=True),
+            bus.subscribe(keys.truth_ground_all(fleet),
+                          lambda key, payload: put(("truth", key, payload))),
+            bus.subscribe(keys.uav_plan_all(fleet),
+                          lambda key, payload: put(("plan", key, payload))),
+            bus.subscribe_liveliness(keys.alive_uav_all(fleet),
+                                     lambda key, alive: put(("alive", key, alive)),
+                                     history=True),
         ]
 
     def close(self) -> None:
@@ -92,15 +92,17 @@ class TruthFollower:
 
     def poll(self) -> list[TruthEpoch]:
         """Handle everything received so far; the truth epochs completed, in order."""
-        import zenoh
-
         while True:
             try:
                 kind, key, data = self._q.get_nowait()
             except queue.Empty:
                 break
             if kind == "alive":
-                self._on_alive(key, data == zenoh.SampleKind.PUT)
+                self._on_alive(key, data)
+                continue
+            if isinstance(data, Oversized):  # too large for any message: not copied
+                self.invalid += 1
+                log.debug("invalid %s payload on %s: %d bytes", kind, key, data.size_bytes)
                 continue
             try:
                 msg = decode(data)

@@ -14,19 +14,21 @@ mode client, the router endpoint(s), scouting off, and an explicit transport lea
 (`LEASE_S`). The lease is how long a router waits, without hearing from a client whose
 connection is still open, before it declares it dead and withdraws its liveliness
 tokens; a killed process closes its TCP connection, so its tokens usually go at once.
+`session_config` is the same for a session of this process. Both come from the one
+builder, `protocol.links.zenoh_config`.
 
 `free_tcp_port` / `free_udp_port` ask the kernel for an unused port by binding port 0.
 """
 
 from __future__ import annotations
 
-import json
 import logging
 import socket
 import time
 from collections.abc import Sequence
 
 from protocol.errors import ProtocolError
+from protocol.links.zenoh_config import check_endpoint, config_json5, zenoh_config
 
 __all__ = [
     "LEASE_S",
@@ -42,7 +44,6 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 LEASE_S = 4.0  # transport lease of every client the harness configures (ours)
-_KEEP_ALIVE = 4  # keep-alive messages per lease (Zenoh's default ratio)
 _OPEN_ATTEMPTS = 5
 
 
@@ -65,42 +66,10 @@ def tcp_endpoint(port: int, host: str = "127.0.0.1") -> str:
     return f"tcp/{host}:{int(port)}"
 
 
-def check_endpoint(endpoint: str, what: str = "--zenoh-router") -> str:
-    """A Zenoh locator ``proto/host:port`` (tcp, udp, tls, quic), or ProtocolError."""
-    proto, sep, rest = str(endpoint).partition("/")
-    host, sep2, port = rest.rpartition(":")
-    if (not sep or not sep2 or not host or proto not in ("tcp", "udp", "tls", "quic")
-            or not port.isdigit() or not 0 < int(port) < 65536):
-        raise ProtocolError(what, f"expected a Zenoh locator such as tcp/127.0.0.1:7447, "
-                                  f"got {endpoint!r}")
-    return endpoint
-
-
-def _config_dict(mode: str, listen: Sequence[str], connect: Sequence[str],
-                 lease_s: float) -> dict:
-    conf: dict = {
-        "mode": mode,
-        "scouting": {"multicast": {"enabled": False}},
-        "transport": {"link": {"tx": {"lease": int(round(lease_s * 1000)),
-                                      "keep_alive": _KEEP_ALIVE}}},
-    }
-    if listen:
-        conf["listen"] = {"endpoints": list(listen)}
-    if connect:
-        conf["connect"] = {"endpoints": list(connect)}
-    return conf
-
-
 def session_config(mode: str, *, listen: Sequence[str] = (), connect: Sequence[str] = (),
                    lease_s: float = LEASE_S):
     """A ``zenoh.Config`` of ``mode`` (router, peer, client) with scouting off."""
-    import zenoh
-
-    if mode not in ("router", "peer", "client"):
-        raise ValueError(f"mode: must be router, peer or client, got {mode!r}")
-    if not lease_s > 0:
-        raise ValueError(f"lease_s: must be > 0, got {lease_s!r}")
-    return zenoh.Config.from_json5(json.dumps(_config_dict(mode, listen, connect, lease_s)))
+    return zenoh_config(None, connect, listen, mode=mode, lease_s=lease_s, scouting="off")
 
 
 def client_config_json5(connect: Sequence[str], lease_s: float = LEASE_S) -> str:
@@ -109,7 +78,7 @@ def client_config_json5(connect: Sequence[str], lease_s: float = LEASE_S) -> str
         raise ValueError("connect: a client needs at least one router endpoint")
     for ep in connect:
         check_endpoint(ep, "connect")
-    return json.dumps(_config_dict("client", (), connect, lease_s), indent=2) + "\n"
+    return config_json5(connect, mode="client", lease_s=lease_s, scouting="off")
 
 
 class EmbeddedRouter:

@@ -10,7 +10,6 @@ Multicast scouting is off unless the configuration file turns it on.
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import signal
 import sys
@@ -39,26 +38,16 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 
 def build_config(args: argparse.Namespace):
-    import zenoh
-
-    from sitl_sim.harness.router import check_endpoint, session_config
+    from protocol.links.zenoh_config import check_endpoint, zenoh_config
+    from sitl_sim.harness.router import LEASE_S
 
     listen = [check_endpoint(ep, "--listen") for ep in args.listen]
     connect = [check_endpoint(ep, "--connect") for ep in args.connect]
     if args.config is None:
-        return session_config("router", listen=listen or ["tcp/127.0.0.1:7447"],
-                              connect=connect)
-    try:
-        conf = zenoh.Config.from_file(args.config)
-    except Exception as exc:  # zenoh raises its own error type with the parse message
-        raise ProtocolError("--config", f"cannot load Zenoh config {args.config!r}: "
-                                        f"{exc}") from None
-    conf.insert_json5("mode", json.dumps("router"))
-    if listen:
-        conf.insert_json5("listen/endpoints", json.dumps(listen))
-    if connect:
-        conf.insert_json5("connect/endpoints", json.dumps(connect))
-    return conf
+        return zenoh_config(connect=connect, listen=listen or ["tcp/127.0.0.1:7447"],
+                            mode="router", lease_s=LEASE_S, scouting="off", flag_prefix="--")
+    return zenoh_config(args.config, connect, listen, mode="router", scouting="file",
+                        flag_prefix="--")
 
 
 def run(args: argparse.Namespace) -> int:

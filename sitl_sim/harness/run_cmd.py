@@ -6,9 +6,9 @@ Theory of operation. `LiveMission(config).run()` does ``startup()``, ``main_loop
 
 startup
     an embedded Zenoh router in this process (`sitl_sim.harness.router`; or the external
-    routers of ``--zenoh-router``), the recorder's own Zenoh client session and UDP
-    sockets, then the children, each the console script a user would type, logging to
-    ``DIR/logs/<name>.log``:
+    routers of ``--zenoh-router``), the recorder's own Zenoh client (a
+    `protocol.links.bus.ZenohBus`) and UDP sockets, then the children, each the console
+    script a user would type, logging to ``DIR/logs/<name>.log``:
 
     - one ``relay-companion --autopilot A`` per UAV (Zenoh client of a router; with
       several routers the companions are dealt round-robin across them), listening for
@@ -131,7 +131,7 @@ class LiveMission:
         self.scenario = None
         self.routers: list = []
         self.endpoints: list[str] = []
-        self.session = None
+        self.bus = None  # the recorder's own Zenoh client
         self.truth = None
         self.aircraft = None
         self.processes = None
@@ -161,10 +161,9 @@ class LiveMission:
         return result
 
     def startup(self) -> None:
-        import zenoh
-
         from companion.obstruction import Obstruction
         from protocol.buildings import load_city
+        from protocol.links.bus import BusError, ZenohBus
         from protocol.scenario import load_scenario
         from sitl_sim.harness.live import AircraftListener, TruthFollower
         from sitl_sim.harness.processes import ProcessGroup
@@ -210,11 +209,11 @@ class LiveMission:
             path.write_text(client_config_json5([ep]), encoding="utf-8")
             client_cfgs.append(path)
         try:
-            self.session = zenoh.open(session_config("client", connect=[self.endpoints[0]]))
-        except zenoh.ZError as exc:
-            raise ProtocolError("zenoh", f"cannot reach router {self.endpoints[0]}: {exc}"
-                                ) from None
-        self.truth = TruthFollower(self.session, [g.id for g in sc.ground], cfg.fleet)
+            self.bus = ZenohBus(session_config("client", connect=[self.endpoints[0]]))
+        except BusError as exc:
+            raise ProtocolError("zenoh", f"cannot reach router {self.endpoints[0]}: "
+                                         f"{exc.message}") from None
+        self.truth = TruthFollower(self.bus, [g.id for g in sc.ground], cfg.fleet)
         self.aircraft = AircraftListener([u.id for u in sc.uavs], sc.origin)
         self.processes = ProcessGroup(out / "logs", grace_s=cfg.grace_s)
 
@@ -377,8 +376,8 @@ class LiveMission:
         if self.truth is not None:
             self.truth.poll()
             self.truth.close()
-        if self.session is not None:
-            self.session.close()
+        if self.bus is not None:
+            self.bus.close()
         for r in self.routers:
             r.close()
         if self.aircraft is not None:

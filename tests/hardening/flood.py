@@ -55,11 +55,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--size", type=int, default=64_000)
     p.add_argument("--duration", type=float, required=True)
     args = p.parse_args(argv)
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"client"')
-    conf.insert_json5("connect/endpoints", json.dumps([args.connect]))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    with zenoh.open(conf) as session:
+    from protocol.links.zenoh_config import zenoh_config
+
+    with zenoh.open(zenoh_config(connect=[args.connect], mode="client")) as session:
         pubs = [session.declare_publisher(k) for k in args.key]
         payloads = [zenoh.ZBytes(payload_for(k, args.size, time.time())) for k in args.key]
         n_keys = len(pubs)

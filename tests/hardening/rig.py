@@ -13,9 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
-from companion.daemon.bus import InMemoryNetwork
 from companion.daemon.config import CompanionConfig
 from companion.daemon.core import CompanionCore, PlanRequest, solve
+from protocol.links.bus import InMemoryNetwork
 from tests.companion.daemon.fakes import IdealAutopilot, scenario, wire
 
 T0 = 1.7e9  # UNIX time of the rig's start

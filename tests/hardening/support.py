@@ -31,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
+from protocol.links.zenoh_config import config_json5
 from protocol.mavlink_input import FrameReader
 
 BIN = Path(sys.executable).parent
@@ -335,11 +336,10 @@ class Relay:
 
 def mavlink_client(url: str, system: int = 250, component: int = 191):
     """A pymavlink connection (MAVLink 2, ardupilotmega) playing a companion or a GCS."""
-    os.environ["MAVLINK20"] = "1"
-    from pymavlink import mavutil
+    from protocol.links.mavlink import open_mavutil
 
-    mavutil.set_dialect("ardupilotmega")
-    return mavutil.mavlink_connection(url, source_system=system, source_component=component)
+    return open_mavutil().mavlink_connection(url, source_system=system,
+                                             source_component=component)
 
 
 # -- Zenoh: the test plays the ground vehicles --------------------------------------
@@ -347,18 +347,15 @@ def zenoh_session(listen: str):
     """A Zenoh router session of the test, listening on ``listen``, scouting off."""
     import zenoh
 
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"router"')
-    conf.insert_json5("listen/endpoints", json.dumps([listen]))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    return zenoh.open(conf)
+    from protocol.links.zenoh_config import zenoh_config
+
+    return zenoh.open(zenoh_config(listen=[listen], mode="router"))
 
 
 def client_config(directory: Path, connect: str) -> Path:
     """A relay-companion ``--zenoh-config``: a client of the test's router."""
     path = Path(directory) / "zenoh-client.json5"
-    path.write_text(json.dumps({"mode": "client", "connect": {"endpoints": [connect]},
-                                "scouting": {"multicast": {"enabled": False}}}))
+    path.write_text(config_json5([connect], mode="client"))
     return path
 
 

@@ -23,10 +23,11 @@ import numpy as np
 import pytest
 import zenoh
 
-from companion.daemon.bus import InMemoryNetwork, Oversized, ZenohBus, zenoh_config
 from companion.tracker import TrackerParams
 from protocol import keys
-from protocol.messages import MAX_PAYLOAD_BYTES
+from protocol.links.bus import InMemoryNetwork, ZenohBus
+from protocol.links.zenoh_config import zenoh_config
+from protocol.messages import MAX_PAYLOAD_BYTES, Oversized
 from tests.hardening.fuzz_inputs import good_fix, good_plan
 from tests.hardening.rig import T0, CoreRig, request_inputs_finite
 from tests.processes import free_port
@@ -113,7 +114,7 @@ def test_handler_errors_are_counted_and_kept_off_the_transport(caplog, figures):
         raise RuntimeError("handler bug")
 
     rx.subscribe("relay/**", broken)
-    caplog.set_level(logging.ERROR, logger="companion.daemon.bus")
+    caplog.set_level(logging.ERROR, logger="protocol.links.bus")
     for _ in range(100):
         tx.publish("relay/a", b"{}")
     assert rx.counters.handler_errors == 100

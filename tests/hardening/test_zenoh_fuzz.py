@@ -39,6 +39,7 @@ from companion.tracker import Tracker
 from protocol import keys
 from protocol.errors import MessageError
 from protocol.geodesy import enu_from_geodetic
+from protocol.links.zenoh_config import zenoh_config
 from protocol.messages import Plan, decode_as
 from protocol.scenario import load_scenario
 from tests.hardening.fuzz_inputs import (
@@ -200,9 +201,7 @@ def _system(tmp_path: Path, n_per_key: int, n_huge: int, duration_s: float, seed
     endpoint = f"tcp/127.0.0.1:{z_port}"
     tlog = tmp_path / "uav1.tlog"
     comp_log = tmp_path / "companion.log"
-    conf = zenoh.Config()
-    conf.insert_json5("listen/endpoints", json.dumps([endpoint]))
-    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf = zenoh_config(listen=[endpoint])
     block = zenoh.CongestionControl.BLOCK  # every sample is delivered: exact counts
     fuzz = Fuzzer(np.random.default_rng(seed), fleet="default", origin=origin,
                   vehicles=tuple(g.id for g in scenario.ground), peer_id=PEER,

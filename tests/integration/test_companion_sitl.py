@@ -10,7 +10,6 @@ companion is stopped with SIGINT: it must exit 0 within 2 s and withdraw its tok
 
 from __future__ import annotations
 
-import json
 import signal
 import socket
 import subprocess
@@ -22,6 +21,7 @@ import pytest
 
 from protocol import keys
 from protocol.geodesy import geodetic_from_enu
+from protocol.links.zenoh_config import zenoh_config
 from protocol.mavlink_commands import PlaneMode
 from protocol.messages import GroundFix, Plan, UavState, decode_as, encode
 from protocol.scenario import load_scenario
@@ -46,9 +46,7 @@ def test_companion_flies_the_sitl_over_zenoh(tmp_path):
     endpoint = f"tcp/127.0.0.1:{z_port}"
     tlog = tmp_path / "uav1.tlog"
 
-    conf = zenoh.Config()
-    conf.insert_json5("listen/endpoints", json.dumps([endpoint]))
-    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf = zenoh_config(listen=[endpoint])
     mu = mavutil()
     watcher = mu.mavlink_connection(f"udpin:127.0.0.1:{watch_port}", source_system=250)
     procs: list[subprocess.Popen] = []

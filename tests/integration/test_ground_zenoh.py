@@ -5,7 +5,6 @@ scouting off; `relay-ground` connects to it, publishes, and is stopped with a si
 """
 
 import collections
-import json
 import math
 import os
 import signal
@@ -21,6 +20,7 @@ import zenoh
 
 from protocol import keys
 from protocol.geodesy import enu_from_geodetic
+from protocol.links.zenoh_config import zenoh_config
 from protocol.messages import GroundFix, TruthSample, decode_as
 from protocol.scenario import load_scenario
 from sitl_sim.scenarios import DEFAULT_SCENARIO
@@ -40,10 +40,7 @@ class Listener:
     """A Zenoh session listening on localhost; the callback only queues samples."""
 
     def __init__(self, port: int, fleet: str) -> None:
-        conf = zenoh.Config()
-        conf.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
-        conf.insert_json5("scouting/multicast/enabled", "false")
-        self.session = zenoh.open(conf)
+        self.session = zenoh.open(zenoh_config(listen=[f"tcp/127.0.0.1:{port}"]))
         self.samples: collections.deque = collections.deque()
         self.arrived = threading.Event()
         self.sub = self.session.declare_subscriber(f"{keys.PREFIX}/{fleet}/**", self._on)

@@ -6,7 +6,6 @@ on ephemeral ports, so tests run in parallel with anything else on the machine.
 
 import json
 import math
-import os
 import random
 import signal
 import socket
@@ -18,10 +17,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-os.environ["MAVLINK20"] = "1"  # before pymavlink's mavutil picks its dialect
-from pymavlink import mavutil  # noqa: E402
-
-from protocol.mavlink_commands import (  # noqa: E402
+from protocol.links.mavlink import open_mavutil
+from protocol.mavlink_commands import (
     bank_command,
     command_long,
     companion_heartbeat,
@@ -32,7 +29,7 @@ from protocol.mavlink_commands import (  # noqa: E402
     set_mode,
 )
 
-mavutil.set_dialect("ardupilotmega")
+mavutil = open_mavutil()
 M = mavlink2
 pytestmark = pytest.mark.system
 

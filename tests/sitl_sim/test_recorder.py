@@ -298,13 +298,15 @@ def test_companion_log_peer_events(tmp_path):
 
 @pytest.fixture
 def zenoh_pair():
+    """A plain Zenoh session that publishes and the harness's bus that listens."""
     import zenoh
 
+    from protocol.links.bus import ZenohBus
     from sitl_sim.harness.router import EmbeddedRouter, session_config
 
     with EmbeddedRouter() as router:
         a = zenoh.open(session_config("client", connect=[router.endpoint]))
-        b = zenoh.open(session_config("client", connect=[router.endpoint]))
+        b = ZenohBus(session_config("client", connect=[router.endpoint]))
         yield a, b
         a.close()
         b.close()

@@ -6,8 +6,8 @@ import threading
 
 import pytest
 
-from companion.daemon.bus import Oversized
 from companion.daemon.inbox import ENTRY_BYTES, Inbox, InboxLimits
+from protocol.messages import Oversized
 
 KNOWN = ("fix/g1", "fix/g2", "plan/2")
 

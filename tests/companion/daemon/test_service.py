@@ -12,10 +12,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.daemon.bus import InMemoryNetwork
 from companion.daemon.config import CompanionConfig
 from companion.daemon.service import CompanionService, InlineRunner
 from protocol import keys
+from protocol.links.bus import InMemoryNetwork
 from protocol.mavlink_commands import PlaneMode
 from protocol.messages import Plan, UavState, decode_as
 from protocol.scenario import load_scenario

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import logging
 
-from companion.logs import LogLimiter
+from protocol.links.logs import LogLimiter
 
 
 class Clock:

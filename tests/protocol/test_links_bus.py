@@ -9,8 +9,9 @@ import time
 
 import pytest
 
-from companion.daemon.bus import BusError, InMemoryNetwork, ZenohBus, zenoh_config
 from protocol import keys
+from protocol.links.bus import BusError, InMemoryNetwork, ZenohBus
+from protocol.links.zenoh_config import zenoh_config
 
 
 def free_port() -> int:
