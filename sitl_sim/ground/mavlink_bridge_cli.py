@@ -147,7 +147,7 @@ class MavlinkSource:
             self._conn = open_connection(parse_mavlink_url(self.url, resolve=False),
                                          baud=self.baud, source_system=255,
                                          autoreconnect=False)
-        except LinkError as exc:  # pymavlink raises OSError, SerialException, ValueError
+        except LinkError as exc:  # pymavlink's OSError, SerialException, ValueError
             raise SourceLost(exc.message) from None
         self._reader = FrameReader(self.verifier, datagrams=is_datagram_link(self._conn))
         self._last_position_s = self._silence_reported_s = self.clock()
@@ -168,6 +168,7 @@ class MavlinkSource:
             ready, _, _ = select.select([conn.fd], [], [], timeout_s)
         except (OSError, ValueError) as exc:
             raise SourceLost(f"{self.url}: {exc}") from None
+
         def lost(exc: Exception) -> None:  # a serial device unplugged, a socket reset
             raise SourceLost(f"{self.url}: {exc}") from None
 
