@@ -38,7 +38,6 @@ from collections.abc import Callable
 from protocol.errors import ProtocolError
 from protocol.links.mavlink import (
     LinkError,
-    check_mavlink_url,
     drain,
     is_datagram_link,
     open_connection,
@@ -81,7 +80,8 @@ def _system(text: str) -> int:
 def check_url(url: str) -> str:
     """``url`` if it is a network URL with a port or a serial device, else ProtocolError.
     The host need not resolve yet: the bridge retries a link that is not there."""
-    return check_mavlink_url(url, "--mavlink", resolve=False)
+    parse_mavlink_url(url, "--mavlink", resolve=False)
+    return url
 
 
 def build_parser() -> argparse.ArgumentParser:
