@@ -48,7 +48,7 @@ Theory of operation (the uvicorn shape). `CompanionService(config).run()` is
 Fault injection (a test hook, never for flight): `companion.daemon.fault.FaultInjection`
 makes the planner hang on purpose; relay-companion's hidden ``--fault`` flag sets it.
 
-Logging: every repeated warning or error is rate-limited (`companion.logs`); an
+Logging: every repeated warning or error is rate-limited (`protocol.links.logs`); an
 unexpected exception logs its traceback once per site, then one line per interval.
 
 Time base: the core works in UNIX seconds (fix stamps and plans are UNIX times), taken
@@ -73,7 +73,6 @@ import numpy as np
 
 from companion import kalman
 from companion.daemon.autopilot_link import AutopilotLink
-from companion.daemon.bus import Bus, ZenohBus, zenoh_config
 from companion.daemon.config import CompanionConfig, ConfigError
 from companion.daemon.core import (
     CompanionCore,
@@ -85,10 +84,12 @@ from companion.daemon.core import (
 )
 from companion.daemon.fault import FaultInjection
 from companion.daemon.inbox import Inbox
-from companion.logs import LogLimiter
 from companion.planners import make_planner
 from protocol import keys
 from protocol.errors import ProtocolError
+from protocol.links.bus import Bus, ZenohBus
+from protocol.links.logs import LogLimiter
+from protocol.links.zenoh_config import zenoh_config
 from protocol.messages import encode
 
 __all__ = ["CompanionService", "ThreadRunner", "InlineRunner", "ServiceCounters",

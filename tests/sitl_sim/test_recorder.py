@@ -316,13 +316,15 @@ def test_report_log_takes_a_restarted_companion():
 
 @pytest.fixture
 def zenoh_pair():
+    """A plain Zenoh session that publishes and the harness's bus that listens."""
     import zenoh
 
+    from protocol.links.bus import ZenohBus
     from sitl_sim.harness.router import EmbeddedRouter, session_config
 
     with EmbeddedRouter() as router:
         a = zenoh.open(session_config("client", connect=[router.endpoint]))
-        b = zenoh.open(session_config("client", connect=[router.endpoint]))
+        b = ZenohBus(session_config("client", connect=[router.endpoint]))
         yield a, b
         a.close()
         b.close()
