@@ -39,6 +39,7 @@ __all__ = [
     "polygon_error",
     "signed_distance_m",
     "inside",
+    "inside_point",
     "separated",
 ]
 
@@ -132,6 +133,20 @@ def inside(ring: Ring | np.ndarray, points_m: np.ndarray) -> np.ndarray:
     with np.errstate(divide="ignore", invalid="ignore"):
         x_cross = a[:, 0] + (qy - a[:, 1]) * (b[:, 0] - a[:, 0]) / (b[:, 1] - a[:, 1])
     return (np.count_nonzero(straddles & (qx < x_cross), axis=1) % 2) == 1
+
+
+def inside_point(ring: Ring, x_m: float, y_m: float) -> bool:
+    """`inside` of one point, in plain floats: the same arithmetic in the same order, so
+    the same answer, without numpy's per-call cost (the SITL tests its fence at every
+    physics step)."""
+    odd = False
+    n = len(ring)
+    for i in range(n):
+        ax, ay = ring[i]
+        bx, by = ring[i + 1 - n]  # the next vertex: np.roll(a, -1) of `inside`
+        if (ay > y_m) != (by > y_m) and x_m < ax + (y_m - ay) * (bx - ax) / (by - ay):
+            odd = not odd
+    return odd
 
 
 def signed_distance_m(ring: Ring | np.ndarray, points_m: np.ndarray) -> np.ndarray:

@@ -40,9 +40,7 @@ import logging
 import math
 from dataclasses import dataclass, field
 
-import numpy as np
-
-from protocol.airspace import inside
+from protocol.airspace import inside_point
 from protocol.errors import MessageError
 from protocol.fence_items import (
     FENCE,
@@ -216,16 +214,18 @@ class Geofence:
     breach_count: int = 0
     breach_time_s: float = 0.0  # of the first breach of the current episode
     floor_armed: bool = False
-    _enu: list[tuple[bool, np.ndarray]] = field(default_factory=list)
+    # (inclusion, ring of (east_m, north_m) floats) per stored polygon
+    _enu: list[tuple[bool, tuple[tuple[float, float], ...]]] = field(default_factory=list)
     _version: int = -1
 
-    def _rings(self) -> list[tuple[bool, np.ndarray]]:
+    def _rings(self) -> list[tuple[bool, tuple[tuple[float, float], ...]]]:
         if self._version != self.transfer.version:
             self._enu = []
             for poly in self.transfer.polygons:
                 pts = [enu_from_geodetic(lat, lon, self.origin.alt_m, self.origin)[:2]
                        for lat, lon in poly.vertices_deg]
-                self._enu.append((poly.inclusion, np.array(pts, dtype=np.float64)))
+                ring = tuple((float(e), float(n)) for e, n in pts)
+                self._enu.append((poly.inclusion, ring))
             self._version = self.transfer.version
         return self._enu
 
@@ -234,10 +234,11 @@ class Geofence:
         return bool(self.transfer.polygons)
 
     def polygon_breached(self, pos_enu_m, union: bool = False) -> bool:
-        xy = np.asarray(pos_enu_m, dtype=np.float64)[None, :2]
-        incl = [bool(inside(r, xy)[0]) for inc, r in self._rings() if inc]
-        if any(bool(inside(r, xy)[0]) for inc, r in self._rings() if not inc):
+        x, y = float(pos_enu_m[0]), float(pos_enu_m[1])
+        rings = self._rings()
+        if any(inside_point(r, x, y) for inc, r in rings if not inc):
             return True
+        incl = [inside_point(r, x, y) for inc, r in rings if inc]
         if not incl:
             return False
         return not (any(incl) if union else all(incl))

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from protocol.airspace import Airspace, Separation, inside, separated
+from protocol.airspace import Airspace, Separation, inside, inside_point, separated
 from protocol.errors import ScenarioError
 from protocol.scenario import parse_scenario, scenario_to_json
 
@@ -111,3 +111,20 @@ def test_area_violation_and_separation_helpers():
     assert list(separated(np.array([[0, 0, 100], [0, 0, 100], [0, 0, 100]]),
                           np.array([[49, 0, 100], [50, 0, 100], [0, 0, 115]]), sep)) == \
         [False, True, True]
+
+
+def test_inside_point_agrees_with_the_vectorised_test():
+    """The SITL fence's scalar test against `inside`, on random polygons (star-shaped,
+    so simple) and points, vertices' coordinates and edges included."""
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        n = int(rng.integers(3, 12))
+        ang = np.sort(rng.uniform(0, 2 * np.pi, n))
+        r = rng.uniform(50, 400, n)
+        ring = tuple((float(x), float(y)) for x, y in
+                     np.round(np.column_stack([r * np.cos(ang), r * np.sin(ang)]), 1))
+        pts = np.concatenate([rng.uniform(-450, 450, (50, 2)), np.array(ring),
+                              np.round(rng.uniform(-450, 450, (20, 2)))])
+        want = inside(ring, pts)
+        got = [inside_point(ring, float(x), float(y)) for x, y in pts]
+        assert got == list(want)
