@@ -25,13 +25,15 @@ __all__ = ["plot_map", "plot_metrics"]
 log = logging.getLogger(__name__)
 
 
-def _pyplot():
-    import matplotlib
+def _figure(**kwargs):
+    """A figure with its own Agg canvas: no pyplot (its import and its global figure
+    manager cost more than the drawing), nothing to close."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg", force=True)
-    import matplotlib.pyplot as plt
-
-    return plt
+    fig = Figure(**kwargs)
+    FigureCanvasAgg(fig)
+    return fig
 
 
 def _polygons(geom):
@@ -75,82 +77,80 @@ def _draw_airspace(ax, result: MissionResult) -> None:
 
 def plot_map(result: MissionResult, city: City, path: Path | str) -> Path:
     """Draw the map of ``result`` over ``city`` into ``path`` (PNG)."""
-    plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(8, 8), dpi=110)
-    try:
-        for geom in city.footprints():
-            for ring in _polygons(geom):
-                ax.fill(ring[:, 0], ring[:, 1], color="0.75", edgecolor="0.45", lw=0.6,
-                        zorder=1)
-        recs = result.records
-        if recs:
-            ground = np.stack([r.ground_pos_m for r in recs])  # (T, m, 3)
-            for k, gid in enumerate(result.ground_ids):
-                ax.plot(ground[:, k, 0], ground[:, k, 1], color="tab:blue", lw=0.9,
-                        alpha=0.7, zorder=2, label="ground tracks" if k == 0 else None)
-                ax.plot(ground[-1, k, 0], ground[-1, k, 1], "o", color="tab:blue", ms=4,
-                        zorder=4)
-                ax.annotate(gid, ground[-1, k, :2], fontsize=6, xytext=(3, 3),
-                            textcoords="offset points", zorder=5)
-            uav = np.stack([r.uav_pos_m for r in recs])
-            colours = plt.get_cmap("tab10")
-            for k, uid in enumerate(result.uav_ids):
-                c = colours((k + 1) % 10)
-                ax.plot(uav[:, k, 0], uav[:, k, 1], color=c, lw=1.3, zorder=3,
-                        label=f"UAV {uid}")
-                ax.plot(uav[0, k, 0], uav[0, k, 1], "s", color=c, ms=5, zorder=4)
-                ax.plot(uav[-1, k, 0], uav[-1, k, 1], "^", color=c, ms=8, zorder=4)
-            net = result.final_network
-            if net is not None:
-                pos = np.concatenate([recs[-1].uav_pos_m, recs[-1].ground_pos_m])
-                for (i, j), w in zip(net.tree_edges, net.tree_weights, strict=True):
-                    weak = w > net.desired_weight
-                    ax.plot(pos[[i, j], 0], pos[[i, j], 1], color="tab:red" if weak else "k",
-                            ls="--" if weak else "-", lw=1.6 if weak else 1.0, zorder=4)
-                ax.plot([], [], color="k", lw=1.0, label="final tree")
-                ax.plot([], [], color="tab:red", ls="--", lw=1.6, label="weak link (W > W_d)")
-        _draw_airspace(ax, result)
-        ax.set_aspect("equal", adjustable="datalim")
-        ax.set_xlabel("east (m)")
-        ax.set_ylabel("north (m)")
-        ax.set_title(f"{result.scenario_name}: {result.mode}, {result.duration_s:g} s, "
-                     f"planner {result.planner}")
-        ax.legend(loc="upper right", fontsize=7, framealpha=0.85)
-        ax.grid(True, lw=0.3, alpha=0.5)
-        out = Path(path)
-        fig.savefig(out)
-    finally:
-        plt.close(fig)
+    from matplotlib import colormaps
+    from matplotlib.collections import PolyCollection
+
+    fig = _figure(figsize=(8, 8), dpi=110)
+    ax = fig.subplots()
+    rings = [ring[:, :2] for geom in city.footprints() for ring in _polygons(geom)]
+    if rings:  # one collection: a patch per building is most of the drawing time
+        ax.add_collection(PolyCollection(rings, facecolors="0.75", edgecolors="0.45",
+                                         linewidths=0.6, zorder=1))
+        ax.autoscale_view()
+    recs = result.records
+    if recs:
+        ground = np.stack([r.ground_pos_m for r in recs])  # (T, m, 3)
+        for k, gid in enumerate(result.ground_ids):
+            ax.plot(ground[:, k, 0], ground[:, k, 1], color="tab:blue", lw=0.9,
+                    alpha=0.7, zorder=2, label="ground tracks" if k == 0 else None)
+            ax.plot(ground[-1, k, 0], ground[-1, k, 1], "o", color="tab:blue", ms=4,
+                    zorder=4)
+            ax.annotate(gid, ground[-1, k, :2], fontsize=6, xytext=(3, 3),
+                        textcoords="offset points", zorder=5)
+        uav = np.stack([r.uav_pos_m for r in recs])
+        colours = colormaps["tab10"]
+        for k, uid in enumerate(result.uav_ids):
+            c = colours((k + 1) % 10)
+            ax.plot(uav[:, k, 0], uav[:, k, 1], color=c, lw=1.3, zorder=3,
+                    label=f"UAV {uid}")
+            ax.plot(uav[0, k, 0], uav[0, k, 1], "s", color=c, ms=5, zorder=4)
+            ax.plot(uav[-1, k, 0], uav[-1, k, 1], "^", color=c, ms=8, zorder=4)
+        net = result.final_network
+        if net is not None:
+            pos = np.concatenate([recs[-1].uav_pos_m, recs[-1].ground_pos_m])
+            for (i, j), w in zip(net.tree_edges, net.tree_weights, strict=True):
+                weak = w > net.desired_weight
+                ax.plot(pos[[i, j], 0], pos[[i, j], 1], color="tab:red" if weak else "k",
+                        ls="--" if weak else "-", lw=1.6 if weak else 1.0, zorder=4)
+            ax.plot([], [], color="k", lw=1.0, label="final tree")
+            ax.plot([], [], color="tab:red", ls="--", lw=1.6, label="weak link (W > W_d)")
+    _draw_airspace(ax, result)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("east (m)")
+    ax.set_ylabel("north (m)")
+    ax.set_title(f"{result.scenario_name}: {result.mode}, {result.duration_s:g} s, "
+                 f"planner {result.planner}")
+    ax.legend(loc="upper right", fontsize=7, framealpha=0.85)
+    ax.grid(True, lw=0.3, alpha=0.5)
+    out = Path(path)
+    fig.savefig(out)
     return out
 
 
 def plot_metrics(result: MissionResult, path: Path | str) -> Path:
     """Draw J_mGMC and the weak-link count over time into ``path`` (PNG)."""
-    plt = _pyplot()
-    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(9, 6.5), dpi=110, sharex=True)
-    try:
-        recs = result.records
-        t = np.array([r.t_s for r in recs])
-        for ax, attr, label in ((ax1, "mgmc", "J_mGMC (Eq. 16)"),
-                                (ax2, "weak_links", "weak links (W > W_d)")):
-            with_u = np.array([getattr(r.with_uavs, attr) for r in recs], dtype=float)
-            alone = np.array([getattr(r.ground_only, attr) for r in recs], dtype=float)
-            draw = ax.plot if attr == "mgmc" else ax.step
-            kw = {} if attr == "mgmc" else {"where": "post"}
-            draw(t, alone, color="tab:gray", lw=1.2, label="ground only", **kw)
-            draw(t, with_u, color="tab:red", lw=1.4, label="with UAVs", **kw)
-            if len(t):
-                ax.axhline(alone.mean(), color="tab:gray", ls=":", lw=0.8)
-                ax.axhline(with_u.mean(), color="tab:red", ls=":", lw=0.8)
-            ax.set_ylabel(label)
-            ax.grid(True, lw=0.3, alpha=0.5)
-            ax.legend(loc="upper right", fontsize=8)
-        ax2.set_xlabel("mission time (s)")
-        ax1.set_title(f"{result.scenario_name}: {result.mode}, planner {result.planner} "
-                      "(dotted: means)")
-        out = Path(path)
-        fig.tight_layout()
-        fig.savefig(out)
-    finally:
-        plt.close(fig)
+    fig = _figure(figsize=(9, 6.5), dpi=110)
+    ax1, ax2 = fig.subplots(2, 1, sharex=True)
+    recs = result.records
+    t = np.array([r.t_s for r in recs])
+    for ax, attr, label in ((ax1, "mgmc", "J_mGMC (Eq. 16)"),
+                            (ax2, "weak_links", "weak links (W > W_d)")):
+        with_u = np.array([getattr(r.with_uavs, attr) for r in recs], dtype=float)
+        alone = np.array([getattr(r.ground_only, attr) for r in recs], dtype=float)
+        draw = ax.plot if attr == "mgmc" else ax.step
+        kw = {} if attr == "mgmc" else {"where": "post"}
+        draw(t, alone, color="tab:gray", lw=1.2, label="ground only", **kw)
+        draw(t, with_u, color="tab:red", lw=1.4, label="with UAVs", **kw)
+        if len(t):
+            ax.axhline(alone.mean(), color="tab:gray", ls=":", lw=0.8)
+            ax.axhline(with_u.mean(), color="tab:red", ls=":", lw=0.8)
+        ax.set_ylabel(label)
+        ax.grid(True, lw=0.3, alpha=0.5)
+        ax.legend(loc="upper right", fontsize=8)
+    ax2.set_xlabel("mission time (s)")
+    ax1.set_title(f"{result.scenario_name}: {result.mode}, planner {result.planner} "
+                  "(dotted: means)")
+    out = Path(path)
+    fig.tight_layout()
+    fig.savefig(out)
     return out
