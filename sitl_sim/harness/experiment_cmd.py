@@ -1,4 +1,5 @@
-"""`relay-sim experiment NAME [--runs R] [--out DIR] [--seed S] [--reduced] [--jobs J]`.
+"""`relay-sim experiment NAME [--runs R] [--out DIR] [--seed S] [--reduced] [--jobs J]
+[--executor local|dask] [--scheduler ADDRESS]`.
 
 Reproduces the paper's results (Sec. 5; PAPER-NOTES IDs S1, S2, D1-D5, T1) and goes
 past them. NAME is one of the experiments below, or ``all`` for every one of them in
@@ -17,6 +18,13 @@ sizes, which follow the paper (30 static scenes, 10 dynamic scenarios); --reduce
 (alias --quick) is the CI size: two runs, 5 s missions, small swarms. --jobs runs
 that many worker processes (default 2, the machine's cores); results do not depend
 on it. Missions shared by several experiments run once per invocation.
+
+Executors: each run is one task. --executor local (the default) is a pool of --jobs
+processes on this machine; --executor dask starts a Dask LocalCluster of --jobs
+workers, and with --scheduler tcp://HOST:8786 uses an existing Dask cluster instead
+(`dask scheduler` on one machine, `dask worker tcp://HOST:8786` on each of the others,
+every one with relay-uav[cluster] installed). The results are the same, bit for bit,
+whichever executor runs them.
 
 Experiments:
   static-sample      S1   sample scene, 2 UAVs, PSO per metric (Fig. 9)
@@ -44,6 +52,7 @@ import sys
 from pathlib import Path
 
 from protocol.errors import ProtocolError
+from sitl_sim.harness.experiments.executors import EXECUTORS
 
 __all__ = ["add_parser", "run", "NAMES"]
 
@@ -76,11 +85,18 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="static-mc and num-uavs: 1..N UAVs (default 4)")
     p.add_argument("--results-md", type=Path, default=None, metavar="FILE",
                    help="also write the gathered results here, links relative to it")
+    p.add_argument("--executor", choices=EXECUTORS, default="local",
+                   help="where the runs execute: local processes (default) or a Dask "
+                        "cluster (needs relay-uav[cluster])")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="with --executor dask: an existing cluster's scheduler, e.g. "
+                        "tcp://host:8786 (default: start a LocalCluster of --jobs workers)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     return p
 
 
 def _settings(args: argparse.Namespace):
+    from sitl_sim.harness.experiments.executors import check_executor
     from sitl_sim.harness.experiments.runner import Settings
 
     if args.name not in NAMES:
@@ -94,8 +110,10 @@ def _settings(args: argparse.Namespace):
         if value < lo or (hi is not None and value > hi):
             bound = f">= {lo}" if hi is None else f"in {lo}..{hi}"
             raise ProtocolError(flag, f"must be {bound}, got {value}")
+    check_executor(args.executor, args.scheduler)
     return Settings(out_dir=args.out, seed=args.seed, runs=args.runs, reduced=args.reduced,
-                    jobs=args.jobs, max_uavs=args.max_uavs, progress=not args.no_progress)
+                    jobs=args.jobs, max_uavs=args.max_uavs, progress=not args.no_progress,
+                    executor=args.executor, scheduler=args.scheduler)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -103,6 +121,12 @@ def run(args: argparse.Namespace) -> int:
     from sitl_sim.harness.experiments.runner import Context
 
     settings = _settings(args)
+    if settings.scheduler is not None:  # a bad address fails now, not after the first runs
+        from sitl_sim.harness.experiments.executors import connect
+
+        with connect(settings.scheduler) as client:
+            log.info("Dask scheduler %s: %d workers", settings.scheduler,
+                     len(client.scheduler_info().get("workers", {})))
     argv = ["relay-sim", *sys.argv[1:]] if sys.argv and Path(sys.argv[0]).name == \
         "relay-sim" else []
     ctx = Context(settings, argv_command=shlex.join(argv) if argv else "")

@@ -120,8 +120,8 @@ def run_experiments(names: Sequence[str], ctx: Context, *,
     total_s = time.perf_counter() - t0
     if len(wanted) > 1:
         preamble = [f"Every experiment with its defaults (`--runs` unset: the paper's "
-                    f"sizes), base seed {ctx.settings.seed}, {ctx.settings.jobs} worker "
-                    f"process(es){', reduced CI size' if ctx.settings.reduced else ''}; "
+                    f"sizes), base seed {ctx.settings.seed}, "
+                    f"{ctx.settings.workers}{', reduced CI size' if ctx.settings.reduced else ''}; "
                     f"elapsed {total_s / 60.0:.1f} min.", "", _machine(), "", *READING_GUIDE]
         command = ctx.argv_command or ctx.command(ALL)
         write_results_md(reports, Path(ctx.settings.out_dir) / "RESULTS.md", command=command,

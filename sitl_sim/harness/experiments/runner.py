@@ -1,16 +1,17 @@
-"""How experiments run: their settings, the per-run seeds and the process pool.
+"""How experiments run: their settings, the per-run seeds and the executor.
 
 Theory of operation. `Settings` holds what the command line chose: the output folder,
 the base seed S (run i of an experiment uses seed S + i), the number of runs R (None:
-each experiment's default, which follows the paper), the reduced CI size, and the
-number of worker processes. `Context` carries the settings through one invocation
-and adds
+each experiment's default, which follows the paper), the reduced CI size, the number
+of worker processes, and the executor (`sitl_sim.harness.experiments.executors`: a
+local process pool, or a Dask cluster, local or at a scheduler address). `Context`
+carries the settings through one invocation and adds
 
-- `Context.map(fn, items)`: ``fn`` over ``items`` in worker processes (spawned, so a
-  worker never inherits a half-initialised numba or thread state), results in input
-  order, a tqdm progress bar on stderr. ``fn`` must be a module-level function and
-  every item picklable; each result depends only on its item (every run is seeded
-  from its item), so the results do not depend on the number of workers;
+- `Context.map(fn, items)`: ``fn`` over ``items``, one task per item, on the executor,
+  results in input order, a tqdm progress bar on stderr as the tasks finish. ``fn``
+  must be a module-level function and every item picklable; each result depends only
+  on its item (every run is seeded from its item), so the results depend neither on
+  the number of workers nor on the executor;
 - a cache of finished runs shared by every experiment of the invocation
   (`Context.cached_map`): `all` runs the common setting (GA, 3 UAVs, 20 s horizon)
   once for the horizon, baselines, num-uavs, dynamics, with-without, beyond-search
@@ -20,13 +21,13 @@ and adds
 from __future__ import annotations
 
 import logging
-import multiprocessing
 import sys
 from collections.abc import Callable, Hashable, Mapping, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+from sitl_sim.harness.experiments.executors import EXECUTORS, completions
 
 __all__ = ["Settings", "Context", "run_seeds"]
 
@@ -41,9 +42,11 @@ class Settings:
     seed: int = 0  # S: run i uses S + i
     runs: int | None = None  # R; None: each experiment's default (the paper's)
     reduced: bool = False  # the CI size: few runs, short missions, small swarms
-    jobs: int = 2  # worker processes
+    jobs: int = 2  # worker processes (local pool or LocalCluster)
     max_uavs: int | None = None  # static-mc / num-uavs: 1..N UAVs (None: their default)
     progress: bool = True  # tqdm bars on stderr
+    executor: str = "local"  # one of executors.EXECUTORS
+    scheduler: str | None = None  # a Dask scheduler's address (None: a LocalCluster)
 
     def __post_init__(self) -> None:
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
@@ -58,6 +61,20 @@ class Settings:
                                           or not 1 <= self.max_uavs <= 8):
             raise ValueError(f"max_uavs: must be None or an integer in 1..8, got "
                              f"{self.max_uavs!r}")
+        if self.executor not in EXECUTORS:
+            raise ValueError(f"executor: must be one of {list(EXECUTORS)}, got "
+                             f"{self.executor!r}")
+        if self.scheduler is not None and self.executor != "dask":
+            raise ValueError("scheduler: needs the dask executor")
+
+    @property
+    def workers(self) -> str:
+        """Where the runs executed, for RESULTS.md."""
+        if self.executor == "local":
+            return f"{self.jobs} worker process(es)"
+        if self.scheduler is None:
+            return f"a Dask LocalCluster of {self.jobs} worker(s)"
+        return f"the Dask cluster at {self.scheduler}"
 
 
 def run_seeds(settings: Settings, full: int, reduced: int) -> list[int]:
@@ -96,32 +113,25 @@ class Context:
         return run_seeds(self.settings, full, reduced)
 
     def map(self, fn: Callable[[Any], Any], items: Sequence[Any], desc: str) -> list[Any]:
-        """``[fn(x) for x in items]``, in worker processes when jobs > 1."""
+        """``[fn(x) for x in items]`` on the executor (in this process when local with
+        jobs = 1)."""
         from tqdm import tqdm
 
         items = list(items)
         if not items:
             return []
-        jobs = min(self.settings.jobs, len(items))
+        s = self.settings
+        results: list[Any] = [None] * len(items)
         bar = tqdm(total=len(items), desc=desc, unit="run", file=sys.stderr,
-                   disable=not self.settings.progress, leave=False)
+                   disable=not s.progress, leave=False)
         try:
-            if jobs == 1:
-                out = []
-                for x in items:
-                    out.append(fn(x))
-                    bar.update(1)
-                return out
-            results: list[Any] = [None] * len(items)
-            ctx = multiprocessing.get_context("spawn")
-            with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
-                futures = {pool.submit(fn, x): i for i, x in enumerate(items)}
-                for fut in as_completed(futures):
-                    results[futures[fut]] = fut.result()
-                    bar.update(1)
-            return results
+            for i, result in completions(fn, items, executor=s.executor, jobs=s.jobs,
+                                         scheduler=s.scheduler):
+                results[i] = result
+                bar.update(1)
         finally:
             bar.close()
+        return results
 
     def cached_map(self, fn: Callable[[Any], Any], items: Sequence[Hashable], desc: str
                    ) -> list[Any]:
