@@ -69,8 +69,9 @@ from functools import cached_property
 import numpy as np
 from numba import njit
 
-from companion.command_grid import MOVES, CommandGrid
-from companion.fixed_wing import advance, advance_path, sequence_path, substep_offsets_s
+from companion.candidate_tree import build_tree, tree_bound
+from companion.command_grid import CommandGrid
+from companion.fixed_wing import sequence_path, substep_offsets_s
 from companion.metrics import mgmc, tree_metrics
 from companion.network import Obstructing
 from companion.radio import NodeRadios, pair_weights, undirected_weights, weight_matrix
@@ -209,6 +210,9 @@ class PlanningProblem:
         self.radio, self.fleet, self.planner = radio, fleet, planner
         self.constraints = constraints
         self.wind_enu_m_s = (float(wind_enu_m_s[0]), float(wind_enu_m_s[1]))
+        if not all(math.isfinite(w) for w in self.wind_enu_m_s):
+            raise ValueError(f"wind_enu_m_s: expected a finite (east, north) pair, got "
+                             f"{list(self.wind_enu_m_s)}")
         if prune_fixed_links is not None and not isinstance(prune_fixed_links, bool):
             raise ValueError(f"prune_fixed_links: expected None or a bool, got "
                              f"{prune_fixed_links!r}")
@@ -255,42 +259,21 @@ class PlanningProblem:
     # -- construction -------------------------------------------------------------
     def _build_tree(self) -> None:
         g, n = self.grid, self.n_steps
-        widest = min(2 * g.max_level + 1, 3)
-        bound = sum(widest**d for d in range(n + 1))
+        bound = tree_bound(g.max_level, n)
         if bound > MAX_TREE_NODES:
             raise ValueError(f"horizon_steps_s: N = {n} steps give up to {bound} tree nodes, "
                              f"more than {MAX_TREE_NODES}; shorten the horizon")
         # Depth d: level[d] (n_d,) the command that led to each node (the root holds
-        # u_{-1}), parent[d] its parent at depth d-1, state[d] (n_d, 4).
-        self.node_level = [np.array([self.previous_level], dtype=np.int64)]
-        self.node_parent = [np.array([-1], dtype=np.int64)]
-        self.node_state = [self.own_state[None, :].copy()]
-        # Safety along the path from the root (companion.safety): smallest area margin,
-        # integrated area violation, smallest separation slack.
-        self.node_area_m = [np.array([np.inf])]
-        self.node_violation_m_s = [np.zeros(1)]
-        self.node_slack_m = [np.array([np.inf])]
-        for d in range(n):
-            lev = self.node_level[d]
-            nxt = lev[:, None] + MOVES[None, :]
-            keep = np.abs(nxt) <= g.max_level  # Eq. 28
-            parent = np.nonzero(keep)[0]
-            child_level = nxt[keep]
-            self.node_parent.append(parent)
-            self.node_level.append(child_level)
-            start, u, dt = self.node_state[d][parent], g.to_rad_s(child_level), \
-                float(self.steps_s[d])
-            if self.constraints is None:
-                self.node_state.append(advance(start, u, dt, self.fleet, self.wind_enu_m_s))
-                continue
-            end, path = advance_path(start, u, dt, self.fleet, self.wind_enu_m_s)
-            self.node_state.append(end)
-            chk = self.constraints.check_edges(path, float(self.times_s[d]), dt)
-            self.node_area_m.append(np.minimum(self.node_area_m[d][parent], chk.area_min_m))
-            self.node_violation_m_s.append(self.node_violation_m_s[d][parent]
-                                           + chk.area_violation_m_s)
-            self.node_slack_m.append(np.minimum(self.node_slack_m[d][parent],
-                                                chk.separation_slack_m))
+        # u_{-1}), parent[d] its parent at depth d-1, state[d] (n_d, 4); with constraints,
+        # the safety along the path from the root (companion.safety): smallest area
+        # margin, integrated area violation, smallest separation slack.
+        tree = build_tree(self.own_state, self.previous_level, max_level=g.max_level,
+                          step_rad_s=g.step_rad_s, steps_s=self.steps_s, times_s=self.times_s,
+                          fleet=self.fleet, wind_enu_m_s=self.wind_enu_m_s,
+                          constraints=self.constraints)
+        self.node_level, self.node_parent, self.node_state = tree.level, tree.parent, tree.state
+        self.node_area_m, self.node_violation_m_s = tree.area_m, tree.violation_m_s
+        self.node_slack_m = tree.slack_m
         self.depth_sizes = np.array([len(lv) for lv in self.node_level])
         self.n_tree_nodes = int(self.depth_sizes.sum())
         # Every leaf's full sequence, lexicographic (parents first, moves ascending).

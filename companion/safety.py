@@ -201,6 +201,17 @@ class Constraints:
                                    for z in zones]).reshape(-1, 4)
         self._required = np.array([p.required_m for p in self.peers], dtype=np.float64)
 
+    @property
+    def required_m(self) -> np.ndarray:
+        """(P,) the horizontal separation each peer requires."""
+        return self._required
+
+    def area_arrays(self) -> tuple:
+        """The keep-in and no-fly arguments of `_edge_kernel`, in its order: has_keep,
+        keep_x, keep_y, zone_x, zone_y, zone_start, zone_box, margin_m."""
+        return (self._has_keep, self._keep_x, self._keep_y, self._zone_x, self._zone_y,
+                self._zone_start, self._zone_box, self.margin_m)
+
     def peer_positions_m(self, times_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(T, P, 2) peer positions at ``times_s`` (held beyond a track's ends) and (T, P)
         whether each is within ``vertical_m`` of this UAV's altitude there."""
@@ -223,7 +234,6 @@ class Constraints:
         h = float(dt_s) / n
         xy, active = self.peer_positions_m(start_s + h * np.arange(1, n + 1))
         area, viol, slack = np.empty(k), np.empty(k), np.empty(k)
-        _edge_kernel(path, h, self._has_keep, self._keep_x, self._keep_y, self._zone_x,
-                     self._zone_y, self._zone_start, self._zone_box, self.margin_m, xy, active,
-                     self._required, area, viol, slack)
+        _edge_kernel(path, h, *self.area_arrays(), xy, active, self._required, area, viol,
+                     slack)
         return EdgeChecks(area, viol, slack)
