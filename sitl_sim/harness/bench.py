@@ -1,4 +1,4 @@
-"""`relay-sim bench comms|planner|input|pruning [--json]`: benchmarks, medians over repeats.
+"""`relay-sim bench comms|planner|input|pruning|fast [--json]`: benchmarks, medians over repeats.
 
 Timings on a shared machine are noisy, so every figure is the median of several
 repeats after a warm-up (numba compilation excluded), on one core (numba threads = 1).
@@ -20,16 +20,23 @@ pruning  the same iteration with the fixed-fixed link pruning never on, always o
          ground vehicles and 0, 30, 300 and 3,000 buildings (`bench_pruning`; an hour)
 input    ground fixes one companion ingests per second (decode, ENU conversion,
          tracker), ``fixes_per_s``; target >= 10,000 (docs/SAFETY.md)
+fast     whole-process wall time of `relay-sim fast --duration D` on the default
+         scenario (imports, kernels from numba's cache, the mission, the outputs and,
+         unless --no-plots, the plots), each repeat a fresh process (`bench_fast`,
+         --repeats 3 is the figure quoted); --against DIR times another checkout
+         alternately with it, for a before / after ratio on one machine at one load
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from collections.abc import Callable
+from pathlib import Path
 
-SUITES = ("comms", "planner", "input", "pruning")
+SUITES = ("comms", "planner", "input", "pruning", "fast")
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -42,6 +49,11 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("suite", choices=SUITES, help="which benchmark suite to run")
     p.add_argument("--repeats", type=int, default=5, help="timed repeats per figure (default 5)")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.add_argument("--duration", type=float, default=120.0, metavar="S",
+                   help="fast: the mission's length in seconds (default 120)")
+    p.add_argument("--no-plots", action="store_true", help="fast: without map.png, metrics.png")
+    p.add_argument("--against", type=Path, default=None, metavar="DIR",
+                   help="fast: also time the checkout in DIR, alternating with this one")
     return p
 
 
@@ -114,6 +126,21 @@ def run_input(repeats: int) -> dict:
     return bench_input(repeats=repeats)
 
 
+def run_fast_bench(args: argparse.Namespace) -> dict:
+    from tqdm import tqdm
+
+    from sitl_sim.harness.bench_fast import bench_fast, check_against
+
+    if args.against is not None:
+        check_against(args.against)
+    runs = args.repeats * (2 if args.against is not None else 1)
+    with tqdm(total=runs, desc="bench fast", unit="run", file=sys.stderr,
+              disable=args.json, leave=False) as bar:
+        return bench_fast(repeats=args.repeats, duration_s=args.duration,
+                          plots=not args.no_plots, against=args.against,
+                          progress=lambda: bar.update(1))
+
+
 def _print_human(suite: str, result: dict) -> None:
     if suite == "pruning":
         from sitl_sim.harness.bench_pruning import markdown
@@ -125,7 +152,9 @@ def _print_human(suite: str, result: dict) -> None:
         return
     print(f"relay-sim bench {suite} (medians, one core)")
     for key, value in result.items():
-        if isinstance(value, dict):
+        if isinstance(value, list):
+            print(f"  {key:28s} " + ", ".join(f"{v:.4g}" for v in value))
+        elif isinstance(value, dict):
             inner = ", ".join(f"{k}: {v:.4g}" for k, v in value.items())
             print(f"  {key:28s} {inner}")
         else:
@@ -136,14 +165,27 @@ def run(args: argparse.Namespace) -> int:
     if args.repeats < 1:
         print("relay-sim bench: error: --repeats must be >= 1", file=sys.stderr)
         return 2
-    _one_core()
-    if args.suite == "comms":
+    if not (math.isfinite(args.duration) and args.duration > 0):
+        print("relay-sim bench: error: --duration must be a finite number > 0",
+              file=sys.stderr)
+        return 2
+    if args.suite == "fast":
+        try:
+            result = run_fast_bench(args)
+        except ValueError as exc:
+            print(f"relay-sim bench: error: {exc}", file=sys.stderr)
+            return 2
+    elif args.suite == "comms":
+        _one_core()
         result = run_comms(args.repeats)
     elif args.suite == "planner":
+        _one_core()
         result = run_planner(args.repeats)
     elif args.suite == "input":
+        _one_core()
         result = run_input(args.repeats)
     else:
+        _one_core()
         result = run_pruning(args.repeats, progress=not args.json)
     if args.json:
         print(json.dumps(result))

@@ -131,3 +131,29 @@ def test_the_pruning_table_times_every_mode_and_restores_the_threshold():
         assert cell["old"] == cell["never" if k < 24 else "always"]
     assert markdown(table).count("\n") == 5  # title, blank, header, rule, two rows
     assert nmpc_cost._PRUNE_MIN_WORK == before
+
+
+def test_bench_fast_keys_against_a_second_checkout():
+    """Whole-process runs of `relay-sim fast`; --against times another checkout (here
+    this one again) alternately."""
+    from sitl_sim.harness.bench_fast import package_root
+
+    out = subprocess.run(
+        [RELAY_SIM, "bench", "fast", "--json", "--repeats", "1", "--duration", "2",
+         "--no-plots", "--against", str(package_root())],
+        capture_output=True, text=True, timeout=240, check=True)
+    r = json.loads(out.stdout)
+    for side in ("this", "against"):
+        for key in ("wall_s_median", "wall_s_min", "wall_s_max", "loop_s_median"):
+            assert _positive(r[f"{side}_{key}"]), (side, key, r)
+        assert len(r[f"{side}_wall_s_runs"]) == 1
+        assert r[f"{side}_loop_s_median"] < r[f"{side}_wall_s_median"]
+    assert _positive(r["against_over_this"]) and _positive(r["this_real_time_factor"])
+    assert r["plots"] is False and r["duration_s"] == 2.0
+
+
+def test_bench_fast_rejects_a_folder_without_the_package(tmp_path):
+    out = subprocess.run([RELAY_SIM, "bench", "fast", "--against", str(tmp_path)],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2
+    assert "--against" in out.stderr and len(out.stderr.strip().splitlines()) == 1
