@@ -494,6 +494,13 @@ class PlanningProblem:
         return _leaf_index_kernel(seq, self.previous_level, self._move_weights,
                                   self._leaf_of_code)
 
+    def penalty_tables(self) -> tuple:
+        """What `penalised_cost` looks sequences up in, for a compiled caller (the GA):
+        move weights, leaf of each move code, penalised cost of each leaf, the cost of
+        an infeasible sequence."""
+        return (self._move_weights, self._leaf_of_code, self._penalised_leaf,
+                self.infeasible_penalised_cost)
+
     def feasible(self, sequences: np.ndarray) -> np.ndarray:
         return self.leaf_index(sequences) >= 0
 

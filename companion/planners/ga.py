@@ -32,22 +32,27 @@ All randomness comes from the one np.random.Generator passed in, in a fixed orde
 so one seed gives one result, bit for bit.
 
 `roulette`, `crossover` and `mutate` are the operators as numpy functions. The
-planner draws the same random numbers in the same order and hands them to `_breed`,
-one compiled loop doing the selection, crossover and mutation of a whole generation:
-on 15 x 5 arrays, numpy's per-call overhead would be most of a generation's cost. The
-tests check that it breeds exactly the children of the three operators.
+planner draws the same random numbers in the same order and hands them to
+`_generation`, one compiled call that builds the wheel (`_wheel_kernel`, numpy's
+arithmetic in numpy's order, its pairwise sum included), breeds the generation
+(`_breed`: selection, crossover and mutation), puts the elite in and looks up the
+children's penalised costs (`PlanningProblem.penalty_tables`): on 15 x 5 arrays,
+numpy's per-call overhead would be most of a generation's cost. The tests check that
+it breeds exactly the children of the three operators, and that its wheel and costs
+are those of `wheel` and `PlanningProblem.penalised_cost`, bit for bit.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import time
 
 import numpy as np
 from numba import njit
 
 from companion.command_grid import MOVES
-from companion.nmpc_cost import PlanningProblem
+from companion.nmpc_cost import PlanningProblem, _leaf_index_kernel
 from companion.planners.base import Budget, Clock, Planner, PlanResult, make_result, require_rng
 from protocol.params import PlannerParams
 
@@ -152,6 +157,134 @@ def _breed(pop, fc, mu, x, y, c, hit, a, previous_level):
     return children
 
 
+@njit(cache=True)
+def _pairwise_block(a, lo, n):
+    """numpy's pairwise sum of a[lo:lo + n] for n <= 128: eight partial sums."""
+    if n < 8:
+        res = 0.0
+        for i in range(lo, lo + n):
+            res += a[i]
+        return res
+    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
+    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
+    i = 8
+    while i < n - n % 8:
+        r0 += a[lo + i]
+        r1 += a[lo + i + 1]
+        r2 += a[lo + i + 2]
+        r3 += a[lo + i + 3]
+        r4 += a[lo + i + 4]
+        r5 += a[lo + i + 5]
+        r6 += a[lo + i + 6]
+        r7 += a[lo + i + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[lo + i]
+        i += 1
+    return res
+
+
+@njit(cache=True)
+def _pairwise_sum(a, lo, n):
+    """sum(a[lo:lo + n]) as numpy's add.reduce computes it (pairwise summation: blocks
+    of up to 128 summed by `_pairwise_block`, longer runs split in two at a multiple of
+    8 and the halves added), so the result is numpy's. The recursion runs on an
+    explicit stack (numba's cache cannot hold a recursive function)."""
+    if n <= 128:
+        return _pairwise_block(a, lo, n)
+    los = np.empty(64, dtype=np.int64)
+    ns = np.empty(64, dtype=np.int64)
+    phase = np.zeros(64, dtype=np.int64)
+    vals = np.empty(64)
+    top, nv = 0, 0
+    los[0], ns[0] = lo, n
+    while top >= 0:
+        start, size = los[top], ns[top]
+        if size <= 128:
+            vals[nv] = _pairwise_block(a, start, size)
+            nv += 1
+            top -= 1
+            continue
+        half = size // 2
+        half -= half % 8
+        if phase[top] == 0:  # the left half first
+            phase[top] = 1
+            top += 1
+            los[top], ns[top], phase[top] = start, half, 0
+        elif phase[top] == 1:  # then the right half
+            phase[top] = 2
+            top += 1
+            los[top], ns[top], phase[top] = start + half, size - half, 0
+        else:  # left + right
+            nv -= 1
+            vals[nv - 1] = vals[nv - 1] + vals[nv]
+            top -= 1
+    return vals[0]
+
+
+@njit(cache=True)
+def _power(q, b):
+    """q ** b as numpy's ``array ** b`` takes it: the exponents it special-cases
+    (1, 2, 0.5) by the operation it uses for them, the others by pow."""
+    if b == 1.0:
+        return q
+    if b == 2.0:
+        return q * q
+    if b == 0.5:
+        return math.sqrt(q)
+    return q**b
+
+
+@njit(cache=True)
+def _wheel_kernel(j, b):
+    """`wheel` of the penalised costs j (all finite, >= 0)."""
+    m = j.shape[0]
+    share = np.empty(m)
+    n_zero = 0
+    j_min = j[0]
+    for i in range(m):
+        if j[i] == 0.0:
+            n_zero += 1
+        if j[i] < j_min:
+            j_min = j[i]
+    if n_zero > 0:
+        for i in range(m):
+            share[i] = (1.0 if j[i] == 0.0 else 0.0) / n_zero
+    else:
+        for i in range(m):
+            share[i] = _power(j_min / j[i], b)
+        total = _pairwise_sum(share, 0, m)
+        for i in range(m):
+            share[i] = share[i] / total
+    fc = np.empty(m)
+    acc = 0.0
+    for i in range(m):  # Eq. 40, as np.cumsum adds
+        acc = 100.0 * share[i] if i == 0 else acc + 100.0 * share[i]
+        fc[i] = acc
+    fc[m - 1] = 100.0  # the wheel closes at 100 % (guards rounding)
+    return fc
+
+
+@njit(cache=True)
+def _generation(pop, cost, b, mu, x, y, c, hit, a, previous_level, elite, use_elite,
+                move_weights, leaf_of_code, penalised_leaf, infeasible_cost):
+    """The next generation from the draws, its penalised costs and its best index."""
+    children = _breed(pop, _wheel_kernel(cost, b), mu, x, y, c, hit, a, previous_level)
+    m, n = children.shape
+    if use_elite:
+        for k in range(n):
+            children[m - 1, k] = elite[k]
+    leaf = _leaf_index_kernel(children, previous_level, move_weights, leaf_of_code)
+    out = np.empty(m)
+    best = 0
+    for i in range(m):  # PlanningProblem.penalised_cost, then np.argmin (first minimum)
+        out[i] = penalised_leaf[leaf[i]] if leaf[i] >= 0 else infeasible_cost
+        if out[i] < out[best]:
+            best = i
+    return children, out, best
+
+
 class GaPlanner(Planner):
     """The discrete GA of Sec. 4.2.5; ``params`` None uses the problem's PlannerParams."""
 
@@ -176,6 +309,7 @@ class GaPlanner(Planner):
         m, n_g, b = p.population, p.generations, p.fitness_exponent
         prev = problem.previous_level
 
+        tables = problem.penalty_tables()
         pop = problem.grid.random_walk(prev, problem.n_steps, rng, size=m)  # Eqs. 32-33
         cost = problem.penalised_cost(pop)
         evaluations = m
@@ -189,18 +323,13 @@ class GaPlanner(Planner):
             final = g >= n_g - p.final_generations
             prob = p.final_mutation_prob if final else p.mutation_prob
             # roulette (Eqs. 34, 38-41), crossover and mutate (Eq. 42): their draws in
-            # their order, then the generation they breed.
-            fc = wheel(cost, b)
+            # their order, then the generation they breed and its costs.
             mu = _roulette_draws(m, rng)
             x, y, c = _crossover_draws(m, problem.n_steps, rng)
             hit, a = _mutation_draws(m, problem.n_steps, prob, rng)
-            children = _breed(pop, fc, mu, x, y, c, hit, a, prev)
-            if p.elitism:
-                children[-1] = best
-            pop = children
-            cost = problem.penalised_cost(pop)
+            pop, cost, i = _generation(pop, cost, float(b), mu, x, y, c, hit, a, prev, best,
+                                       bool(p.elitism), *tables)
             evaluations += m
-            i = int(np.argmin(cost))
             if cost[i] < best_cost:
                 best, best_cost = pop[i].copy(), float(cost[i])
         return make_result(self.name, problem, best, evaluations, budget, stop)

@@ -19,8 +19,11 @@ from companion.planners.ga import (
     GaPlanner,
     _breed,
     _crossover_draws,
+    _generation,
     _mutation_draws,
+    _pairwise_sum,
     _roulette_draws,
+    _wheel_kernel,
     crossover,
     mutate,
     roulette,
@@ -183,6 +186,46 @@ def test_breed_is_roulette_crossover_and_mutation(m, n, prob, b, prev, seed):
     got = _breed(pop, wheel(cost, b), mu, x, y, c, hit, a, prev)
     assert np.array_equal(got, want)
     assert rng.bit_generator.state == ref_rng.bit_generator.state  # the same draws
+
+
+def test_pairwise_sum_is_numpys_sum_bit_for_bit():
+    rng = np.random.default_rng(5)
+    for n in list(range(0, 300)) + [511, 1000, 4099]:
+        a = rng.uniform(0, 1, n) * 10.0 ** rng.uniform(-6, 6, n)
+        assert _pairwise_sum(a, 0, n) == np.sum(a), n
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.integers(1, 40), st.sampled_from([0.5, 1.0, 2.0, 1.5, 3.0]),
+       st.integers(0, 2**32 - 1))
+def test_the_compiled_wheel_is_numpys_bit_for_bit(m, b, seed):
+    rng = np.random.default_rng(seed)
+    cost = rng.choice([0.0, 1e-3, 1.0, 7.5, 1e9], size=m) * rng.uniform(0.5, 2.0, size=m)
+    if seed % 2:
+        cost[cost == 0.0] = 0.25
+    assert np.array_equal(_wheel_kernel(cost, b), wheel(cost, b))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_a_compiled_generation_is_breed_elite_and_penalised_cost(seed):
+    prob, _ = scene_problem(400 + seed, prev_level=seed % 5 - 2)
+    rng = np.random.default_rng(seed)
+    m, n, prev = 15, prob.n_steps, prob.previous_level
+    pop = prob.grid.random_walk(prev, n, rng, size=m)
+    cost = prob.penalised_cost(pop)
+    best = pop[int(np.argmin(cost))].copy()
+    mu = _roulette_draws(m, rng)
+    x, y, c = _crossover_draws(m, n, rng)
+    hit, a = _mutation_draws(m, n, 0.5, rng)
+    for use_elite in (True, False):
+        children, got, i = _generation(pop, cost, 1.0, mu, x, y, c, hit, a, prev, best,
+                                       use_elite, *prob.penalty_tables())
+        want = _breed(pop, wheel(cost, 1.0), mu, x, y, c, hit, a, prev)
+        if use_elite:
+            want[-1] = best
+        assert np.array_equal(children, want)
+        assert np.array_equal(got, prob.penalised_cost(want))
+        assert i == int(np.argmin(got))
 
 
 @pytest.mark.parametrize("seed", range(6))
