@@ -52,7 +52,7 @@ import sys
 from pathlib import Path
 
 from protocol.errors import ProtocolError
-from sitl_sim.harness.experiments.executors import EXECUTORS
+from sitl_sim.harness.executors import EXECUTORS
 
 __all__ = ["add_parser", "run", "NAMES"]
 
@@ -96,7 +96,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 
 def _settings(args: argparse.Namespace):
-    from sitl_sim.harness.experiments.executors import check_executor
+    from sitl_sim.harness.executors import check_executor
     from sitl_sim.harness.experiments.runner import Settings
 
     if args.name not in NAMES:
@@ -122,7 +122,7 @@ def run(args: argparse.Namespace) -> int:
 
     settings = _settings(args)
     if settings.scheduler is not None:  # a bad address fails now, not after the first runs
-        from sitl_sim.harness.experiments.executors import connect
+        from sitl_sim.harness.executors import connect
 
         with connect(settings.scheduler) as client:
             log.info("Dask scheduler %s: %d workers", settings.scheduler,

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import pytest
 
-from sitl_sim.harness.experiments.executors import completions
+from sitl_sim.harness.executors import completions
 from tests.processes import ROOT, free_port
 
 TIMING_COLUMNS = ("step_ms_median", "step_ms_p95", "wall_s")

@@ -3,7 +3,7 @@
 Theory of operation. `Settings` holds what the command line chose: the output folder,
 the base seed S (run i of an experiment uses seed S + i), the number of runs R (None:
 each experiment's default, which follows the paper), the reduced CI size, the number
-of worker processes, and the executor (`sitl_sim.harness.experiments.executors`: a
+of worker processes, and the executor (`sitl_sim.harness.executors`: a
 local process pool, or a Dask cluster, local or at a scheduler address). `Context`
 carries the settings through one invocation and adds
 
@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from sitl_sim.harness.experiments.executors import EXECUTORS, completions
+from sitl_sim.harness.executors import EXECUTORS, completions
 
 __all__ = ["Settings", "Context", "run_seeds"]
 
