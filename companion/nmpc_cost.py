@@ -61,10 +61,10 @@ away, then the lowest J_d), and when no leaf is safe the least unsafe one is flo
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 from dataclasses import dataclass
-from functools import cached_property
 
 import numpy as np
 from numba import njit
@@ -138,6 +138,25 @@ def _leaf_index_kernel(seq, previous_level, move_weights, leaf_of_code):
             before = seq[i, k]
         out[i] = leaf_of_code[code] if code >= 0 else -1
     return out
+
+
+@functools.lru_cache(maxsize=64)
+def _track_samples(steps_s: tuple[float, ...], substep_s: float
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """(offsets, mask) of the sub-steps a shared track keeps: every whole
+    ``_TRACK_SPACING_S`` and the horizon points. It depends on the horizon alone, so it is
+    computed once per horizon (read-only arrays)."""
+    steps = np.asarray(steps_s, dtype=np.float64)
+    offsets = substep_offsets_s(steps, substep_s)
+    spacing = _TRACK_SPACING_S
+    on_grid = np.abs(offsets / spacing - np.round(offsets / spacing)) < 1e-6
+    at_point = np.isin(np.round(offsets, 9),
+                       np.round(np.concatenate([[0.0], np.cumsum(steps)]), 9))
+    keep = on_grid | at_point
+    kept = offsets[keep]
+    kept.flags.writeable = False
+    keep.flags.writeable = False
+    return kept, keep
 
 
 def horizon_offsets_s(planner: PlannerParams) -> np.ndarray:
@@ -546,15 +565,10 @@ class PlanningProblem:
             raise ValueError(f"sequence: {np.asarray(sequence).tolist()} breaks Eq. 28 or 29")
         return float(self.leaf_area_m[leaf]), float(self.leaf_slack_m[leaf])
 
-    @cached_property
+    @property
     def _track_samples(self) -> tuple[np.ndarray, np.ndarray]:
         """The sub-steps a shared track keeps: (offsets, mask), horizon-only data."""
-        offsets = substep_offsets_s(self.steps_s, self.fleet.substep_s)
-        spacing = _TRACK_SPACING_S
-        on_grid = np.abs(offsets / spacing - np.round(offsets / spacing)) < 1e-6
-        at_point = np.isin(np.round(offsets, 9), np.round(horizon_offsets_s(self.planner), 9))
-        keep = on_grid | at_point
-        return offsets[keep], keep
+        return _track_samples(tuple(float(s) for s in self.steps_s), self.fleet.substep_s)
 
     def ground_track_m(self, sequence: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(T,) times and (T, 3) positions of a feasible sequence's ground track: now, the
