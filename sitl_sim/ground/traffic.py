@@ -43,6 +43,7 @@ stream.
 
 from __future__ import annotations
 
+import bisect
 import logging
 import math
 from collections.abc import Sequence
@@ -139,26 +140,36 @@ class Route:
                 raise ValueError(f"{name}: expected {n} values, got {len(getattr(self, name))}")
         object.__setattr__(self, "points_m", p)
         object.__setattr__(self, "s_m", np.r_[0.0, np.cumsum(seg)])
+        # The same values as plain floats: a vehicle's step reads a few of them at a
+        # time, where numpy's per-call cost would be most of the work.
+        object.__setattr__(self, "_s", self.s_m.tolist())
+        object.__setattr__(self, "_pts", p.tolist())
+        object.__setattr__(self, "_limit", np.asarray(self.limit_m_s, dtype=float).tolist())
+        object.__setattr__(self, "_cruise", np.asarray(self.cruise_m_s, dtype=float).tolist())
+        stops = np.asarray(self.stop_s, dtype=float)
+        object.__setattr__(self, "_is_stop", (~np.isnan(stops)).tolist())
+        object.__setattr__(self, "_stops", np.flatnonzero(~np.isnan(stops)).tolist())
 
     @property
     def length_m(self) -> float:
         return float(self.s_m[-1])
 
     def segment(self, s: float) -> int:
-        return int(min(max(np.searchsorted(self.s_m, s, side="right") - 1, 0),
-                       len(self.s_m) - 2))
+        # np.searchsorted(s_m, s, side="right") - 1, clipped to a segment
+        return min(max(bisect.bisect_right(self._s, s) - 1, 0), len(self._s) - 2)
 
     def position(self, s: float) -> tuple[float, float]:
         i = self.segment(s)
-        t = (s - self.s_m[i]) / (self.s_m[i + 1] - self.s_m[i])
+        s_m = self._s
+        t = (s - s_m[i]) / (s_m[i + 1] - s_m[i])
         t = min(max(t, 0.0), 1.0)
-        a, b = self.points_m[i], self.points_m[i + 1]
+        a, b = self._pts[i], self._pts[i + 1]
         return float(a[0] + t * (b[0] - a[0])), float(a[1] + t * (b[1] - a[1]))
 
     def heading_rad(self, s: float) -> float:
         i = self.segment(s)
-        d = self.points_m[i + 1] - self.points_m[i]
-        return math.atan2(d[1], d[0])
+        a, b = self._pts[i], self._pts[i + 1]
+        return math.atan2(b[1] - a[1], b[0] - a[0])
 
     def speed_target(self, s: float, v: float, motion: MotionParams) -> tuple[float, bool]:
         """Target speed at arc length s when driving at v, and whether a stop limits it.
@@ -167,22 +178,21 @@ class Route:
         reached at the end of the step is already on them.
         """
         i = self.segment(s)
+        s_m, cruise = self._s, self._cruise
         lead = v * motion.substep_s
-        target = float(self.cruise_m_s[i])
+        target = cruise[i]
         fastest = max(target, v)
         horizon = s + fastest * fastest / (2.0 * motion.decel_m_s2) + 1.0
-        j0 = int(np.searchsorted(self.s_m, s + _EPS_M, side="right"))
-        j1 = int(np.searchsorted(self.s_m, horizon, side="right"))
+        j0 = bisect.bisect_right(s_m, s + _EPS_M)
+        j1 = bisect.bisect_right(s_m, horizon)
         by_stop = False
-        for j in range(j0, min(j1 + 1, len(self.s_m))):
-            v_j = float(self.limit_m_s[j])
-            stop = not math.isnan(self.stop_s[j])
-            if stop:
-                v_j = 0.0
-            if j < len(self.cruise_m_s):
-                v_j = min(v_j, float(self.cruise_m_s[j]))
+        for j in range(j0, min(j1 + 1, len(s_m))):
+            stop = self._is_stop[j]
+            v_j = 0.0 if stop else self._limit[j]
+            if j < len(cruise):
+                v_j = min(v_j, cruise[j])
             cap = math.sqrt(v_j * v_j + 2.0 * motion.decel_m_s2
-                            * max(self.s_m[j] - s - lead, 0.0))
+                            * max(s_m[j] - s - lead, 0.0))
             if cap < target:
                 target, by_stop = cap, stop
         if by_stop:
@@ -191,9 +201,9 @@ class Route:
 
     def next_stop(self, s: float) -> int:
         """Index of the first stop vertex strictly ahead of s, or -1."""
-        j0 = int(np.searchsorted(self.s_m, s + _EPS_M, side="right"))
-        ahead = np.flatnonzero(~np.isnan(self.stop_s[j0:]))
-        return j0 + int(ahead[0]) if len(ahead) else -1
+        j0 = bisect.bisect_right(self._s, s + _EPS_M)
+        k = bisect.bisect_left(self._stops, j0)
+        return self._stops[k] if k < len(self._stops) else -1
 
 
 def _dedupe(points: np.ndarray, flags: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from protocol.airspace import Airspace, inside
+from protocol.airspace import Airspace, inside_point
 
 __all__ = ["AirspaceMonitor", "ClosestApproach"]
 
@@ -103,17 +103,16 @@ class AirspaceMonitor:
             if d < sep.horizontal_m:
                 self._loss[pair].samples += 1
                 self._loss[pair].time_s += dt_s
-        xy = pos[:, :2]
-        out = ~inside(a.keep_in_m, xy) if a.keep_in_m is not None else np.zeros(len(ids), bool)
-        nofly = np.zeros(len(ids), bool)
-        for ring in a.no_fly_m:
-            nofly |= inside(ring, xy)
-        band = np.zeros(len(ids), bool)
-        if a.altitude_band_m is not None:
-            band = (pos[:, 2] < a.altitude_band_m[0]) | (pos[:, 2] > a.altitude_band_m[1])
+        band_m = a.altitude_band_m
         for k, uid in enumerate(ids):
-            for flag, table in ((out[k], self._outside), (nofly[k], self._no_fly),
-                                (band[k], self._band)):
+            # A handful of UAVs: the scalar test (`inside_point`, `inside`'s arithmetic)
+            # costs less than numpy's per-call overhead.
+            x, y, z = float(pos[k, 0]), float(pos[k, 1]), float(pos[k, 2])
+            out = a.keep_in_m is not None and not inside_point(a.keep_in_m, x, y)
+            nofly = any(inside_point(ring, x, y) for ring in a.no_fly_m)
+            band = band_m is not None and (z < band_m[0] or z > band_m[1])
+            for flag, table in ((out, self._outside), (nofly, self._no_fly),
+                                (band, self._band)):
                 if flag:
                     table[uid].samples += 1
                     table[uid].time_s += dt_s
