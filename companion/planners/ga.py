@@ -267,18 +267,28 @@ def _wheel_kernel(j, b):
 
 
 @njit(cache=True)
-def _generation(pop, cost, b, mu, x, y, c, hit, a, previous_level, elite, use_elite,
-                move_weights, leaf_of_code, penalised_leaf, infeasible_cost):
-    """The next generation from the draws, its penalised costs and its best index."""
+def _children(pop, cost, b, mu, x, y, c, hit, a, previous_level, elite, use_elite):
+    """The next generation from the draws: the wheel of ``cost``, `_breed`, the elite."""
     children = _breed(pop, _wheel_kernel(cost, b), mu, x, y, c, hit, a, previous_level)
-    m, n = children.shape
     if use_elite:
+        m, n = children.shape
         for k in range(n):
             children[m - 1, k] = elite[k]
+    return children
+
+
+@njit(cache=True)
+def _generation(pop, cost, b, mu, x, y, c, hit, a, previous_level, elite, use_elite,
+                move_weights, leaf_of_code, penalised_leaf, infeasible_cost):
+    """`_children`, their penalised costs (`PlanningProblem.penalised_cost`'s lookup)
+    and the index of the best (np.argmin's: the first minimum)."""
+    children = _children(pop, cost, b, mu, x, y, c, hit, a, previous_level, elite,
+                         use_elite)
     leaf = _leaf_index_kernel(children, previous_level, move_weights, leaf_of_code)
+    m = children.shape[0]
     out = np.empty(m)
     best = 0
-    for i in range(m):  # PlanningProblem.penalised_cost, then np.argmin (first minimum)
+    for i in range(m):
         out[i] = penalised_leaf[leaf[i]] if leaf[i] >= 0 else infeasible_cost
         if out[i] < out[best]:
             best = i
@@ -309,7 +319,9 @@ class GaPlanner(Planner):
         m, n_g, b = p.population, p.generations, p.fitness_exponent
         prev = problem.previous_level
 
-        tables = problem.penalty_tables()
+        # A candidate tree's lookup tables go into the compiled generation; any other
+        # problem (e.g. the faithful GA's, which scores every individual) is asked.
+        tables = problem.penalty_tables() if hasattr(problem, "penalty_tables") else None
         pop = problem.grid.random_walk(prev, problem.n_steps, rng, size=m)  # Eqs. 32-33
         cost = problem.penalised_cost(pop)
         evaluations = m
@@ -327,8 +339,14 @@ class GaPlanner(Planner):
             mu = _roulette_draws(m, rng)
             x, y, c = _crossover_draws(m, problem.n_steps, rng)
             hit, a = _mutation_draws(m, problem.n_steps, prob, rng)
-            pop, cost, i = _generation(pop, cost, float(b), mu, x, y, c, hit, a, prev, best,
-                                       bool(p.elitism), *tables)
+            if tables is not None:
+                pop, cost, i = _generation(pop, cost, float(b), mu, x, y, c, hit, a, prev,
+                                           best, bool(p.elitism), *tables)
+            else:
+                pop = _children(pop, np.ascontiguousarray(cost, dtype=np.float64), float(b),
+                                mu, x, y, c, hit, a, prev, best, bool(p.elitism))
+                cost = problem.penalised_cost(pop)
+                i = int(np.argmin(cost))
             evaluations += m
             if cost[i] < best_cost:
                 best, best_cost = pop[i].copy(), float(cost[i])
