@@ -6,7 +6,9 @@ mission, and writing summary.json, timeseries.csv and (unless --no-plots) the tw
 PNGs. Each repeat runs ``python -m sitl_sim.harness.cli fast --duration D --quiet`` as
 a fresh process in a scratch folder and times it from start to exit; the figures are
 the median and the spread over the repeats, and the median of the mission loop alone
-(summary.json's ``wall_time_s``). One run before the timed ones fills numba's cache,
+(summary.json's ``wall_time_s``), and the median CPU time of the process (user + system:
+on a shared machine the wall time also holds the waits for a core, the CPU time does
+not). One run before the timed ones fills numba's cache,
 so the figures are those of every run but the very first on a machine.
 
 ``--against DIR`` times another checkout of the package too (its folder holding
@@ -42,28 +44,37 @@ def check_against(against: Path) -> Path:
     return other
 
 
-def _one_run(root: Path, duration_s: float, plots: bool, scratch: Path) -> tuple[float, float]:
+def _children_cpu_s() -> float:
+    import resource
+
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def _one_run(root: Path, duration_s: float, plots: bool, scratch: Path
+             ) -> tuple[float, float, float]:
     out = scratch / "out"
     cmd = [sys.executable, "-m", "sitl_sim.harness.cli", "fast", "--duration", f"{duration_s:g}",
            "--quiet", "--out", str(out)]
     if not plots:
         cmd.append("--no-plots")
     env = dict(os.environ, PYTHONPATH=str(root))
-    t0 = time.perf_counter()
+    cpu0, t0 = _children_cpu_s(), time.perf_counter()
     res = subprocess.run(cmd, cwd=scratch, env=env, capture_output=True, text=True)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, _children_cpu_s() - cpu0
     if res.returncode != 0:
         raise RuntimeError(f"relay-sim fast from {root} exited {res.returncode}: "
                            f"{res.stderr.strip()[-500:]}")
     loop = json.loads((out / "summary.json").read_text(encoding="utf-8"))["wall_time_s"]
-    return wall, float(loop)
+    return wall, float(loop), cpu
 
 
-def _figures(runs: list[tuple[float, float]]) -> dict:
-    walls = [w for w, _ in runs]
+def _figures(runs: list[tuple[float, float, float]]) -> dict:
+    walls = [w for w, _, _ in runs]
     return {"wall_s_median": statistics.median(walls), "wall_s_min": min(walls),
-            "wall_s_max": max(walls), "loop_s_median": statistics.median(l for _, l in runs),
-            "wall_s_runs": walls}
+            "wall_s_max": max(walls),
+            "loop_s_median": statistics.median(lp for _, lp, _ in runs),
+            "cpu_s_median": statistics.median(c for _, _, c in runs), "wall_s_runs": walls}
 
 
 def bench_fast(*, repeats: int = 3, duration_s: float = 120.0, plots: bool = True,
@@ -72,7 +83,7 @@ def bench_fast(*, repeats: int = 3, duration_s: float = 120.0, plots: bool = Tru
     roots = {"this": package_root()}
     if against is not None:
         roots["against"] = check_against(against)
-    runs: dict[str, list[tuple[float, float]]] = {k: [] for k in roots}
+    runs: dict[str, list[tuple[float, float, float]]] = {k: [] for k in roots}
     with tempfile.TemporaryDirectory(prefix="relay-bench-fast-") as tmp:
         for name, root in roots.items():  # warm-up: numba's cache, the file cache
             scratch = Path(tmp) / f"{name}-warm"
@@ -91,4 +102,5 @@ def bench_fast(*, repeats: int = 3, duration_s: float = 120.0, plots: bool = Tru
     out["this_real_time_factor"] = duration_s / out["this_wall_s_median"]
     if against is not None:
         out["against_over_this"] = out["against_wall_s_median"] / out["this_wall_s_median"]
+        out["against_over_this_cpu"] = out["against_cpu_s_median"] / out["this_cpu_s_median"]
     return out

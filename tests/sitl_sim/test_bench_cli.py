@@ -144,11 +144,13 @@ def test_bench_fast_keys_against_a_second_checkout():
         capture_output=True, text=True, timeout=240, check=True)
     r = json.loads(out.stdout)
     for side in ("this", "against"):
-        for key in ("wall_s_median", "wall_s_min", "wall_s_max", "loop_s_median"):
+        for key in ("wall_s_median", "wall_s_min", "wall_s_max", "loop_s_median",
+                    "cpu_s_median"):
             assert _positive(r[f"{side}_{key}"]), (side, key, r)
         assert len(r[f"{side}_wall_s_runs"]) == 1
         assert r[f"{side}_loop_s_median"] < r[f"{side}_wall_s_median"]
     assert _positive(r["against_over_this"]) and _positive(r["this_real_time_factor"])
+    assert _positive(r["against_over_this_cpu"])
     assert r["plots"] is False and r["duration_s"] == 2.0
 
 
