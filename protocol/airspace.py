@@ -8,7 +8,7 @@ Theory of operation. A scenario may carry an ``airspace`` object (docs/SCENARIO.
     separation        two relays are separated when they are at least ``horizontal_m``
                       apart horizontally OR at least ``vertical_m`` apart vertically.
 
-These are hard constraints: every planner keeps them (companion/safety.py), the
+These are hard constraints: every planner keeps them (companion/control/safety.py), the
 autopilot enforces the area with its own geofence, and the harness scores them from
 the true positions. This module holds the format and the plain geometry that every
 side needs (the SITL's fence breach test, the recorder's scoring): the signed

@@ -140,7 +140,7 @@ class PlannerParams:
     # Airspace (issue 11, ours; used only when the scenario has an airspace): the planned
     # separation is the scenario's horizontal_m plus this buffer (interpolation, model and
     # telemetry errors, a peer's next plan), plus give_way_m towards a lower-id peer,
-    # which has the right of way (companion/safety.py).
+    # which has the right of way (companion/control/safety.py).
     separation_buffer_m: float = 20.0
     give_way_m: float = 15.0
 

@@ -30,7 +30,7 @@ across; the paper gives no layout rule, so this module builds a Manhattan grid:
   ``no_fly_side_m`` (a hospital, a stadium) lie in the city, each at least
   ``no_fly_clearance_m`` from every UAV start; the separation is ``separation``.
   Why 250 m of keep-in margin: the planner keeps a turn-back margin inside it
-  (v / omega_max + v tau = 107 m in still air, `companion.safety`), which leaves a
+  (v / omega_max + v tau = 107 m in still air, `companion.control.safety`), which leaves a
   relay about 140 m beyond the city edge, room for one loiter circle centred at the
   edge, where it can still serve a vehicle on the ring road; in an 8 m/s wind the
   margin grows to 232 m and the usable area is still the whole city. A no-fly zone

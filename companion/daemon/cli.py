@@ -28,9 +28,9 @@ import logging
 import sys
 from pathlib import Path
 
-from companion.daemon.autopilot_setup import AUTOPILOTS, STYLES
+from companion.autopilot.setup import AUTOPILOTS, STYLES
+from companion.control.planners import PLANNERS
 from companion.daemon.config import LOG_LEVELS, build_config, load_toml
-from companion.planners import PLANNERS
 from protocol.errors import ProtocolError
 from protocol.links.mavlink import check_mavlink_url
 from protocol.links.zenoh_config import zenoh_config

@@ -15,7 +15,7 @@ bad value came from: the flag (``--uav-id``) or the file and key
 (``companion.toml: peer_timeout_s``), so the CLI prints one line and exits 2.
 
 The TOML keys are the field names below (flat), plus one ``[tracker]`` table mapped
-onto `companion.tracker.TrackerParams`. companion/daemon/example.toml documents each.
+onto `companion.tracking.tracker.TrackerParams`. companion/daemon/example.toml documents each.
 """
 
 from __future__ import annotations
@@ -27,9 +27,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from companion.daemon.autopilot_setup import AUTOPILOTS, profile_of
-from companion.planners import PLANNERS
-from companion.tracker import TrackerParams
+from companion.autopilot.setup import AUTOPILOTS, profile_of
+from companion.control.planners import PLANNERS
+from companion.tracking.tracker import TrackerParams
 from protocol import keys
 from protocol.errors import ProtocolError, fmt_value
 from protocol.fields import params_from_mapping
@@ -109,9 +109,9 @@ class CompanionConfig:
     zenoh_listen: tuple[str, ...] = ()  # Zenoh endpoints to listen on
     zenoh_config: Path | None = None  # Zenoh JSON5 config, the endpoints go on top
     signing_key: Path | None = None  # MAVLink 2 signing key file (protocol.signing)
-    planner: str = "ga"  # registry name (companion.planners)
+    planner: str = "ga"  # registry name (companion.control.planners)
     # The autopilot flown: "ardupilot" (ArduPlane, GUIDED) or "px4" (PX4 fixed wing,
-    # OFFBOARD); companion.daemon.autopilot_setup says what each gets.
+    # OFFBOARD); companion.autopilot.setup says what each gets.
     autopilot: str = "ardupilot"
     # None: the autopilot's default. ardupilot: "bank" only; px4: "attitude" (default)
     # or "body_rate" (rates + thrust from the companion's own attitude loop).

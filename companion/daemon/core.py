@@ -25,7 +25,7 @@ ticks t_k. The command sent at t_k was planned during period k-1 for the state
 predicted forward to t_k; planning for t_{k+1} starts right after the send:
 
 * the own state at t_{k+1} is the latest telemetry propagated through Eq. 18
-  (`companion.fixed_wing.advance`) with the commands in effect: the one sent before
+  (`companion.control.fixed_wing.advance`) with the commands in effect: the one sent before
   the telemetry's stamp, then each later one from its tick time (`predict_own_state`).
   Outside GUIDED the autopilot flies its own guidance, so the measured turn rate is
   held instead. The attitude (heading, turn rate) and the position come in different
@@ -35,7 +35,7 @@ predicted forward to t_k; planning for t_{k+1} starts right after the send:
 * ground vehicles are the tracker's predictions at the horizon times t_{k+1} + (0,
   cumsum of the horizon steps) (Sec. 4.2.4, PAPER-NOTES);
 * peers are their latest plans, interpolated to those times by
-  `companion.planning`; a plan that ends before the horizon does is first extended
+  `companion.control.planning`; a plan that ends before the horizon does is first extended
   along its last segment (constant velocity, `extend_track`): a plan is at most
   ``peer_timeout_s`` old, so the extension is short, and it keeps the peer moving
   instead of parking it. A one-point plan is held. A peer whose plan has gone stale
@@ -43,9 +43,9 @@ predicted forward to t_k; planning for t_{k+1} starts right after the send:
   from that state along its current circle (`circle_track`): still an obstacle to
   keep separated from, and still a relay;
 * the wind is the autopilot's WIND, or the wind triangle of the telemetry
-  (`companion.wind`); the own state and the whole tree are propagated with its drift;
+  (`companion.control.wind`); the own state and the whole tree are propagated with its drift;
 * with an ``airspace`` in the scenario the plan keeps its hard constraints
-  (`companion.safety`); a plan for which no sequence was safe is a conflict, logged
+  (`companion.control.safety`); a plan for which no sequence was safe is a conflict, logged
   and counted (``plan_conflicts``), and one the safety filter had to replace is
   counted ``plans_substituted``. The plan shared is the ground track, about every
   second, so that a peer interpolating it does not cut the turns into chords.
@@ -125,20 +125,20 @@ from functools import cached_property
 
 import numpy as np
 
-from companion.command_grid import CommandGrid
-from companion.daemon.autopilot_setup import (
+from companion.autopilot.setup import (
     AutopilotSetup,
     CommandEncoder,
     ardupilot_mode_name,
     profile_of,
 )
+from companion.comms.network import Obstructing
+from companion.control.command_grid import CommandGrid
+from companion.control.fixed_wing import advance
+from companion.control.planners import Planner, PlanResult, make_planner
+from companion.control.planning import UavTrack, horizon_times_s, plan_step
+from companion.control.wind import WindEstimator
 from companion.daemon.config import CompanionConfig
-from companion.fixed_wing import advance
-from companion.network import Obstructing
-from companion.planners import Planner, PlanResult, make_planner
-from companion.planning import UavTrack, horizon_times_s, plan_step
-from companion.tracker import FixStatus, Tracker
-from companion.wind import WindEstimator
+from companion.tracking.tracker import FixStatus, Tracker
 from protocol import keys
 from protocol.errors import MessageError, fmt_value
 from protocol.geodesy import enu_from_geodetic, enu_point
@@ -620,7 +620,7 @@ class PlanOutcome:
 
 def solve(request: PlanRequest, rng: np.random.Generator, *, budget_s: float | None,
           clock: Clock) -> PlanOutcome:
-    """One planner call for ``request`` (`companion.planning.plan_step`); pure."""
+    """One planner call for ``request`` (`companion.control.planning.plan_step`); pure."""
     s = request.scenario
     problem, result = plan_step(
         request.planner, rng, budget_s=budget_s, clock=clock,

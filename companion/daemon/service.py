@@ -71,7 +71,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion import kalman
+from companion.control.planners import make_planner
 from companion.daemon.autopilot_link import AutopilotLink
 from companion.daemon.config import CompanionConfig, ConfigError
 from companion.daemon.core import (
@@ -84,7 +84,7 @@ from companion.daemon.core import (
 )
 from companion.daemon.fault import FaultInjection
 from companion.daemon.inbox import Inbox
-from companion.planners import make_planner
+from companion.tracking import kalman
 from protocol import keys
 from protocol.errors import ProtocolError
 from protocol.links.bus import Bus, ZenohBus
@@ -261,7 +261,7 @@ class CompanionService:
         return mono_s + self._unix_offset_s
 
     def startup(self) -> None:
-        from companion.obstruction import Obstruction
+        from companion.comms.obstruction import Obstruction
         from protocol.buildings import load_city
         from protocol.scenario import load_scenario
 

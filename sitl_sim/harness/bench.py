@@ -9,14 +9,14 @@ comms    every figure times a production function (`comms_callables`):
                                      generated 3,000-box city
          city3000_118k_segments_ms   Obstruction.lengths_m: ms for 118,000 links in that
                                      city
-         tree_us_per_graph           companion.metrics.tree_metrics: us per graph of the
+         tree_us_per_graph           companion.comms.metrics.tree_metrics: us per graph of the
                                      batched spanning tree + metrics (n = 15, 50, 100)
-planner  companion.planning.build_problem, then the planner's plan (GaPlanner.plan,
+planner  companion.control.planning.build_problem, then the planner's plan (GaPlanner.plan,
          ExhaustivePlanner.plan): median ms of one UAV's whole NMPC iteration, in the
          paper's setting with and without buildings and at city scale
          (`planner_callables`)
 pruning  the same iteration with the fixed-fixed link pruning never on, always on and
-         as the code decides (companion.nmpc_cost._PRUNE_MIN_WORK), over 5..200
+         as the code decides (companion.control.nmpc_cost._PRUNE_MIN_WORK), over 5..200
          ground vehicles and 0, 30, 300 and 3,000 buildings (`bench_pruning`; an hour)
 input    ground fixes one companion ingests per second (decode, ENU conversion,
          tracker), ``fixes_per_s``; target >= 10,000 (docs/SAFETY.md)
@@ -65,8 +65,8 @@ def _one_core() -> None:
 
 def comms_callables() -> dict[str, Callable]:
     """The production function each ``comms`` figure times, by figure key."""
-    from companion.metrics import tree_metrics
-    from companion.obstruction import Obstruction
+    from companion.comms.metrics import tree_metrics
+    from companion.comms.obstruction import Obstruction
 
     return {"segment_box_tests_per_s": Obstruction.lengths_m,
             "city3000_118k_segments_ms": Obstruction.lengths_m,
@@ -75,9 +75,9 @@ def comms_callables() -> dict[str, Callable]:
 
 def planner_callables() -> dict[str, tuple[Callable, Callable]]:
     """(problem build, plan) that each ``planner`` figure times, by figure key."""
-    from companion.planners.exhaustive import ExhaustivePlanner
-    from companion.planners.ga import GaPlanner
-    from companion.planning import build_problem
+    from companion.control.planners.exhaustive import ExhaustivePlanner
+    from companion.control.planners.ga import GaPlanner
+    from companion.control.planning import build_problem
 
     return {"ga_ms": (build_problem, GaPlanner.plan),
             "exhaustive_ms": (build_problem, ExhaustivePlanner.plan)}

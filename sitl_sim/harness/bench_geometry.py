@@ -1,7 +1,8 @@
 """Benchmarks of the obstruction lengths (Eq. 6's l_b), single-threaded.
 
-Both figures time the production call `companion.obstruction.Obstruction.lengths_m`
-(what `companion.network`, `companion.placement` and `companion.nmpc_cost` call) on a
+Both figures time the production call `companion.comms.obstruction.Obstruction.lengths_m`
+(what `companion.comms.network`, `companion.placement.static` and
+`companion.control.nmpc_cost` call) on a
 generated street-grid city of 3,000 box buildings, through its spatial index:
 
 - `bench_segment_box_tests_per_s`: segment-building tests per second: the tests that
@@ -27,7 +28,7 @@ import time
 
 import numpy as np
 
-from companion.obstruction import Obstruction
+from companion.comms.obstruction import Obstruction
 from protocol.buildings import City
 
 __all__ = [

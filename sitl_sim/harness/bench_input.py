@@ -57,7 +57,7 @@ def _median_rate(fn, n: int, repeats: int) -> float:
 def bench_input(repeats: int = 5, rounds: int = 400) -> dict:
     from companion.daemon.config import CompanionConfig
     from companion.daemon.core import CompanionCore
-    from companion.tracker import Tracker
+    from companion.tracking.tracker import Tracker
     from protocol.messages import GroundFix, decode_as
     from protocol.scenario import load_scenario
 

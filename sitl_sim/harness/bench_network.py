@@ -14,7 +14,7 @@ import time
 
 import numpy as np
 
-from companion.metrics import tree_metrics
+from companion.comms.metrics import tree_metrics
 
 __all__ = ["random_symmetric_weights", "bench_tree_us_per_graph"]
 
@@ -37,7 +37,7 @@ def bench_tree_us_per_graph(
     sizes: tuple[int, ...] = (15, 50, 100), repeats: int = 5, seed: int = 0, *,
     kernel=tree_metrics,
 ) -> dict[str, float]:
-    """Median microseconds per graph of `companion.metrics.tree_metrics`, the production
+    """Median microseconds per graph of `companion.comms.metrics.tree_metrics`, the production
     kernel of every tree and metric (``kernel``, that function by default).
 
     Keyed by the graph size as a string ("15", "50", "100").

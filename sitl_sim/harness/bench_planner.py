@@ -1,7 +1,7 @@
 """Benchmark of one UAV's whole NMPC iteration: problem build + plan (Sec. 5.2, Table 4).
 
 Theory of operation. One iteration is what a companion does every control period
-(0.5 s): `companion.planning.build_problem` from plain inputs (own state, previous
+(0.5 s): `companion.control.planning.build_problem` from plain inputs (own state, previous
 command, ground predictions and the other UAVs' shared trajectories at the horizon
 times, the city's obstruction model), then the planner. Three settings:
 
@@ -12,7 +12,7 @@ times, the city's obstruction model), then the planner. Three settings:
   Table 4's left column);
 - ``paper_airspace``: the paper scene with the scenario command's airspace (keep-in
   250 m beyond the city, one no-fly zone, 50 m / 15 m separation from both peers),
-  every candidate checked at every model sub-step (`companion.safety`);
+  every candidate checked at every model sub-step (`companion.control.safety`);
 - ``city``: 10 UAVs, 100 ground vehicles and 3,000 buildings in a 2 km city.
 
 UAV 1 plans. The scene is frozen at the generated start: ground vehicles are
@@ -59,7 +59,7 @@ class BenchScene:
     own_state: np.ndarray  # (4,)
     altitude_m: float
     ground_pos_m: np.ndarray  # (N + 1, m, 3) predictions at the horizon times
-    other_tracks: tuple  # companion.planning.UavTrack of the other UAVs
+    other_tracks: tuple  # companion.control.planning.UavTrack of the other UAVs
     desired_weight: float
     radio: RadioParams
     fleet: FleetParams
@@ -87,9 +87,9 @@ def scene_from_scenario(sc, rng: np.random.Generator, obstructs: bool) -> BenchS
     """UAV 1's frozen view of scenario ``sc``: the ground vehicles at constant velocity
     along a street axis (a speed in the traffic model's range, drawn from ``rng``), the
     other UAVs' shared plans a steady circle at +omega_max from their start states."""
-    from companion.fixed_wing import propagate
-    from companion.obstruction import Obstruction
-    from companion.planning import UavTrack, horizon_times_s
+    from companion.comms.obstruction import Obstruction
+    from companion.control.fixed_wing import propagate
+    from companion.control.planning import UavTrack, horizon_times_s
     from protocol.buildings import load_city
 
     fleet, planner = sc.fleet, sc.planner
@@ -122,12 +122,12 @@ def iteration_ms(scene: BenchScene, planner_name: str, rng: np.random.Generator,
                  build=None, plan=None) -> float:
     """Wall time (ms) of one whole iteration: build the problem from the scene, then plan.
 
-    Timed: ``build`` (None: the production `companion.planning.build_problem`) and
+    Timed: ``build`` (None: the production `companion.control.planning.build_problem`) and
     ``plan(planner, problem, rng)`` (None: the plan method of the production planner
-    class of ``planner_name``, e.g. `companion.planners.ga.GaPlanner.plan`).
+    class of ``planner_name``, e.g. `companion.control.planners.ga.GaPlanner.plan`).
     """
-    from companion.planners import make_planner
-    from companion.planning import build_problem
+    from companion.control.planners import make_planner
+    from companion.control.planning import build_problem
 
     grid_levels = int(round(scene.fleet.max_turn_rate_rad_s / scene.fleet.turn_rate_step_rad_s))
     prev = float(rng.integers(-grid_levels, grid_levels + 1)) * scene.fleet.turn_rate_step_rad_s

@@ -1,17 +1,17 @@
 """Where pruning the fixed-fixed obstruction queries pays: the NMPC iteration time with
 and without it, over 5..200 ground vehicles and 0, 30 and 3,000 buildings.
 
-Theory of operation. `companion.nmpc_cost.PlanningProblem` measures l_b (Eq. 6) of
+Theory of operation. `companion.control.nmpc_cost.PlanningProblem` measures l_b (Eq. 6) of
 every link among the fixed nodes at every horizon point, unless it prunes: it then
 asks only for each node's links to its nearest neighbours, and settles the rest by
 the cycle property (`PlanningProblem._prune_fixed`). Pruning costs a spanning tree
 and a bottleneck matrix per horizon point and saves obstruction queries, so it pays
 only where queries are dear: many fixed nodes, many buildings. Whether it runs by
 default is decided in `PlanningProblem` by one expression on the number of fixed
-nodes, the number of buildings and the constant ``companion.nmpc_cost._PRUNE_MIN_WORK``.
+nodes, the number of buildings and the constant ``companion.control.nmpc_cost._PRUNE_MIN_WORK``.
 
 This benchmark times one whole iteration (`bench_planner.iteration_ms`: the
-production `companion.planning.build_problem`, then `GaPlanner.plan`) on the frozen
+production `companion.control.planning.build_problem`, then `GaPlanner.plan`) on the frozen
 scenes of beyond-scale (`experiments.timing.frozen_scene`: one planning UAV, the
 first k ground vehicles of a generated city) in three modes, set through the module
 constant for the duration of each call:
@@ -113,8 +113,8 @@ OLD_MIN_FIXED = 24
 
 @contextlib.contextmanager
 def prune_from(work: float) -> Iterator[None]:
-    """``companion.nmpc_cost._PRUNE_MIN_WORK`` set to ``work`` inside the block."""
-    import companion.nmpc_cost as nmpc_cost
+    """``companion.control.nmpc_cost._PRUNE_MIN_WORK`` set to ``work`` inside the block."""
+    import companion.control.nmpc_cost as nmpc_cost
 
     old = nmpc_cost._PRUNE_MIN_WORK
     nmpc_cost._PRUNE_MIN_WORK = work
@@ -133,7 +133,7 @@ def pruning_table(counts: Sequence[int] = COUNTS, settings: Sequence[str] = tupl
 
     import numba
 
-    import companion.nmpc_cost as nmpc_cost
+    import companion.control.nmpc_cost as nmpc_cost
     from sitl_sim.citygen import CityParams, generate_city
     from sitl_sim.harness.bench_planner import iteration_ms
     from sitl_sim.harness.experiments.timing import frozen_scene

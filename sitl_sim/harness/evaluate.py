@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING, Any
 from sitl_sim.scenarios import DEFAULT_SCENARIO
 
 if TYPE_CHECKING:
-    from companion.network import NetworkEval, Obstructing
+    from companion.comms.network import NetworkEval, Obstructing
     from protocol.scenario import Scenario
 
 __all__ = ["add_parser", "run", "ScenarioEvaluation", "evaluate_scenario"]
@@ -86,14 +86,14 @@ def evaluate_scenario(
     """Both networks of ``scenario``; ``obstruction`` None builds one from its city."""
     import numpy as np
 
-    from companion.network import evaluate_network
+    from companion.comms.network import evaluate_network
 
     if obstruction is None:
         from protocol.buildings import load_city
 
         city = load_city(scenario)  # a malformed building file fails here, as ScenarioError
 
-        from companion.obstruction import Obstruction
+        from companion.comms.obstruction import Obstruction
 
         obstruction = Obstruction(city)
     uav_pos = [u.position_m for u in scenario.uavs]

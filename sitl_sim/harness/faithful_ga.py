@@ -1,6 +1,6 @@
 """The paper's GA with every individual scored on its own: T1's like-for-like timing.
 
-Theory of operation. Our planner (`companion.nmpc_cost.PlanningProblem`) scores the
+Theory of operation. Our planner (`companion.control.nmpc_cost.PlanningProblem`) scores the
 whole candidate tree once per control step (363 reachable positions for N = 5 from a
 level start, one batched obstruction call and one batched tree + metrics call) and
 the GA then looks each chromosome's J_d up in that table. The paper's GA evaluated
@@ -8,10 +8,10 @@ each sequence on its own (Sec. 4.2.5; Table 4 times that). `IndividualProblem` i
 that evaluation, for timing the same algorithm as the paper:
 
 - for each chromosome U: the trajectory x_0..x_N from the aircraft model (Eq. 18,
-  `companion.fixed_wing.propagate`);
+  `companion.control.fixed_wing.propagate`);
 - at every horizon point t_k, the whole network of this UAV at x_k and the fixed
   nodes at t_k: every link's l_b (Eq. 6), the fixed-fixed links included, W_t (Eq. 8)
-  and the tree and metrics (Eqs. 9-16, `companion.metrics.tree_metrics`). Nothing is
+  and the tree and metrics (Eqs. 9-16, `companion.comms.metrics.tree_metrics`). Nothing is
   shared between chromosomes or generations; the chromosomes of one generation go
   through the batched kernels together (one obstruction call per generation), as a
   vectorised implementation of the paper's loop would;
@@ -20,8 +20,8 @@ that evaluation, for timing the same algorithm as the paper:
 - a chromosome that breaks Eq. 28 or 29 is flown as it is and gets J_e = A on top
   (Eq. 35).
 
-It offers what `companion.planners.ga.GaPlanner.plan` and
-`companion.planners.base.make_result` use of a `PlanningProblem` (planner, grid,
+It offers what `companion.control.planners.ga.GaPlanner.plan` and
+`companion.control.planners.base.make_result` use of a `PlanningProblem` (planner, grid,
 previous_level, n_steps, times_s, penalised_cost, cost, trajectory, positions_m,
 enforce, leaf_safety, ground_track_m), so the production GA runs on it unchanged: same
 operators, same random draws. For a
@@ -38,12 +38,12 @@ import time
 
 import numpy as np
 
-from companion.command_grid import CommandGrid
-from companion.fixed_wing import propagate
-from companion.metrics import mgmc, tree_metrics
-from companion.network import Obstructing, link_weights
-from companion.nmpc_cost import horizon_offsets_s
-from companion.radio import NodeRadios, undirected_weights, weight_matrix
+from companion.comms.metrics import mgmc, tree_metrics
+from companion.comms.network import Obstructing, link_weights
+from companion.comms.radio import NodeRadios, undirected_weights, weight_matrix
+from companion.control.command_grid import CommandGrid
+from companion.control.fixed_wing import propagate
+from companion.control.nmpc_cost import horizon_offsets_s
 from protocol.params import FleetParams, PlannerParams, RadioParams
 
 __all__ = ["IndividualProblem", "faithful_problem", "faithful_iteration_ms"]
@@ -180,7 +180,7 @@ class IndividualProblem:
 def faithful_problem(scene, own_state: np.ndarray, previous_command_rad_s: float
                      ) -> IndividualProblem:
     """The `IndividualProblem` of a `bench_planner.BenchScene` (inputs as `build_problem`)."""
-    from companion.planning import horizon_times_s, track_positions_m
+    from companion.control.planning import horizon_times_s, track_positions_m
 
     times = horizon_times_s(scene.planner, 0.0)
     others = (np.stack([track_positions_m(tr, times) for tr in scene.other_tracks], axis=1)
@@ -198,7 +198,7 @@ def faithful_iteration_ms(scene, rng: np.random.Generator) -> float:
     """Wall time (ms) of one GA iteration scoring each individual on its own: the
     problem's set-up (beta), then `GaPlanner.plan` on it (the draws of
     `bench_planner.iteration_ms`)."""
-    from companion.planners.ga import GaPlanner
+    from companion.control.planners.ga import GaPlanner
 
     grid_levels = int(round(scene.fleet.max_turn_rate_rad_s / scene.fleet.turn_rate_step_rad_s))
     prev = float(rng.integers(-grid_levels, grid_levels + 1)) * scene.fleet.turn_rate_step_rad_s

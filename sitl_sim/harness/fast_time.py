@@ -36,7 +36,7 @@ One control period [t_k, t_(k+1)) of T_s:
        (or a reply) is handed over at once and the companion's link supervision runs
        (`CompanionCore.poll`), as the service polls after every read of its link, so
        GUIDED is requested as soon as the first heartbeat arrives, and the fence upload
-       (`companion.fence_upload`) runs its whole exchange at once. A PX4 companion's
+       (`companion.autopilot.fence_upload`) runs its whole exchange at once. A PX4 companion's
        setpoints between ticks go out when they are due (`CompanionCore.next_setpoint_s`),
        on the physics grid. Positions, attitudes
        and speeds wait until the companion next reads its snapshot, and only the latest
@@ -171,9 +171,9 @@ class FastWorld:
                  aircraft_start_s: float | Mapping[int, float] = 0.0,
                  score_airspace: Airspace | None = None,
                  autopilot: str = "ardupilot") -> None:
+        from companion.comms.obstruction import Obstruction
         from companion.daemon.config import CompanionConfig
         from companion.daemon.core import CompanionCore
-        from companion.obstruction import Obstruction
         from protocol import keys
         from protocol.buildings import load_city
         from sitl_sim.autopilot import AutopilotConfig, make_autopilot

@@ -39,7 +39,7 @@ from sitl_sim.harness.recorder import CommandStats, PeriodRecord, command_stats,
 from sitl_sim.scenarios import DEFAULT_SCENARIO
 
 if TYPE_CHECKING:
-    from companion.network import NetworkEval
+    from companion.comms.network import NetworkEval
     from protocol.buildings import City
     from protocol.scenario import Scenario
 

@@ -10,11 +10,11 @@ none) and is held fixed while optimising (PAPER-NOTES).
 
     multistart   (default) swarms of the common PSO form on a ring topology,
                  restarted when they stall, until --evaluations (100,000) are spent,
-                 then a local polish (`companion.multistart`). Global: it finds the
+                 then a local polish (`companion.placement.multistart`). Global: it finds the
                  optimum of a dense search where the paper's one swarm stops short.
                  --particles: per swarm (60)
     pso-paper    one swarm of Eq. 17 exactly as printed, r1 on the inertia
-                 (`companion.pso`), as in the paper's experiments: --particles (100)
+                 (`companion.placement.pso`), as in the paper's experiments: --particles (100)
                  and --iterations (300)
 
 The search box spans the scenario's horizontal extent (ground vehicles, UAVs and
@@ -59,8 +59,8 @@ from sitl_sim.scenarios import DEFAULT_SCENARIO
 if TYPE_CHECKING:
     import numpy as np
 
-    from companion.network import NetworkEval
-    from companion.placement import PlacementResult
+    from companion.comms.network import NetworkEval
+    from companion.placement.static import PlacementResult
     from protocol.buildings import City
     from protocol.scenario import Scenario, UavSpec
 
@@ -241,9 +241,9 @@ def _write_scenario(scenario: Scenario, uavs: tuple[UavSpec, ...], output: str) 
 
 def _search_params(args: argparse.Namespace):
     """MultistartParams or PsoParams from --method and its flags."""
-    from companion.multistart import MultistartParams, with_budget
-    from companion.placement import METHODS
-    from companion.pso import PsoParams
+    from companion.placement.multistart import MultistartParams, with_budget
+    from companion.placement.pso import PsoParams
+    from companion.placement.static import METHODS
 
     if args.method not in METHODS:
         raise ProtocolError("--method", f"must be one of {list(METHODS)}, got {args.method!r}")
@@ -273,8 +273,8 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
     from tqdm import tqdm
 
-    from companion.obstruction import Obstruction
-    from companion.placement import place_relays
+    from companion.comms.obstruction import Obstruction
+    from companion.placement.static import place_relays
     from protocol.buildings import load_city
     from protocol.scenario import load_scenario
     from sitl_sim.harness.evaluate import evaluate_scenario

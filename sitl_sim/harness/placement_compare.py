@@ -17,7 +17,7 @@ each way round is a basin of its own.
 of all.
 
 `compare` runs, per scene and UAV count: ``multistart`` (the default of
-`companion.placement`), then ``pso-paper`` (Eq. 17 as printed) with the same wall
+`companion.placement.static`), then ``pso-paper`` (Eq. 17 as printed) with the same wall
 time (a single swarm, stopped by the clock), and, for one UAV, the dense search.
 ``python -m sitl_sim.harness.placement_compare`` prints the table and the summary
 that tests/companion/test_placement_global.py asserts on.
@@ -33,10 +33,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.multistart import MultistartParams
-from companion.obstruction import Obstruction
-from companion.placement import PlacementObjective, initial_beta, place_relays
-from companion.pso import PsoParams
+from companion.comms.obstruction import Obstruction
+from companion.placement.multistart import MultistartParams
+from companion.placement.pso import PsoParams
+from companion.placement.static import PlacementObjective, initial_beta, place_relays
 from protocol.buildings import City
 from protocol.params import RadioParams
 

@@ -2,7 +2,7 @@
 
 Theory of operation. Every control period T_s (0.5 s) the recorder takes the TRUE
 positions of the ground vehicles and of the UAVs at that instant and evaluates two
-networks with `companion.network.evaluate_network`: all nodes (the relays' effect) and
+networks with `companion.comms.network.evaluate_network`: all nodes (the relays' effect) and
 the ground nodes alone (what the city gives without relays). For each it keeps
 
     J_GMC (Eq. 9), J_WCC (Eq. 11), beta (Eq. 14) and J_mGMC (Eq. 16)
@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.network import NetworkEval, Obstructing, evaluate_network
+from companion.comms.network import NetworkEval, Obstructing, evaluate_network
 from protocol.params import RadioParams
 
 __all__ = [

@@ -164,7 +164,7 @@ class LiveMission:
         return result
 
     def startup(self) -> None:
-        from companion.obstruction import Obstruction
+        from companion.comms.obstruction import Obstruction
         from protocol.buildings import load_city
         from protocol.links.bus import BusError, ZenohBus
         from protocol.scenario import load_scenario
@@ -468,7 +468,7 @@ class LiveMission:
 
     def mode_changes(self, uav_id: int) -> list[tuple[float, str]]:
         """(mission time, mode name) of every mode the recorder link saw UAV ``uav_id`` in."""
-        from companion.daemon.autopilot_setup import profile_of
+        from companion.autopilot.setup import profile_of
 
         name = profile_of(self.config.autopilot).mode_name
         return [(self.to_mission_time(m.recv_unix_s), name(m.mode_number))

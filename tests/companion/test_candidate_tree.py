@@ -1,4 +1,4 @@
-"""The candidate tree in one compiled call (companion/candidate_tree.py) against its oracle,
+"""The candidate tree in one compiled call (companion/control/candidate_tree.py) against its oracle,
 the depth-by-depth build with the public `advance`, `advance_path` and
 `Constraints.check_edges`: every level, parent, state and safety figure bit for bit."""
 
@@ -7,10 +7,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from companion.candidate_tree import build_tree, reference_tree, tree_bound
-from companion.command_grid import CommandGrid
-from companion.nmpc_cost import horizon_offsets_s
-from companion.planning import build_problem
+from companion.control.candidate_tree import build_tree, reference_tree, tree_bound
+from companion.control.command_grid import CommandGrid
+from companion.control.nmpc_cost import horizon_offsets_s
+from companion.control.planning import build_problem
 from protocol.params import FleetParams, PlannerParams
 
 from .test_safety import _scene

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion.command_grid import CommandGrid
+from companion.control.command_grid import CommandGrid
 from protocol.params import FleetParams
 
 GRID = CommandGrid.from_fleet(FleetParams())

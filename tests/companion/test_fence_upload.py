@@ -6,9 +6,9 @@ from __future__ import annotations
 
 import pytest
 
-from companion.daemon.autopilot_setup import fence_plan
-from companion.fence_upload import FenceParam, FenceState, FenceUpload
-from companion.param_query import ParamQuery, QueryState
+from companion.autopilot.fence_upload import FenceParam, FenceState, FenceUpload
+from companion.autopilot.param_query import ParamQuery, QueryState
+from companion.autopilot.setup import fence_plan
 from protocol.fence_items import fence_items
 from protocol.mavlink_commands import mavlink2
 from sitl_sim.autopilot import AutopilotConfig, make_autopilot

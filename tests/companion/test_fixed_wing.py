@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
-from companion.fixed_wing import (
+from companion.control.fixed_wing import (
     advance,
     propagate,
     reference_propagate,

@@ -9,9 +9,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion.kalman import gated_update, predict, reference_predict, reference_update
-from companion.motion_models import ConstantAcceleration, Singer
-from companion.tracker import H, TrackerParams
+from companion.tracking.kalman import gated_update, predict, reference_predict, reference_update
+from companion.tracking.motion_models import ConstantAcceleration, Singer
+from companion.tracking.tracker import H, TrackerParams
 
 
 def _random_covariance(rng: np.random.Generator, n: int, scale: float) -> np.ndarray:

@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion.metrics import (
+from companion.comms.metrics import (
     gmc,
     matrix_metrics,
     mgmc,
@@ -13,7 +13,7 @@ from companion.metrics import (
     wcc,
     weak_link_count,
 )
-from companion.spanning_tree import minimum_spanning_trees
+from companion.comms.spanning_tree import minimum_spanning_trees
 
 
 def tree_graph(n, tree_edges, other=50.0):

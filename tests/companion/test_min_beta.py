@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from companion.nmpc_cost import PlanningProblem
+from companion.control.nmpc_cost import PlanningProblem
 from protocol.errors import ProtocolError
 from protocol.params import FleetParams, PlannerParams, RadioParams
 

@@ -5,15 +5,15 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion.metrics import tree_metrics
-from companion.network import (
+from companion.comms.metrics import tree_metrics
+from companion.comms.network import (
     candidate_weights,
     evaluate_candidates,
     evaluate_network,
     inside_lengths_m,
     link_weights,
 )
-from companion.radio import NodeRadios, undirected_weights, weight_matrix
+from companion.comms.radio import NodeRadios, undirected_weights, weight_matrix
 from protocol.params import RadioParams
 
 RADIO = RadioParams()
@@ -39,7 +39,7 @@ def box_interval(a, b, box):
 class BoxObstruction:
     """Exact in-building lengths over axis-aligned boxes (slab method, union of intervals).
 
-    A plain-Python stand-in for `companion.obstruction.Obstruction`; it records every
+    A plain-Python stand-in for `companion.comms.obstruction.Obstruction`; it records every
     batch of segments it is asked for.
     """
 

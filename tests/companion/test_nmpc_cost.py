@@ -8,13 +8,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion.command_grid import CommandGrid
-from companion.fixed_wing import propagate, reference_propagate
-from companion.metrics import tree_metrics
-from companion.network import evaluate_network
-from companion.nmpc_cost import PlanningProblem, _tree_bottlenecks
-from companion.obstruction import Obstruction
-from companion.radio import NodeRadios
+from companion.comms.metrics import tree_metrics
+from companion.comms.network import evaluate_network
+from companion.comms.obstruction import Obstruction
+from companion.comms.radio import NodeRadios
+from companion.control.command_grid import CommandGrid
+from companion.control.fixed_wing import propagate, reference_propagate
+from companion.control.nmpc_cost import PlanningProblem, _tree_bottlenecks
 from protocol.buildings import load_city
 from protocol.params import FleetParams, PlannerParams, RadioParams
 from sitl_sim.citygen import CityParams, generate_city
@@ -188,7 +188,7 @@ def test_terms_by_hand_on_a_tiny_scene():
 @pytest.mark.parametrize("with_buildings", [False, True])
 def test_tree_costs_equal_brute_force(metric, prune, with_buildings, monkeypatch):
     if prune:  # few first neighbours, so that the cycle-property pass has work to do
-        monkeypatch.setattr("companion.nmpc_cost._PRUNE_NEIGHBOURS", 2)
+        monkeypatch.setattr("companion.control.nmpc_cost._PRUNE_NEIGHBOURS", 2)
     rng = np.random.default_rng(11 if with_buildings else 12)
     planner = PlannerParams(horizon_steps_s=(0.5, 2.0, 3.0), metric=metric)
     own, start, vel, is_uav = random_scene(rng, 3)
@@ -450,7 +450,7 @@ class CountedCity(BoxObstruction):
     (3000, 20, False), (3000, 25, True),  # a dense city: from 22 nodes on
 ])
 def test_pruning_is_on_by_default_only_where_it_pays(n_buildings, n_fixed, prunes):
-    from companion.nmpc_cost import _PRUNE_MIN_WORK
+    from companion.control.nmpc_cost import _PRUNE_MIN_WORK
 
     assert (n_fixed * math.sqrt(n_buildings) >= _PRUNE_MIN_WORK) == prunes
     rng = np.random.default_rng(n_fixed)

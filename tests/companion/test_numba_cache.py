@@ -22,7 +22,7 @@ from companion import numba_cache
 from companion.numba_cache import choose_cache_dir
 from tests.processes import ROOT
 
-_PROBE = ("import companion.kalman as k, numpy as np; "
+_PROBE = ("import companion.tracking.kalman as k, numpy as np; "
           "x = np.zeros(6); P = np.eye(6); k.predict(x, P, np.eye(6), np.eye(6)); "
           "print(k._predict._cache._cache_path)")
 

@@ -19,8 +19,8 @@ prints the cases.
 import numpy as np
 import pytest
 
-from companion.multistart import MultistartParams, es_polish, multistart_minimize
-from companion.pso import neighbourhood_best
+from companion.placement.multistart import MultistartParams, es_polish, multistart_minimize
+from companion.placement.pso import neighbourhood_best
 from sitl_sim.harness.placement_compare import FAMILIES, compare, random_scene, summary
 
 RESOLUTION = 1e-3  # near-equal placements differ in the last digits: "never worse" allows 0.1 %

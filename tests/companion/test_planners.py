@@ -8,14 +8,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion.command_grid import CommandGrid
-from companion.fixed_wing import propagate
-from companion.network import evaluate_network
-from companion.nmpc_cost import PlanningProblem
-from companion.obstruction import Obstruction
-from companion.planners import PLANNERS, STOP_REASONS, make_planner
-from companion.planners.base import Budget
-from companion.planners.ga import (
+from companion.comms.network import evaluate_network
+from companion.comms.obstruction import Obstruction
+from companion.control.command_grid import CommandGrid
+from companion.control.fixed_wing import propagate
+from companion.control.nmpc_cost import PlanningProblem
+from companion.control.planners import PLANNERS, STOP_REASONS, make_planner
+from companion.control.planners.base import Budget
+from companion.control.planners.ga import (
     GaPlanner,
     _breed,
     _crossover_draws,
@@ -30,7 +30,7 @@ from companion.planners.ga import (
     selection_percentages,
     wheel,
 )
-from companion.planning import (
+from companion.control.planning import (
     UavTrack,
     build_problem,
     horizon_times_s,

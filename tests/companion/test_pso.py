@@ -8,10 +8,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.optimize import brentq, minimize
 
-from companion.network import evaluate_network
-from companion.obstruction import Obstruction
-from companion.placement import PlacementObjective, initial_beta, place_relays
-from companion.pso import (
+from companion.comms.network import evaluate_network
+from companion.comms.obstruction import Obstruction
+from companion.comms.radio import NodeRadios
+from companion.placement.pso import (
     PsoParams,
     PsoResult,
     apply_bounds,
@@ -19,7 +19,7 @@ from companion.pso import (
     pso_minimize,
     velocity_update,
 )
-from companion.radio import NodeRadios
+from companion.placement.static import PlacementObjective, initial_beta, place_relays
 from protocol.buildings import City
 from protocol.errors import ProtocolError
 from protocol.params import RadioParams

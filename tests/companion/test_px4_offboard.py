@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from companion.px4_offboard import EnergyHoldParams, OffboardController
+from companion.autopilot.px4_offboard import EnergyHoldParams, OffboardController
 from protocol.mavlink_commands import STANDARD_GRAVITY_M_S2, euler_from_quaternion, mavlink2
 from protocol.params import SitlParams
 from protocol.px4_offboard import OFFBOARD_CUSTOM_MODE, decode_attitude_target

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion.radio import (
+from companion.comms.radio import (
     NodeRadios,
     distances_m,
     link_constant,

@@ -1,4 +1,4 @@
-"""The NMPC's airspace constraints (companion/safety.py) against independent oracles.
+"""The NMPC's airspace constraints (companion/control/safety.py) against independent oracles.
 
 Oracles: shapely for the polygon distances, a plain-Python RK4 of Eq. 18 (with the
 wind's drift) at the same sub-steps for the paths, np.interp for the peers, and a
@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 from shapely.geometry import Point, Polygon
 
-from companion.fixed_wing import substep_counts
-from companion.planners import make_planner
-from companion.planning import UavTrack, build_problem
-from companion.safety import _signed_distance, required_separation_m, turn_back_margin_m
+from companion.control.fixed_wing import substep_counts
+from companion.control.planners import make_planner
+from companion.control.planning import UavTrack, build_problem
+from companion.control.safety import _signed_distance, required_separation_m, turn_back_margin_m
 from protocol.airspace import Airspace, Separation, signed_distance_m
 from protocol.params import FleetParams, PlannerParams, RadioParams
 

@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.sparse.csgraph import minimum_spanning_tree as scipy_mst
 
-from companion.spanning_tree import (
+from companion.comms.spanning_tree import (
     check_weights,
     minimum_spanning_trees,
     reference_minimum_spanning_tree,

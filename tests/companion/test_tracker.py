@@ -21,7 +21,7 @@ from scipy.integrate import quad_vec
 from scipy.linalg import expm
 from scipy.stats import chi2
 
-from companion.motion_models import (
+from companion.tracking.motion_models import (
     ConstantAcceleration,
     Singer,
     ca_axis_noise,
@@ -29,7 +29,7 @@ from companion.motion_models import (
     singer_axis_noise,
     singer_axis_transition,
 )
-from companion.tracker import (
+from companion.tracking.tracker import (
     FilterState,
     FixStatus,
     H,

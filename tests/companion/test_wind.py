@@ -9,9 +9,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from companion.control.fixed_wing import advance, propagate
+from companion.control.wind import WindEstimator
 from companion.daemon.core import circle_track
-from companion.fixed_wing import advance, propagate
-from companion.wind import WindEstimator
 from protocol.mavlink_commands import mavlink2
 from protocol.messages import UavState
 from protocol.params import FleetParams

@@ -1,6 +1,6 @@
 """GPS faults: outliers, frozen fixes, silence and a far reappearance.
 
-What the companion does with each (companion.tracker, Sec. 4.2.2, and the core's input
+What the companion does with each (companion.tracking.tracker, Sec. 4.2.2, and the core's input
 checks):
 
 * a 100 m outlier fails the chi-square gate on the innovation (NIS, 2 degrees of
@@ -28,8 +28,8 @@ import math
 import numpy as np
 import pytest
 
-from companion.motion_models import POS_INDEX
-from companion.tracker import TrackerParams, TrackState
+from companion.tracking.motion_models import POS_INDEX
+from companion.tracking.tracker import TrackerParams, TrackState
 from tests.hardening.fuzz_inputs import good_fix
 from tests.hardening.rig import T0, CoreRig, request_inputs_finite
 

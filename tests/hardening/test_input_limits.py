@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 import zenoh
 
-from companion.tracker import TrackerParams
+from companion.tracking.tracker import TrackerParams
 from protocol import keys
 from protocol.links.bus import InMemoryNetwork, ZenohBus
 from protocol.links.zenoh_config import zenoh_config

@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.tracker import Tracker
+from companion.tracking.tracker import Tracker
 from protocol import keys
 from protocol.errors import MessageError
 from protocol.geodesy import enu_from_geodetic

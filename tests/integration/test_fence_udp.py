@@ -1,4 +1,4 @@
-"""The geofence over real UDP: the companion's fence upload (`companion.fence_upload`)
+"""The geofence over real UDP: the companion's fence upload (`companion.autopilot.fence_upload`)
 against a real relay-sitl process, read back by a second client, then a breach and
 relay-sitl's action (FENCE_ACTION 1: RTL, "Fence Breached", SYS_STATUS and FENCE_STATUS);
 and WIND, streamed as ArduPlane streams it."""
@@ -8,7 +8,7 @@ import time
 
 import pytest
 
-from companion.fence_upload import FenceParam, FenceUpload
+from companion.autopilot.fence_upload import FenceParam, FenceUpload
 from protocol.airspace import Airspace
 from protocol.fence_items import FENCE, fence_items, item_from_mission_item
 from protocol.mavlink_commands import mavlink2, param_request_read

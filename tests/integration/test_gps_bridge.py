@@ -193,7 +193,7 @@ class CompanionTracks:
         return self
 
     def _sample(self) -> None:
-        from companion.motion_models import POS_INDEX
+        from companion.tracking.motion_models import POS_INDEX
 
         while not self._stop.is_set():
             core = self.service.core

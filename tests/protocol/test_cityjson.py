@@ -11,7 +11,7 @@ import pytest
 from pyproj import Transformer
 from shapely.geometry import Polygon
 
-from companion.obstruction import Obstruction
+from companion.comms.obstruction import Obstruction
 from protocol.buildings import City, load_buildings, load_city
 from protocol.cityjson import epsg_code, load_cityjson, read_cityjson
 from protocol.errors import ScenarioError

@@ -55,13 +55,13 @@ def test_bench_rejects_bad_repeats():
 def test_every_comms_figure_times_a_production_function_by_identity():
     import inspect
 
-    import companion.metrics
-    import companion.obstruction
+    import companion.comms.metrics
+    import companion.comms.obstruction
     from sitl_sim.harness import bench, bench_geometry, bench_network
 
-    production = {"segment_box_tests_per_s": companion.obstruction.Obstruction.lengths_m,
-                  "city3000_118k_segments_ms": companion.obstruction.Obstruction.lengths_m,
-                  "tree_us_per_graph": companion.metrics.tree_metrics}
+    production = {"segment_box_tests_per_s": companion.comms.obstruction.Obstruction.lengths_m,
+                  "city3000_118k_segments_ms": companion.comms.obstruction.Obstruction.lengths_m,
+                  "tree_us_per_graph": companion.comms.metrics.tree_metrics}
     timed = bench.comms_callables()
     assert set(timed) == set(production)
     for key, fn in timed.items():
@@ -79,7 +79,7 @@ def test_every_comms_figure_times_a_production_function_by_identity():
 
 def test_the_comms_benches_time_the_callable_they_are_given():
     """What a bench times is the callable handed to it: it is called, on the city."""
-    from companion.obstruction import Obstruction
+    from companion.comms.obstruction import Obstruction
     from sitl_sim.harness import bench_geometry, bench_network
 
     calls = []
@@ -96,7 +96,7 @@ def test_the_comms_benches_time_the_callable_they_are_given():
 
     def kernel(w, w_d):
         seen.append(w.shape)
-        from companion.metrics import tree_metrics
+        from companion.comms.metrics import tree_metrics
         return tree_metrics(w, w_d)
 
     out = bench_network.bench_tree_us_per_graph(sizes=(15,), repeats=1, kernel=kernel)
@@ -104,9 +104,9 @@ def test_the_comms_benches_time_the_callable_they_are_given():
 
 
 def test_the_planner_benches_time_the_production_build_and_plan():
-    from companion.planners.exhaustive import ExhaustivePlanner
-    from companion.planners.ga import GaPlanner
-    from companion.planning import build_problem
+    from companion.control.planners.exhaustive import ExhaustivePlanner
+    from companion.control.planners.ga import GaPlanner
+    from companion.control.planning import build_problem
     from sitl_sim.harness import bench
 
     timed = bench.planner_callables()
@@ -116,7 +116,7 @@ def test_the_planner_benches_time_the_production_build_and_plan():
 
 
 def test_the_pruning_table_times_every_mode_and_restores_the_threshold():
-    import companion.nmpc_cost as nmpc_cost
+    import companion.control.nmpc_cost as nmpc_cost
     from sitl_sim.harness.bench_pruning import MODES, markdown, prune_from, pruning_table
 
     before = nmpc_cost._PRUNE_MIN_WORK

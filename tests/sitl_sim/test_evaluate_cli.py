@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.network import evaluate_network
+from companion.comms.network import evaluate_network
 from protocol.params import RadioParams
 from sitl_sim.harness.cli import build_parser
 from sitl_sim.scenarios import DEFAULT_SCENARIO

@@ -224,7 +224,7 @@ def test_settings_and_seeds(tmp_path):
 @settings(max_examples=60, deadline=None)
 @given(st.lists(st.floats(0.0, 500.0), min_size=4, max_size=30, unique=True))
 def test_desired_weight_gives_beta_six(edges):
-    from companion.metrics import weak_link_count
+    from companion.comms.metrics import weak_link_count
 
     w_d = desired_weight_for(np.array(edges))
     assert weak_link_count(np.array(edges), w_d) == 6  # Eq. 14

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from companion.planners.ga import GaPlanner
-from companion.planning import build_problem
+from companion.control.planners.ga import GaPlanner
+from companion.control.planning import build_problem
 from sitl_sim.harness.bench_planner import make_scene
 from sitl_sim.harness.faithful_ga import IndividualProblem, faithful_iteration_ms, faithful_problem
 

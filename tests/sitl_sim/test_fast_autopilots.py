@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from companion.obstruction import Obstruction
+from companion.comms.obstruction import Obstruction
 from protocol.airspace import Airspace
 from protocol.buildings import load_city
 from protocol.fence_items import fence_items

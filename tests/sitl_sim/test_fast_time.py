@@ -12,8 +12,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion.network import evaluate_network
-from companion.obstruction import Obstruction
+from companion.comms.network import evaluate_network
+from companion.comms.obstruction import Obstruction
 from protocol.buildings import load_city
 from protocol.errors import ProtocolError
 from protocol.params import HORIZON_PRESETS_S

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.network import evaluate_network
+from companion.comms.network import evaluate_network
 from protocol.params import RadioParams
 from protocol.scenario import load_scenario
 from sitl_sim.harness.cli import build_parser, main
@@ -286,16 +286,16 @@ def test_parser_defaults():
 
 @pytest.mark.parametrize("flag, seeded", [([], True), (["--random-start"], False)])
 def test_random_start_flag_reaches_the_placement(tmp_path, capsys, monkeypatch, flag, seeded):
-    import companion.placement
+    import companion.placement.static
 
     calls = []
-    real = companion.placement.place_relays
+    real = companion.placement.static.place_relays
 
     def spy(*args, **kwargs):
         calls.append(kwargs)
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(companion.placement, "place_relays", spy)
+    monkeypatch.setattr(companion.placement.static, "place_relays", spy)
     path = write(tmp_path / "s.json", scenario())
     code, _, _ = run_main(capsys, path, "--metric", "gmc", "--json", *QUICK, *flag)
     assert code == 0 and len(calls) == 1

@@ -1,7 +1,7 @@
 """Past the paper: what safety costs (beyond-airspace).
 
 Theory of operation. The same missions are flown twice, with the planners keeping the
-scene's airspace as hard constraints (`companion.safety`) and without (the paper's
+scene's airspace as hard constraints (`companion.control.safety`) and without (the paper's
 problem), and both are scored against that airspace from the true positions at 10 Hz
 (`sitl_sim.harness.airspace_monitor`). The scenes (`missions.SCENES`), with the shipped
 defaults (min_beta 2; keep-in 250 m beyond the city, one no-fly zone, 50 m / 15 m):
@@ -180,7 +180,7 @@ def beyond_airspace(ctx: Context) -> ExperimentReport:
                "delft (the shipped district), wind (the grid in 8 m/s from the west).",
                "Airspace: keep-in 250 m beyond the city (Delft: its own), one no-fly "
                "zone, separation 50 m horizontally or 15 m vertically; planned "
-               "separation 70 m, 85 m for the give-way UAV (companion.safety). Scored "
+               "separation 70 m, 85 m for the give-way UAV (companion.control.safety). Scored "
                "from the true positions at 10 Hz in both settings."],
         tables=[safety_table, cost_table], claims=claims, figures=[fig_path],
         csvs=[csv_path, safety_csv],

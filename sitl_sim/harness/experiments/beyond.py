@@ -6,7 +6,7 @@ ground vehicles, 30 buildings, 120 s, 10 scenarios) and compare each variant wit
 paper's GA-NMPC on the same scenarios (paired differences of the mission-mean J_mGMC).
 
 beyond-search. The planning problem scores its whole candidate tree when it is built
-(`companion.nmpc_cost.PlanningProblem`: every feasible prefix, at most 3^k at depth k),
+(`companion.control.nmpc_cost.PlanningProblem`: every feasible prefix, at most 3^k at depth k),
 so after the build every sequence's J_d is a lookup and the exhaustive search costs
 about what the GA costs: it is the exact optimum of the same problem in the same time.
 The variants: the exhaustive search at the paper's N = 5 (Table 3, 20 s), and N = 7

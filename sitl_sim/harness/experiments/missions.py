@@ -23,7 +23,7 @@ Fault injection (beyond-robustness), all seeded from the spec:
 - ``gps_outlier_prob``: fixes displaced by ``TrafficParams.gps_outlier_m`` (100 m) in a
   random direction (the traffic model's outlier process);
 - ``wind_enu_m_s``: a steady wind in the autopilots' aircraft model; the companions
-  estimate it from their telemetry (`companion.wind`) and plan its drift;
+  estimate it from their telemetry (`companion.control.wind`) and plan its drift;
 - ``uav_lost_at_s``: the first UAV is lost at that time: it stops flying, relaying and
   publishing plans; the others drop it when its plans time out (``peer_timeout_s``),
   and from then on the true network has one UAV fewer.

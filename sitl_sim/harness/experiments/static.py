@@ -1,7 +1,7 @@
 """Static placement experiments: the sample scene (S1, Fig. 9) and Monte Carlo (S2, Fig. 10).
 
 Theory of operation (Sec. 5.1). The ground nodes stand still; n relay UAVs are placed
-by particle swarm optimisation (Eq. 17, `companion.placement.place_relays`) minimising
+by particle swarm optimisation (Eq. 17, `companion.placement.static.place_relays`) minimising
 one metric at a time: J_GMC (Eq. 9), J_WCC (Eq. 11) or J_mGMC (Eq. 16). Each placement
 is then scored in all three metrics, which is what the paper compares: each metric's
 own optimisation should give the lowest value of that metric.
@@ -76,7 +76,7 @@ PAPER_FIG9 = {
 @functools.lru_cache(maxsize=64)
 def _scene(seed: int):
     """(scenario, city, obstruction, ground (m, 3)) of the static scene of ``seed``."""
-    from companion.obstruction import Obstruction
+    from companion.comms.obstruction import Obstruction
     from protocol.buildings import load_city
     from sitl_sim.citygen import CityParams, generate_city
 
@@ -87,7 +87,7 @@ def _scene(seed: int):
 
 
 def _ground_network(seed: int, desired_weight: float):
-    from companion.network import evaluate_network
+    from companion.comms.network import evaluate_network
 
     sc, _, obstruction, ground = _scene(seed)
     return evaluate_network(ground, np.zeros(len(ground), dtype=np.bool_), sc.radio,
@@ -140,8 +140,8 @@ class PlaceOutcome:
 
 def run_place(task: PlaceTask) -> PlaceOutcome:
     """Run one swarm (seeded by scene, n, metric and restart); module-level for the pool."""
-    from companion.placement import place_relays
-    from companion.pso import PsoParams
+    from companion.placement.pso import PsoParams
+    from companion.placement.static import place_relays
     from sitl_sim.harness.place import search_box_m
 
     sc, city, obstruction, ground = _scene(task.scene_seed)

@@ -1,7 +1,7 @@
 """Planner time per NMPC iteration: Table 4 and Fig. 18 (T1), and past them (beyond-scale).
 
 Theory of operation. One iteration is what one companion does every 0.5 s control
-period: build the planning problem (`companion.planning.build_problem`: the candidate
+period: build the planning problem (`companion.control.planning.build_problem`: the candidate
 tree, every link's in-building length, the trees and metrics of Eqs. 9-16) and run the
 planner (GA, Table 2), timed by `sitl_sim.harness.bench_planner.iteration_ms` on a
 frozen scene: the ground vehicles predicted at constant velocity along their streets,

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from companion.fixed_wing import advance
+from companion.control.fixed_wing import advance
 from protocol import keys
 from protocol.geodesy import geodetic_from_enu
 from protocol.mavlink_commands import PlaneMode, decode_turn_command, mavlink2
@@ -83,7 +83,7 @@ def plan_payload(uav_id: int, times_s, positions_m, seq: int, stamp_s: float,
 
 @dataclass
 class IdealAutopilot:
-    """An autopilot whose aircraft is exactly Eq. 18 (`companion.fixed_wing.advance`).
+    """An autopilot whose aircraft is exactly Eq. 18 (`companion.control.fixed_wing.advance`).
 
     It obeys turn commands in GUIDED only, flies u = omega (its turn rate held) in any
     other mode, switches mode on SET_MODE (custom mode), and streams HEARTBEAT at 1 Hz

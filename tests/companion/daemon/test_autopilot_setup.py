@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.daemon.autopilot_setup import RELEASE_GUIDED_TIMEOUT_S, fence_plan
+from companion.autopilot.setup import RELEASE_GUIDED_TIMEOUT_S, fence_plan
 from companion.daemon.config import CompanionConfig
 from companion.daemon.core import CompanionCore, LinkState
 from protocol.geodesy import enu_from_geodetic

@@ -16,7 +16,7 @@ from companion.daemon.config import (
     default_mavlink_url,
     load_toml,
 )
-from companion.tracker import TrackerParams
+from companion.tracking.tracker import TrackerParams
 
 EXAMPLE = Path(__file__).resolve().parents[3] / "companion" / "daemon" / "example.toml"
 

@@ -11,6 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from companion.control.planning import UavTrack, horizon_times_s, plan_step, track_positions_m
 from companion.daemon.config import CompanionConfig
 from companion.daemon.core import (
     CompanionCore,
@@ -22,9 +23,8 @@ from companion.daemon.core import (
     predict_own_state,
     solve,
 )
-from companion.motion_models import POS_INDEX
-from companion.planning import UavTrack, horizon_times_s, plan_step, track_positions_m
-from companion.tracker import Tracker
+from companion.tracking.motion_models import POS_INDEX
+from companion.tracking.tracker import Tracker
 from protocol import keys
 from protocol.mavlink_commands import PlaneMode, decode_turn_command, mavlink2
 from protocol.messages import Plan, UavState, decode, decode_as

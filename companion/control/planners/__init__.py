@@ -4,15 +4,15 @@
     result = planner.plan(problem, rng, budget_s=0.4)
 
 Every planner implements `Planner.plan` and returns a `PlanResult` (see
-`companion.planners.base`).
+`companion.control.planners.base`).
 """
 
 from __future__ import annotations
 
-from companion.planners.base import STOP_REASONS, Budget, Planner, PlanResult
-from companion.planners.baselines import HoldPlanner, LoiterPlanner, RandomPlanner
-from companion.planners.exhaustive import ExhaustivePlanner
-from companion.planners.ga import GaPlanner
+from companion.control.planners.base import STOP_REASONS, Budget, Planner, PlanResult
+from companion.control.planners.baselines import HoldPlanner, LoiterPlanner, RandomPlanner
+from companion.control.planners.exhaustive import ExhaustivePlanner
+from companion.control.planners.ga import GaPlanner
 
 __all__ = [
     "PLANNERS",

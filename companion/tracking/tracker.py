@@ -3,13 +3,13 @@
 Theory of operation
 -------------------
 Each vehicle has the 6-state x = (x, vx, ax, y, vy, ay) of Eq. 22, propagated with the
-exact F(dt), Q(dt) of `companion.motion_models` (constant acceleration driven by white
+exact F(dt), Q(dt) of `companion.tracking.motion_models` (constant acceleration driven by white
 jerk, or Singer), so fixes may come at any interval and predictions may be asked at any
 times. A GPS fix, already in local ENU metres, is z = H x + v (Eq. 23) with H of Eq. 24
 and R = diag(sigma_x^2, sigma_y^2) (Eq. 25) built from the fix's stated 1-sigma
 accuracy, or from ``default_sigma_m`` when it states none. The filter steps are
 filterpy's ``predict`` (x = F x, P = F P F' + Q) and ``update`` (Joseph form), run as
-the compiled kernels of `companion.kalman` (filterpy's own functions are their
+the compiled kernels of `companion.tracking.kalman` (filterpy's own functions are their
 reference, checked against them in the tests).
 Predictions at the horizon times (`predict_positions`) apply the same x = F x,
 P = F P F' + Q to every (track, time) pair at once, as stacked matrix products.
@@ -58,10 +58,10 @@ from functools import cached_property, lru_cache
 
 import numpy as np
 
-from companion.kalman import gated_update
-from companion.kalman import predict as kf_predict
 from companion.logs import LogLimiter
-from companion.motion_models import (
+from companion.tracking.kalman import gated_update
+from companion.tracking.kalman import predict as kf_predict
+from companion.tracking.motion_models import (
     POS_INDEX,
     STATE_DIM,
     ConstantAcceleration,

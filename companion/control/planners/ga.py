@@ -51,9 +51,16 @@ import time
 import numpy as np
 from numba import njit
 
-from companion.command_grid import MOVES
-from companion.nmpc_cost import PlanningProblem, _leaf_index_kernel
-from companion.planners.base import Budget, Clock, Planner, PlanResult, make_result, require_rng
+from companion.control.command_grid import MOVES
+from companion.control.nmpc_cost import PlanningProblem, _leaf_index_kernel
+from companion.control.planners.base import (
+    Budget,
+    Clock,
+    Planner,
+    PlanResult,
+    make_result,
+    require_rng,
+)
 from protocol.params import PlannerParams
 
 __all__ = ["GaPlanner", "selection_percentages", "wheel", "roulette", "crossover", "mutate"]

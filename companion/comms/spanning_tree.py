@@ -13,10 +13,10 @@ Deterministic tie-breaking, identical in the kernel and in the reference:
 
 Zero weights are real links (never "no edge", unlike
 ``scipy.sparse.csgraph.minimum_spanning_tree``). Weights must be finite and the
-matrix symmetric; for directed weights pass `companion.radio.undirected_weights`.
+matrix symmetric; for directed weights pass `companion.comms.radio.undirected_weights`.
 
 The numba kernel `prim_into` works on one graph with caller-owned buffers, so that
-fused kernels (`companion.metrics`) reuse it without allocating;
+fused kernels (`companion.comms.metrics`) reuse it without allocating;
 `reference_minimum_spanning_tree` is the plain-Python version the tests compare
 it against.
 """
@@ -151,7 +151,7 @@ def check_weights(
     if status == _ASYMMETRIC:
         raise ValueError(f"{where} differs from [{k}, {j}, {i}] = {w[k, j, i]!r}: weights "
                          "must be symmetric; for directed weights use "
-                         "companion.radio.undirected_weights (max(W_ij, W_ji))")
+                         "companion.comms.radio.undirected_weights (max(W_ij, W_ji))")
     return w
 
 

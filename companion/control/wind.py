@@ -1,7 +1,7 @@
 """The wind the planner propagates its own tree with (issue 11): the autopilot's, or ours.
 
 Theory of operation. Eq. 18 flies through the air mass; over the ground a steady wind w
-adds w t (`companion.fixed_wing`), 160 m over a 20 s horizon at 8 m/s. Two sources:
+adds w t (`companion.control.fixed_wing`), 160 m over a 20 s horizon at 8 m/s. Two sources:
 
 1. the autopilot's own estimate: ArduPilot streams WIND (`protocol.telemetry` decodes
    it into ``wind_enu_m_s``), taken as it is while it is fresher than ``timeout_s``;

@@ -21,12 +21,12 @@ one node per feasible prefix of length k (at most 3^k; fewer where the grid limi
 clip the moves), 1 + 3 + 9 + 27 + 81 + 243 nodes at most for N = 5. `PlanningProblem`
 evaluates every node once, when it is built:
 
-1. the aircraft model (Eq. 18, `companion.fixed_wing`) is advanced level by level;
+1. the aircraft model (Eq. 18, `companion.control.fixed_wing`) is advanced level by level;
 2. every link that involves a tree node, and every link among the fixed nodes at
    every t_k, goes into ONE batched obstruction call (l_b of Eq. 6);
 3. W_t (Eq. 8) of every node's network is assembled from the fixed block of its
    depth plus the node's own row and column, and ONE batched tree + metrics call
-   (`companion.metrics.tree_metrics`) scores them all (Eqs. 9-16);
+   (`companion.comms.metrics.tree_metrics`) scores them all (Eqs. 9-16);
 4. a pass down the tree sums Eq. 31 along every path and adds Eq. 30 at the leaves.
 
 With many fixed nodes (a city: 109 fixed nodes, 5,886 pairs per t_k) most fixed-fixed
@@ -38,7 +38,7 @@ The trees, hence the metrics and J_d, are exactly those of the full computation.
 Any command sequence's J_d is then a lookup: the base-3 code of its moves indexes
 a table of the leaves. Nodes are
 ordered [this UAV, fixed nodes...] and every segment runs from the lower node index
-to the higher, as in `companion.network`, so a node's W_t is bit-identical to
+to the higher, as in `companion.comms.network`, so a node's W_t is bit-identical to
 `network.link_weights` of the same configuration.
 
 Infeasible sequences (Eqs. 28-29 broken; the GA's crossover and mutation can make
@@ -48,7 +48,7 @@ the penalised cost J_d + J_e adds J_e = A (Eq. 35, PlannerParams.constraint_pena
 Every infeasible sequence is therefore strictly worse than every feasible one,
 whatever the scale of J_d.
 
-Airspace (issue 11, `companion.safety`). With ``constraints`` the tree is built on the
+Airspace (issue 11, `companion.control.safety`). With ``constraints`` the tree is built on the
 ground track (the wind's drift included) and every edge is checked at every model
 sub-step against the keep-in, the no-fly zones and the peers' shared tracks; a leaf
 whose path breaks any of them is unsafe, and is penalised exactly as an infeasible
@@ -69,13 +69,13 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from companion.candidate_tree import build_tree, tree_bound
-from companion.command_grid import CommandGrid
-from companion.fixed_wing import sequence_path, substep_offsets_s
-from companion.metrics import mgmc, tree_metrics
-from companion.network import Obstructing
-from companion.radio import NodeRadios, pair_weights, undirected_weights, weight_matrix
-from companion.safety import Constraints
+from companion.comms.metrics import mgmc, tree_metrics
+from companion.comms.network import Obstructing
+from companion.comms.radio import NodeRadios, pair_weights, undirected_weights, weight_matrix
+from companion.control.candidate_tree import build_tree, tree_bound
+from companion.control.command_grid import CommandGrid
+from companion.control.fixed_wing import sequence_path, substep_offsets_s
+from companion.control.safety import Constraints
 from protocol.params import FleetParams, PlannerParams, RadioParams
 
 __all__ = ["MAX_TREE_NODES", "SAFETY_STATES", "CostTerms", "PlanningProblem",
@@ -284,7 +284,7 @@ class PlanningProblem:
                              f"more than {MAX_TREE_NODES}; shorten the horizon")
         # Depth d: level[d] (n_d,) the command that led to each node (the root holds
         # u_{-1}), parent[d] its parent at depth d-1, state[d] (n_d, 4); with constraints,
-        # the safety along the path from the root (companion.safety): smallest area
+        # the safety along the path from the root (companion.control.safety): smallest area
         # margin, integrated area violation, smallest separation slack.
         tree = build_tree(self.own_state, self.previous_level, max_level=g.max_level,
                           step_rad_s=g.step_rad_s, steps_s=self.steps_s, times_s=self.times_s,

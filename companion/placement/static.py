@@ -15,9 +15,9 @@ the placements are scored (PAPER-NOTES). `initial_beta` computes it.
 lengths l_b (Eq. 6) do not depend on the UAVs and are computed once; each batch makes
 ONE obstruction call for the K (n (n - 1) / 2 + n m) segments with a UAV at their
 lower-indexed end, oriented from the lower index to the higher one as in
-`companion.network`, so each placement's W_t is the one `evaluate_network` computes
-for the same positions. W_t comes from `companion.radio` for all K at once and the
-trees and metrics from the fused kernel `companion.metrics.tree_metrics`.
+`companion.comms.network`, so each placement's W_t is the one `evaluate_network` computes
+for the same positions. W_t comes from `companion.comms.radio` for all K at once and the
+trees and metrics from the fused kernel `companion.comms.metrics.tree_metrics`.
 
 Eq. 7's height penalty applies to a UAV strictly below radio.min_uav_altitude_m;
 `place_relays` searches a box whose floor is at least that altitude, so the penalty
@@ -25,14 +25,14 @@ only ever weighs the given (initial) placement.
 
 The search (`METHODS`), chosen by the parameters passed:
 
-- ``"multistart"`` (`companion.multistart.MultistartParams`, the default of
+- ``"multistart"`` (`companion.placement.multistart.MultistartParams`, the default of
   `relay-sim place`): restarted ring-topology swarms of the common PSO form, then a
   local polish. It is the global one: on random scenes with buildings it finds the
   dense-search optimum of one UAV, and for two to four it is never worse than the
   paper's swarm given the same wall time (tests/companion/test_placement_global.py);
-- ``"pso-paper"`` (`companion.pso.PsoParams`): one swarm of Eq. 17 as printed (r1 on
+- ``"pso-paper"`` (`companion.placement.pso.PsoParams`): one swarm of Eq. 17 as printed (r1 on
   the inertia, one global best), for the reproduction experiments (Sec. 5.1). It
-  stops at the first good basin it finds (`companion.multistart` says why).
+  stops at the first good basin it finds (`companion.placement.multistart` says why).
 """
 
 from __future__ import annotations
@@ -43,11 +43,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.metrics import TreeMetrics, tree_metrics
-from companion.multistart import MultistartParams, MultistartResult, multistart_minimize
-from companion.network import NetworkEval, Obstructing, evaluate_network, inside_lengths_m
-from companion.pso import Clock, Progress, PsoParams, PsoResult, pso_minimize
-from companion.radio import NodeRadios, undirected_weights, weight_matrix
+from companion.comms.metrics import TreeMetrics, tree_metrics
+from companion.comms.network import NetworkEval, Obstructing, evaluate_network, inside_lengths_m
+from companion.comms.radio import NodeRadios, undirected_weights, weight_matrix
+from companion.placement.multistart import MultistartParams, MultistartResult, multistart_minimize
+from companion.placement.pso import Clock, Progress, PsoParams, PsoResult, pso_minimize
 from protocol.params import METRICS, RadioParams
 
 __all__ = ["METHODS", "PlacementObjective", "PlacementResult", "initial_beta", "method_of",

@@ -1,7 +1,7 @@
 """The planner interface, its result object and the anytime budget.
 
 Theory of operation. A planner turns one `PlanningProblem` (one UAV, one control
-step; `companion.nmpc_cost`) into a `PlanResult`: the command to execute now, the
+step; `companion.control.nmpc_cost`) into a `PlanResult`: the command to execute now, the
 whole sequence, the trajectory it predicts for sharing with the other UAVs (N + 1
 points including now), its J_d (Eq. 26), how many sequences it scored, its wall time
 and why it stopped:
@@ -35,7 +35,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from companion.nmpc_cost import SAFETY_STATES, PlanningProblem
+from companion.control.nmpc_cost import SAFETY_STATES, PlanningProblem
 
 __all__ = [
     "STOP_REASONS",

@@ -4,9 +4,9 @@ Theory of operation. For n nodes (UAVs and ground vehicles) the in-building leng
 l_b of every link (Eq. 6) comes from an obstruction model: only the n (n - 1) / 2
 segments of the upper triangle are asked for, each from the lower-indexed node to
 the higher one, since a segment's inside length does not depend on its direction.
-`companion.radio` turns distances and l_b into W_t (Eqs. 3-8); with different
+`companion.comms.radio` turns distances and l_b into W_t (Eqs. 3-8); with different
 radios the tree and the metrics use the weaker direction max(W_ij, W_ji)
-(PAPER-NOTES); `companion.metrics` builds the minimum spanning tree and evaluates
+(PAPER-NOTES); `companion.comms.metrics` builds the minimum spanning tree and evaluates
 Eqs. 9-16.
 
 The planner moves one UAV at a time against fixed other nodes (end of Sec. 4.2.4).
@@ -16,7 +16,7 @@ the same orientation as in `link_weights`, so a candidate's matrix is bit-identi
 to the full matrix of that configuration.
 
 The obstruction model is anything with ``lengths_m(a_m (K, 3), b_m (K, 3)) -> (K,)``
-(`companion.obstruction.Obstruction` over a city); None means open space.
+(`companion.comms.obstruction.Obstruction` over a city); None means open space.
 """
 
 from __future__ import annotations
@@ -27,8 +27,8 @@ from typing import Protocol
 
 import numpy as np
 
-from companion.metrics import MetricValues, TreeMetrics, tree_metrics
-from companion.radio import NodeRadios, pair_weights, undirected_weights, weight_matrix
+from companion.comms.metrics import MetricValues, TreeMetrics, tree_metrics
+from companion.comms.radio import NodeRadios, pair_weights, undirected_weights, weight_matrix
 from protocol.params import RadioParams
 
 __all__ = [

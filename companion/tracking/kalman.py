@@ -1,6 +1,6 @@
 """The tracker's Kalman predict and gated update as numba kernels, with filterpy as reference.
 
-The tracker (`companion.tracker`, Sec. 4.2.2, Eqs. 22-25) runs one predict and one
+The tracker (`companion.tracking.tracker`, Sec. 4.2.2, Eqs. 22-25) runs one predict and one
 update per GPS fix. filterpy's ``predict`` and ``update`` do each with a dozen numpy
 calls on 6x6 matrices, about 0.2 ms a fix; here the same arithmetic runs in one
 compiled call each:

@@ -13,17 +13,17 @@ and sends what they return. The same code runs in relay-companion and in fast ti
                ``body_rate``: body rates and thrust from the companion's own attitude
                loop, streamed at ``setpoint_rate_hz`` (>= 10 Hz: PX4 wants more than 2 Hz
                and leaves OFFBOARD COM_OF_LOSS_T = 1 s after the last), pitch and thrust
-               from `companion.px4_offboard` (TECS-like)
+               from `companion.autopilot.px4_offboard` (TECS-like)
 
 `AutopilotSetup` — on every (re)connection:
 
 * the geofence: the scenario's keep-in, no-fly zones and altitude band onto the
-  autopilot (`companion.fence_upload`), read back to verify; until it is confirmed the
+  autopilot (`companion.autopilot.fence_upload`), read back to verify; until it is confirmed the
   companion does not ask for GUIDED / OFFBOARD (unless ``fence_upload`` is off). The
   altitude band is above home there: home's height in the scenario frame is the
   telemetry's ENU height minus its height above home;
 * ardupilot: GUIDED_TIMEOUT set (``guided_timeout_s``) or read; a release without it
-  answers neither (`companion.param_query`), and then its hard-coded 3 s is assumed.
+  answers neither (`companion.autopilot.param_query`), and then its hard-coded 3 s is assumed.
   It is the lapse threshold: once the companion's own commands have been silent longer
   than that, ArduPlane has gone back to loitering about its guided point, which may be
   far away; on resuming, the companion first sends MAV_CMD_DO_REPOSITION to here with
@@ -38,9 +38,9 @@ import logging
 import math
 from dataclasses import dataclass
 
-from companion.fence_upload import FenceParam, FenceUpload
-from companion.param_query import ParamQuery, QueryState
-from companion.px4_offboard import OffboardController
+from companion.autopilot.fence_upload import FenceParam, FenceUpload
+from companion.autopilot.param_query import ParamQuery, QueryState
+from companion.autopilot.px4_offboard import OffboardController
 from protocol.fence_items import fence_items
 from protocol.geodesy import geodetic_from_enu
 from protocol.mavlink_commands import PlaneMode, bank_command, mavlink2

@@ -21,8 +21,15 @@ import time
 
 import numpy as np
 
-from companion.nmpc_cost import PlanningProblem
-from companion.planners.base import Budget, Clock, Planner, PlanResult, make_result, require_rng
+from companion.control.nmpc_cost import PlanningProblem
+from companion.control.planners.base import (
+    Budget,
+    Clock,
+    Planner,
+    PlanResult,
+    make_result,
+    require_rng,
+)
 
 __all__ = ["RandomPlanner", "LoiterPlanner", "HoldPlanner"]
 

@@ -3,7 +3,7 @@
 Theory of operation. Eq. 35's penalty A already removes the sequences that break the
 command limits (Eqs. 28-29). The airspace adds three more hard constraints, checked at
 EVERY model sub-step of the horizon (at most `FleetParams.substep_s` apart, the same
-sub-steps the Eq. 18 integration takes, `companion.fixed_wing.advance_path`), on the
+sub-steps the Eq. 18 integration takes, `companion.control.fixed_wing.advance_path`), on the
 ground track, wind drift included:
 
 1. keep-in: the position lies inside ``keep_in_m`` shrunk by the margin m;

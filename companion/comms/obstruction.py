@@ -34,10 +34,10 @@ l_b = |b - a| * (total length of the merged intervals). Nothing is sampled.
   number (solid angles, van Oosterom and Strackee) at the midpoints between its surface
   crossings. Results are always finite, and clipped to [0, |b - a|].
 
-The spatial index (`companion.spatial_index`) limits each segment to the buildings in
+The spatial index (`companion.comms.spatial_index`) limits each segment to the buildings in
 the grid cells its xy projection crosses; each is tested once per segment (a stamp per
 building). Kernels are numba-compiled, single-threaded; `reference_lengths_m` in
-`companion.obstruction_reference` is an independent slow implementation for tests.
+`companion.comms.obstruction_reference` is an independent slow implementation for tests.
 """
 
 from __future__ import annotations
@@ -47,7 +47,7 @@ import math
 import numpy as np
 from numba import njit
 
-from companion.spatial_index import UniformGrid, segment_cell_ranges
+from companion.comms.spatial_index import UniformGrid, segment_cell_ranges
 from protocol.buildings import City
 from protocol.fields import check
 
@@ -606,7 +606,7 @@ class Obstruction:
     """Exact lengths of segments inside the buildings of a `City`, l_b of Eq. 6.
 
     ``cell_size_m`` is the edge of the spatial grid's cells; None picks one from the
-    building sizes (`companion.spatial_index.auto_cell_size_m`).
+    building sizes (`companion.comms.spatial_index.auto_cell_size_m`).
     """
 
     def __init__(self, city: City, cell_size_m: float | None = None) -> None:

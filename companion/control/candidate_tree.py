@@ -1,14 +1,14 @@
 """The candidate tree of one UAV's command grid over the horizon, built in one compiled call.
 
 Theory of operation. x_k depends only on u_0..u_{k-1}, and each command holds or moves
-by one grid step (Eq. 29), so the reachable states form a tree (`companion.nmpc_cost`):
+by one grid step (Eq. 29), so the reachable states form a tree (`companion.control.nmpc_cost`):
 the root is the UAV now, holding u_{-1}; depth d + 1 holds, for every node of depth d in
 order and every move a = -1, 0, +1 in order, the child of level u + a where
 |u + a| <= max_level (Eq. 28). A child's state is its parent's advanced by Eq. 18,
-holding the child's command for the step (`companion.fixed_wing`'s integration, the
+holding the child's command for the step (`companion.control.fixed_wing`'s integration, the
 compiled kernel `advance` and `advance_path` run).
 
-With airspace constraints (`companion.safety`), every edge's ground positions after
+With airspace constraints (`companion.control.safety`), every edge's ground positions after
 each model sub-step are checked by the kernel `Constraints.check_edges` runs, and the
 path from the root accumulates the smallest area margin, the integrated area violation
 and the smallest separation slack.
@@ -27,8 +27,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from companion.fixed_wing import _advance_kernel, substep_counts
-from companion.safety import Constraints, _edge_kernel
+from companion.control.fixed_wing import _advance_kernel, substep_counts
+from companion.control.safety import Constraints, _edge_kernel
 from protocol.params import FleetParams
 
 __all__ = ["CandidateTree", "build_tree", "tree_bound"]
@@ -177,8 +177,8 @@ def reference_tree(own_state: np.ndarray, previous_level: int, *, max_level: int
                    constraints: Constraints | None) -> CandidateTree:
     """`build_tree` depth by depth with the public `advance`, `advance_path` and
     `Constraints.check_edges`: its oracle."""
-    from companion.command_grid import MOVES
-    from companion.fixed_wing import advance, advance_path
+    from companion.control.command_grid import MOVES
+    from companion.control.fixed_wing import advance, advance_path
 
     levels = [np.array([previous_level], dtype=np.int64)]
     parents = [np.array([-1], dtype=np.int64)]

@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from companion.spanning_tree import check_weights, edges_from_parent, prim_into
+from companion.comms.spanning_tree import check_weights, edges_from_parent, prim_into
 
 __all__ = [
     "MetricValues",

@@ -22,7 +22,7 @@ Topology. As printed, X_gb is the best of the whole swarm (``topology="global"``
 the best personal best among particles i - 1, i, i + 1 (indices modulo K): good
 positions spread along the ring one neighbour per iteration, so the swarm keeps
 several basins alive for longer instead of collapsing onto the first good one.
-`companion.multistart` uses it with the common form.
+`companion.placement.multistart` uses it with the common form.
 
 Bounds and velocities.
 - |v_d| <= velocity_clamp * (hi_d - lo_d), applied after Eq. 17, so that one step

@@ -15,7 +15,7 @@ each UAV plans only its own commands. At a control step at time ``now_s`` it nee
 `build_problem` assembles the node arrays in the order [other UAVs..., ground...]
 behind this UAV and builds the `PlanningProblem`; `plan_step` adds the planner call,
 so a daemon or a fast-time simulator makes one call per UAV per control step. With an
-``airspace`` it also builds the hard constraints (`companion.safety`): the other UAVs'
+``airspace`` it also builds the hard constraints (`companion.control.safety`): the other UAVs'
 tracks, at the separation each is owed (right of way by id), and the turn-back margin
 for the current wind.
 """
@@ -29,11 +29,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.network import Obstructing
-from companion.nmpc_cost import PlanningProblem, horizon_offsets_s
-from companion.planners.base import Clock, Planner, PlanResult
-from companion.radio import NodeRadios
-from companion.safety import Constraints, PeerTrack, required_separation_m, turn_back_margin_m
+from companion.comms.network import Obstructing
+from companion.comms.radio import NodeRadios
+from companion.control.nmpc_cost import PlanningProblem, horizon_offsets_s
+from companion.control.planners.base import Clock, Planner, PlanResult
+from companion.control.safety import (
+    Constraints,
+    PeerTrack,
+    required_separation_m,
+    turn_back_margin_m,
+)
 from protocol.airspace import Airspace
 from protocol.params import FleetParams, PlannerParams, RadioParams
 
@@ -103,7 +108,7 @@ def build_constraints(
     planner: PlannerParams,
     wind_enu_m_s: Sequence[float] = (0.0, 0.0),
 ) -> Constraints:
-    """The airspace constraints of one UAV's problem (`companion.safety`)."""
+    """The airspace constraints of one UAV's problem (`companion.control.safety`)."""
     if len(other_ids) != len(other_tracks):
         raise ValueError(f"other_ids: expected {len(other_tracks)} ids (one per track), got "
                          f"{len(other_ids)}")

@@ -1,6 +1,6 @@
 """Global search in a box: restarted ring-topology swarms, then a local polish.
 
-Why not Eq. 17 alone. The paper's swarm (`companion.pso` with its defaults: r1 on the
+Why not Eq. 17 alone. The paper's swarm (`companion.placement.pso` with its defaults: r1 on the
 inertia, one global best) collapses within a few dozen iterations onto the first
 good basin it meets; the rest of its budget refines that one point. Placement over a
 city has many basins: a relay grazing one corner of a building or another, going
@@ -53,7 +53,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from companion.pso import BatchObjective, Clock, PsoParams, pso_minimize
+from companion.placement.pso import BatchObjective, Clock, PsoParams, pso_minimize
 from protocol.fields import check
 
 __all__ = ["STOP_REASONS", "MultistartParams", "MultistartResult", "es_polish",

@@ -16,8 +16,8 @@ import time
 
 import numpy as np
 
-from companion.nmpc_cost import PlanningProblem
-from companion.planners.base import Budget, Clock, Planner, PlanResult, make_result
+from companion.control.nmpc_cost import PlanningProblem
+from companion.control.planners.base import Budget, Clock, Planner, PlanResult, make_result
 
 __all__ = ["ExhaustivePlanner"]
 
