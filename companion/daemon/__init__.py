@@ -1,28 +1,16 @@
-"""relay-companion: the per-UAV daemon around the pure planner.
+"""relay-companion: the per-UAV daemon, the I/O shell around the pure core.
 
-    config          CompanionConfig (TOML + CLI)
-    bus             the Bus (protocol.links.bus), importable from here
+    config          DaemonConfig (TOML + CLI), holding the core's CorePolicy
     autopilot_link  the MAVLink link to the autopilot: checked input, pinned peer, signing
-    core            CompanionCore: the pure decisions (values in, values out)
-    service         CompanionService: startup / main_loop / shutdown, the control clock
+    inbox           bounded per-key input queues, shed before any decoding
+    service         CompanionService: startup / main_loop / shutdown, the control clock,
+                    the worker thread that runs the `companion.core.ControlCycle`'s plans
+    fault           test-only fault injection (a hung planner)
     cli             the relay-companion entry point
+
+The decisions live in `companion.core`; the Zenoh Bus in `protocol.links.bus`.
 """
 
-from companion.daemon.config import CompanionConfig, ConfigError, build_config, load_toml
-from companion.daemon.core import CompanionCore, Counters, LinkState
-from protocol.links.bus import Bus, BusError, InMemoryBus, InMemoryNetwork, ZenohBus
+from companion.daemon.config import ConfigError, DaemonConfig, build_config, load_toml
 
-__all__ = [
-    "Bus",
-    "BusError",
-    "InMemoryBus",
-    "InMemoryNetwork",
-    "ZenohBus",
-    "CompanionConfig",
-    "ConfigError",
-    "build_config",
-    "load_toml",
-    "CompanionCore",
-    "Counters",
-    "LinkState",
-]
+__all__ = ["DaemonConfig", "ConfigError", "build_config", "load_toml"]

@@ -72,16 +72,17 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.control.planners import make_planner
-from companion.daemon.autopilot_link import AutopilotLink
-from companion.daemon.config import CompanionConfig, ConfigError
-from companion.daemon.core import (
+from companion.core import (
     CompanionCore,
+    ControlCycle,
+    InlineRunner,
     LinkState,
-    PlanRequest,
     TickCommand,
     solve,
     warm_up_request,
 )
+from companion.daemon.autopilot_link import AutopilotLink
+from companion.daemon.config import ConfigError, DaemonConfig
 from companion.daemon.fault import FaultInjection
 from companion.daemon.inbox import Inbox
 from companion.tracking import kalman
@@ -148,26 +149,10 @@ class ThreadRunner:
                             self.wait_s)
 
 
-class InlineRunner:
-    """Plans synchronously in the caller's thread (tests with a fake clock)."""
-
-    def submit(self, fn: Callable[[], object]) -> Future:
-        future: Future = Future()
-        try:
-            future.set_result(fn())
-        except Exception as exc:  # handed to the core like a worker's exception
-            future.set_exception(exc)
-        return future
-
-    def shutdown(self, wait: bool) -> None:
-        return None
-
-
 @dataclass
 class ServiceCounters:
     handler_errors: int = 0  # unexpected errors while handling one input
     publish_errors: int = 0
-    plans_overrun: int = 0  # a tick came while the previous plan was still running
     input_deferred: int = 0  # passes that left samples waiting: the input budget ran out
 
 
@@ -180,17 +165,17 @@ def _known_keys(scenario, fleet: str) -> set[str]:
     return known
 
 
-def _default_link(config: CompanionConfig) -> AutopilotLink:
+def _default_link(config: DaemonConfig) -> AutopilotLink:
     return AutopilotLink.open(config.mavlink_url, source_system=config.uav_id,
-                              source_component=config.source_component,
-                              heartbeat_period_s=config.heartbeat_period_s,
-                              autopilot_component=config.target_component,
+                              source_component=config.policy.source_component,
+                              heartbeat_period_s=config.policy.heartbeat_period_s,
+                              autopilot_component=config.policy.target_component,
                               signing_key=config.signing_key,
-                              pin_timeout_s=config.heartbeat_timeout_s,
-                              warn_interval_s=config.invalid_log_interval_s)
+                              pin_timeout_s=config.policy.heartbeat_timeout_s,
+                              warn_interval_s=config.policy.invalid_log_interval_s)
 
 
-def _default_bus(config: CompanionConfig) -> Bus:
+def _default_bus(config: DaemonConfig) -> Bus:
     return ZenohBus(zenoh_config(config.zenoh_config, config.zenoh_connect,
                                  config.zenoh_listen))
 
@@ -200,10 +185,10 @@ class CompanionService:
 
     def __init__(
         self,
-        config: CompanionConfig,
+        config: DaemonConfig,
         *,
-        bus_factory: Callable[[CompanionConfig], Bus] = _default_bus,
-        link_factory: Callable[[CompanionConfig], object] = _default_link,
+        bus_factory: Callable[[DaemonConfig], Bus] = _default_bus,
+        link_factory: Callable[[DaemonConfig], object] = _default_link,
         runner: ThreadRunner | InlineRunner | None = None,
         clock: Callable[[], float] = time.monotonic,
         unix_clock: Callable[[], float] = time.time,
@@ -226,14 +211,12 @@ class CompanionService:
         self.link = None
         self._token = None
         self._inbox = Inbox(clock=clock)
-        self._log = LogLimiter(log, config.invalid_log_interval_s, clock=clock)
+        self._log = LogLimiter(log, config.policy.invalid_log_interval_s, clock=clock)
         self._input_spent_s = 0.0  # input work in the current control period
         self._input_left = config.input_max_per_period  # samples left in this period
         self._unix_offset_s = 0.0
-        self._future: Future | None = None
-        self._request: PlanRequest | None = None
+        self.cycle: ControlCycle | None = None  # the tick sequence (companion.core)
         self._tick_index = 0
-        self._ticks_to_report = 1  # ticks until the next CompanionReport
         self._loop_t0 = 0.0
         self._started = False
 
@@ -277,23 +260,24 @@ class CompanionService:
         # another companion is an error before seconds of loading.
         self.link = self._link_factory(cfg)
         self.bus = self._bus_factory(cfg)
-        token_key = keys.alive_uav(cfg.fleet, cfg.uav_id)
+        token_key = keys.alive_uav(cfg.policy.fleet, cfg.uav_id)
         self._refuse_if_alive(token_key)
         # Subscribe, then declare the token at once, so that a companion started after
         # this one sees it, and a peer that sees it knows we hear its plans. What arrives
         # while the rest loads waits in the inbox (bounded as ever).
-        self._inbox = Inbox(_known_keys(scenario, cfg.fleet), clock=self._clock)
+        self._inbox = Inbox(_known_keys(scenario, cfg.policy.fleet), clock=self._clock)
         put = self._inbox.put
-        self.bus.subscribe(keys.ground_gps_all(cfg.fleet), lambda k, p: put("fix", k, p))
-        self.bus.subscribe(keys.uav_plan_all(cfg.fleet), lambda k, p: put("plan", k, p))
-        self.bus.subscribe(keys.uav_state_all(cfg.fleet), lambda k, p: put("state", k, p))
-        self.bus.subscribe_liveliness(keys.alive_uav_all(cfg.fleet),
+        self.bus.subscribe(keys.ground_gps_all(cfg.policy.fleet), lambda k, p: put("fix", k, p))
+        self.bus.subscribe(keys.uav_plan_all(cfg.policy.fleet), lambda k, p: put("plan", k, p))
+        self.bus.subscribe(keys.uav_state_all(cfg.policy.fleet), lambda k, p: put("state", k, p))
+        self.bus.subscribe_liveliness(keys.alive_uav_all(cfg.policy.fleet),
                                       lambda k, a: put("alive", k, a), history=True)
         self._token = self.bus.declare_token(token_key)
         city = load_city(scenario)
         obstruction = Obstruction(city) if city.n_buildings else None
-        planner = make_planner(cfg.planner)
-        self.core = CompanionCore(scenario, cfg, rng=np.random.default_rng(cfg.rng_seed),
+        planner = make_planner(cfg.policy.planner)
+        self.core = CompanionCore(scenario, cfg.policy,
+                                  rng=np.random.default_rng(cfg.policy.rng_seed),
                                   obstruction=obstruction, planner=planner,
                                   start_s=self.unix(self._clock()))
         t1 = time.perf_counter()
@@ -306,10 +290,17 @@ class CompanionService:
         log.info("scenario %s: %d buildings, %d ground vehicles, UAV %d, planner %s, "
                  "period %.3g s; loaded in %.2f s, planner warmed up in %.2f s",
                  scenario.source, city.n_buildings, len(scenario.ground), cfg.uav_id,
-                 cfg.planner, self.core.period_s, t1 - t0, time.perf_counter() - t1)
+                 cfg.policy.planner, self.core.period_s, t1 - t0, time.perf_counter() - t1)
         if self._runner is None:
             self._runner = ThreadRunner()
         core = self.core
+        self.cycle = ControlCycle(
+            core, self._runner, send=self.link.send, publish=self._publish,
+            report=self._publish_report, now=lambda: self.unix(self._clock()),
+            planner_clock=self._clock,
+            wrap_job=None if self.fault is None else
+            (lambda job: self.fault.wrap(job, self._clock, self._loop_t0)),
+            on_prepare_error=self._prepare_failed)
         # Everything loaded so far (numpy, scipy, numba, zenoh, the dialect, the city)
         # lives as long as the process: move it out of the collector's reach. A full
         # collection over it took 0.2-0.6 s, long enough to miss a tick; from now on it
@@ -318,8 +309,8 @@ class CompanionService:
         gc.freeze()
         self._started = True
         log.info("relay-companion UAV %d ready: fleet %r, MAVLink %s, command style %s, "
-                 "token %s; input held at most %.0f MiB", cfg.uav_id, cfg.fleet,
-                 cfg.mavlink_url, f"{cfg.autopilot} {cfg.style}", core.token_key,
+                 "token %s; input held at most %.0f MiB", cfg.uav_id, cfg.policy.fleet,
+                 cfg.mavlink_url, f"{cfg.policy.autopilot} {cfg.policy.style}", core.token_key,
                  self._inbox.bound_bytes / 2**20)
 
     def _refuse_if_alive(self, token_key: str) -> None:
@@ -328,9 +319,9 @@ class CompanionService:
         alive = self.bus.alive(token_key, _IDENTITY_TIMEOUT_S)
         if alive and not self.takeover:
             log.error("UAV %d is already alive in fleet %r (token %s): another companion "
-                      "commands it; refusing to start", cfg.uav_id, cfg.fleet, token_key)
+                      "commands it; refusing to start", cfg.uav_id, cfg.policy.fleet, token_key)
             raise IdentityConflict("--uav-id", f"UAV {cfg.uav_id} is already alive in fleet "
-                                   f"{cfg.fleet!r} (token {token_key}): another companion "
+                                   f"{cfg.policy.fleet!r} (token {token_key}): another companion "
                                    "commands it; stop that one first, or give --takeover for "
                                    "a deliberate restart")
         if alive:
@@ -356,7 +347,7 @@ class CompanionService:
             self._drain_link()
             self.link.heartbeat(now)  # before any request: the autopilot hears us first
             self._send_all(core.poll(self.unix(now)))
-            self._collect_plan()
+            self.cycle.collect()
             if core.link_state is LinkState.WAITING and now >= next_waiting_log:
                 log.info("waiting for the autopilot's heartbeat on %s", self.config.mavlink_url)
                 next_waiting_log = now + _WAITING_LOG_S
@@ -371,11 +362,8 @@ class CompanionService:
                     self._tick_index = k_next
                     next_tick = t0 + k_next * period
                 else:
-                    self._tick(next_tick, period)
-                    self._ticks_to_report -= 1
-                    if self._ticks_to_report <= 0:  # the tick's command and plan are out
-                        self._ticks_to_report = self.config.diag_every_ticks
-                        self._publish_report(self._tick_index)
+                    out = self.cycle.tick(self.unix(next_tick), self._tick_index)
+                    self._log_tick(out.tick)
                     self._tick_index += 1
                     next_tick = t0 + self._tick_index * period
                 self._input_spent_s = 0.0  # a new control period: a new input budget
@@ -386,55 +374,9 @@ class CompanionService:
             wake = min(next_tick, core.next_setpoint_s - self._unix_offset_s)  # px4 stream
             self.link.wait(min(_MAX_WAIT_S, max(0.0, wake - self._clock())))
 
-    def _tick(self, tick_mono: float, period: float) -> None:
-        core = self.core
-        tick_unix = self.unix(tick_mono)
-        cmd = core.begin_tick(tick_unix)
-        for msg in cmd.before:
-            self.link.send(msg)
-        if cmd.message is not None:
-            self.link.send(cmd.message)
-        self._log_tick(cmd)
-        payload = core.state_message(tick_unix)
-        if payload is not None:
-            self._publish(core.state_key, payload)
-        if self._future is not None:
-            self.counters.plans_overrun += 1
-            return  # the previous plan is still running; it will come late
-        try:
-            request = core.prepare_plan(tick_unix + period, self.unix(self._clock()))
-        except Exception:  # a bug in one plan's inputs must not stop the commands
-            self.counters.handler_errors += 1
-            self._log.exception("prepare", "preparing the plan for tick %d failed",
-                                self._tick_index + 1)
-            return
-        if request is None:
-            return
-        deadline = tick_mono + self.config.planning_fraction * period
-        budget = max(0.0, deadline - self._clock())
-        rng, clock = core.rng, self._clock
-
-        def job():
-            return solve(request, rng, budget_s=budget, clock=clock)
-
-        if self.fault is not None:
-            job = self.fault.wrap(job, clock, self._loop_t0)
-        self._request = request
-        self._future = self._runner.submit(job)
-
-    def _collect_plan(self) -> None:
-        future = self._future
-        if future is None or not future.done():
-            return
-        self._future = None
-        request, self._request = self._request, None
-        try:
-            outcome = future.result()
-        except Exception as exc:  # the planner's error goes to the core, which counts it
-            outcome = exc
-        out = self.core.accept_plan(request, outcome, self.unix(self._clock()))
-        if out.payload is not None:
-            self._publish(out.key, out.payload)
+    def _prepare_failed(self, tick: int) -> None:
+        self.counters.handler_errors += 1
+        self._log.exception("prepare", "preparing the plan for tick %d failed", tick)
 
     def _log_tick(self, cmd: TickCommand) -> None:
         k = self._tick_index
@@ -513,6 +455,8 @@ class CompanionService:
         gauge: the most it has held), the MAVLink link's, then the track gauges
         (`CompanionCore.counter_values`)."""
         extra = dict(self.counters.__dict__)
+        # Ticks that came while the previous plan was still running.
+        extra["plans_overrun"] = self.cycle.overruns if self.cycle is not None else 0
         extra.update(self._inbox.shed())
         extra["inbox_peak_kib"] = self._inbox.peak_bytes // 1024
         link = getattr(self.link, "counters", None)

@@ -58,7 +58,6 @@ from functools import cached_property, lru_cache
 
 import numpy as np
 
-from companion.logs import LogLimiter
 from companion.tracking.kalman import gated_update
 from companion.tracking.kalman import predict as kf_predict
 from companion.tracking.motion_models import (
@@ -70,6 +69,7 @@ from companion.tracking.motion_models import (
 )
 from protocol.errors import ProtocolError, fmt_value
 from protocol.fields import check
+from protocol.links.logs import LogLimiter
 
 __all__ = [
     "MOTION_MODELS",

@@ -55,14 +55,13 @@ def _median_rate(fn, n: int, repeats: int) -> float:
 
 
 def bench_input(repeats: int = 5, rounds: int = 400) -> dict:
-    from companion.daemon.config import CompanionConfig
-    from companion.daemon.core import CompanionCore
+    from companion.core import CompanionCore, CorePolicy
     from companion.tracking.tracker import Tracker
     from protocol.messages import GroundFix, decode_as
     from protocol.scenario import load_scenario
 
     scenario = load_scenario(SCENARIO)
-    config = CompanionConfig(scenario=SCENARIO, uav_id=1, planner="none")
+    config = CorePolicy(uav_id=1, planner="none")
     items = _payloads(scenario, rounds)
 
     def through_core() -> None:

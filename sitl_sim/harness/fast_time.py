@@ -65,17 +65,17 @@ import math
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
 from protocol.airspace import Airspace
 from protocol.errors import ProtocolError
 from protocol.mavlink_commands import companion_heartbeat, mavlink2
-from protocol.messages import TruthSample, decode_as
+from protocol.messages import CompanionReport, TruthSample, decode_as, encode
 from protocol.params import HORIZON_PRESETS_S, METRICS
 from protocol.scenario import Scenario
 from sitl_sim.harness.diagnostics import ReportLog
+from sitl_sim.harness.fault_plan import FaultPlan
 
 __all__ = ["FAST_EPOCH_UNIX_S", "TELEMETRY_TYPES", "apply_overrides", "FastWorld", "run_fast",
            "replay_aircraft_starts"]
@@ -141,6 +141,16 @@ def apply_overrides(
     return dataclasses.replace(scenario, planner=planner, fleet=fleet, uavs=uavs)
 
 
+class _BusSink:
+    """relay-ground's sink: every payload published on its bus."""
+
+    def __init__(self, bus) -> None:
+        self.bus = bus
+
+    def put(self, key: str, payload: bytes) -> None:
+        self.bus.publish(key, payload)
+
+
 def _wire(mav, msg):
     """``msg`` as the receiver sees it: packed by ``mav`` (its ids) and parsed back."""
     buf = msg.pack(mav)
@@ -151,7 +161,7 @@ def _wire(mav, msg):
 class _Uav:
     id: int
     autopilot: object  # sitl_sim.autopilot.autopilot.Autopilot
-    core: object  # companion.daemon.core.CompanionCore
+    core: object  # companion.core.CompanionCore
     ap_mav: object  # MAVLink packer with the autopilot's ids
     co_mav: object  # MAVLink packer with the companion's ids
     start_s: float = 0.0  # mission time at which the autopilot boots
@@ -160,7 +170,14 @@ class _Uav:
     pending: dict = field(default_factory=dict)
     booted: bool = False
     arrivals_s: list[float] = field(default_factory=list)  # commands received, mission time
-    reports: ReportLog | None = None  # what its companion reported
+    reports: ReportLog | None = None  # what its companion reported (from the diag topic)
+    bus: object = None  # its protocol.links.bus.InMemoryBus
+    loss_rng: object = None  # the FaultPlan's message loss draws
+    cycle: object = None  # its companion.core.ControlCycle
+    token: object = None  # its liveliness token
+    inbox: list = field(default_factory=list)  # (kind, key, payload) not yet read
+    outgoing: list = field(default_factory=list)  # MAVLink to the autopilot this instant
+    cycle_wall_s: list[float] = field(default_factory=list)  # wall time of every tick
 
 
 class FastWorld:
@@ -170,14 +187,14 @@ class FastWorld:
                  city=None, obstruction=None, fleet_name: str | None = None,
                  aircraft_start_s: float | Mapping[int, float] = 0.0,
                  score_airspace: Airspace | None = None,
-                 autopilot: str = "ardupilot") -> None:
+                 autopilot: str = "ardupilot", faults: FaultPlan | None = None) -> None:
         from companion.comms.obstruction import Obstruction
-        from companion.daemon.config import CompanionConfig
-        from companion.daemon.core import CompanionCore
+        from companion.core import CompanionCore, ControlCycle, CorePolicy
         from protocol import keys
         from protocol.buildings import load_city
+        from protocol.links.bus import InMemoryNetwork
         from sitl_sim.autopilot import AutopilotConfig, make_autopilot
-        from sitl_sim.ground.publisher import GroundPublisher, MemorySink
+        from sitl_sim.ground.publisher import GroundPublisher
         from sitl_sim.ground.traffic import Traffic
         from sitl_sim.harness.airspace_monitor import AirspaceMonitor
         from sitl_sim.harness.mission import planner_seed
@@ -202,8 +219,17 @@ class FastWorld:
         self.k = 0  # next control period
         self.autopilot = autopilot  # "ardupilot" | "px4"
 
+        self.faults = faults if faults is not None else FaultPlan()
+        self.lost_at_period: int | None = None  # when the FaultPlan's UAV was lost
+        self.fault_counts: dict[str, int] = {}  # fixes/plans delivered and dropped
+        # The shipped in-memory Bus: each companion, relay-ground and the harness have
+        # their own, on one network, as the processes of a real-time run share a router.
+        self.network = InMemoryNetwork()
+        self.bus = self.network.bus()  # the harness's: truth and the diag topic
+        self.bus.subscribe(keys.truth_ground_all(self.fleet_name), self._on_truth)
+        self.bus.subscribe(keys.uav_diag_all(self.fleet_name), self._on_diag)
         self.traffic = Traffic.from_scenario(scenario, np.random.default_rng(self.seed))
-        self.sink = MemorySink()
+        self.sink = _BusSink(self.network.bus())
         self.publisher = GroundPublisher(self.traffic, self.sink, scenario.origin,
                                          fleet=self.fleet_name,
                                          truth_rate_hz=1.0 / self.period_s,
@@ -211,6 +237,7 @@ class FastWorld:
         self.ground_ids = [g.id for g in scenario.ground]
         self._ground_index = {gid: i for i, gid in enumerate(self.ground_ids)}
         self.truth_m = np.array([g.position_m for g in scenario.ground], dtype=np.float64)
+        self._records_before: list = []  # the records before a UAV loss
         self.recorder = MissionRecorder(len(scenario.uavs), len(scenario.ground),
                                         scenario.radio, self.obstruction,
                                         scenario.desired_weight)
@@ -223,31 +250,82 @@ class FastWorld:
         for u in scenario.uavs:
             ap = make_autopilot(AutopilotConfig.from_scenario(scenario, u.id,
                                                               profile=autopilot))
-            config = CompanionConfig(scenario=Path(scenario.source), uav_id=u.id,
-                                     fleet=self.fleet_name, planner=planner,
-                                     seed=planner_seed(self.seed, u.id), autopilot=autopilot)
-            core = CompanionCore(scenario, config, rng=np.random.default_rng(config.seed),
+            policy = CorePolicy(uav_id=u.id, fleet=self.fleet_name, planner=planner,
+                                seed=planner_seed(self.seed, u.id), autopilot=autopilot)
+            core = CompanionCore(scenario, policy, rng=np.random.default_rng(policy.seed),
                                  obstruction=self.obstruction, start_s=self.epoch_s)
             ap_mav = mavlink2.MAVLink(None, srcSystem=u.id, srcComponent=ap.component_id)
             co_mav = mavlink2.MAVLink(None, srcSystem=u.id,
-                                      srcComponent=config.source_component)
-            self.uavs.append(_Uav(u.id, ap, core, ap_mav, co_mav, starts[u.id],
-                                  reports=ReportLog(u.id)))
+                                      srcComponent=policy.source_component)
+            uav = _Uav(u.id, ap, core, ap_mav, co_mav, starts[u.id], reports=ReportLog(u.id),
+                       bus=self.network.bus(), loss_rng=self.faults.loss_rng(u.id))
+            uav.cycle = ControlCycle(core, send=uav.outgoing.append, publish=uav.bus.publish,
+                                     report=self._reporter(uav))
+            self._wire_companion(uav)
+            self.uavs.append(uav)
         self._gcs_mav = mavlink2.MAVLink(None, srcSystem=_GCS_SYSTEM, srcComponent=_GCS_COMPONENT)
         self._order = 0  # production order of pending telemetry
-        for a in self.uavs:
-            for b in self.uavs:
-                if a is not b:
-                    a.core.on_peer_liveliness(b.core.token_key, True, self.epoch_s)
+        for uav in self.uavs:  # as each service does once it has subscribed
+            uav.token = uav.bus.declare_token(uav.core.token_key)
         self._next_heartbeat_s = 0.0
         for uav in self.uavs:
             if uav.start_s == 0.0:
                 self._boot(uav, 0.0)
-        self.heartbeat_period_s = float(self.uavs[0].core.config.heartbeat_period_s)
-        cfg = self.uavs[0].core.config
+        self.heartbeat_period_s = float(self.uavs[0].core.policy.heartbeat_period_s)
+        cfg = self.uavs[0].core.policy
         # PX4 setpoints stream between the ticks; ArduPlane gets one command per tick.
         self.command_period_s = 1.0 / cfg.setpoint_rate_hz if autopilot == "px4" else \
             self.period_s
+
+    # -- the bus ---------------------------------------------------------------------
+    def _wire_companion(self, uav: _Uav) -> None:
+        """The service's subscriptions: inputs wait in the companion's inbox until it
+        next reads them (`_drain`); liveliness events reach its core at once."""
+        subs = uav.core.subscriptions
+        for kind in ("fix", "plan", "state"):
+            uav.bus.subscribe(subs[kind], lambda k, p, kind=kind, q=uav.inbox:
+                              q.append((kind, k, p)))
+        uav.bus.subscribe_liveliness(
+            subs["alive"], lambda k, alive, core=uav.core:
+            core.on_peer_liveliness(k, alive, self.epoch_s + self.t_s), history=True)
+
+    def _reporter(self, uav: _Uav):
+        def report(tick: int) -> None:
+            uav.bus.publish(uav.core.diag_key,
+                            encode(uav.core.report(self.epoch_s + self.t_s, tick)))
+        return report
+
+    def _on_truth(self, key: str, payload: bytes) -> None:
+        sample = decode_as(TruthSample, payload)
+        self.truth_m[self._ground_index[sample.id]] = sample.position_m
+
+    def _on_diag(self, key: str, payload: bytes) -> None:
+        report = decode_as(CompanionReport, payload)
+        for uav in self.uavs:
+            if uav.id == report.uav_id:
+                uav.reports.add(report)
+
+    def _drain(self, uav: _Uav, now_s: float) -> None:
+        """Hand the companion what waits in its inbox, in arrival order; the FaultPlan
+        loses each fix and each peer's plan with its probability (its own echoed plans
+        are local and never lost)."""
+        items, uav.inbox[:] = list(uav.inbox), []
+        core = uav.core
+        for kind, key, payload in items:
+            if kind == "state":
+                core.on_peer_state(key, payload, now_s)
+                continue
+            if uav.loss_rng is not None and not (kind == "plan" and key == core.plan_key):
+                outcome = "lost" if self.faults.lost(uav.loss_rng) else "delivered"
+                name = f"{'fixes' if kind == 'fix' else 'plans'}_" + (
+                    "dropped" if outcome == "lost" else "delivered")
+                self.fault_counts[name] = self.fault_counts.get(name, 0) + 1
+                if outcome == "lost":
+                    continue
+            if kind == "fix":
+                core.on_fix(key, payload, now_s)
+            else:
+                core.on_peer_plan(key, payload, now_s)
 
     def _boot(self, uav: _Uav, t_s: float) -> None:
         uav.booted = True
@@ -329,21 +407,16 @@ class FastWorld:
 
     # -- one control period ------------------------------------------------------------
     def _ground_until(self, t_s: float) -> None:
-        self.publisher.publish_until(t_s)
-        items, self.sink.items = self.sink.items, []
+        self.publisher.publish_until(t_s)  # truth to the harness, fixes to the inboxes
         now = self.epoch_s + t_s
-        for key, payload in items:
-            if "/truth/" in key:
-                sample = decode_as(TruthSample, payload)
-                self.truth_m[self._ground_index[sample.id]] = sample.position_m
-            else:
-                for uav in self.uavs:
-                    uav.core.on_fix(key, payload, now)
+        for uav in self.uavs:
+            self._drain(uav, now)
 
     def step(self):
         """Run control period k; returns its `PeriodRecord`."""
         t = self.k * self.period_s
         now = self.epoch_s + t
+        self._apply_uav_loss()
         self._ground_until(t)
         rec = self.recorder.record(t, np.array([u.autopilot.state.pos_enu_m for u in self.uavs]),
                                    self.truth_m)
@@ -351,28 +424,16 @@ class FastWorld:
             for uav in self.uavs:
                 self._to_autopilot(uav, companion_heartbeat(), t)
             self._next_heartbeat_s += self.heartbeat_period_s
-        plans = []
-        for uav in self.uavs:
+        for uav in self.uavs:  # the service's loop: poll, then the tick (ControlCycle)
+            wall0 = time.perf_counter()
             self._flush(uav)
-            out = uav.core.step(now)
-            sent = [*out.requests, *out.tick.before]
-            if out.tick.message is not None:
-                sent.append(out.tick.message)
-            self._exchange(uav, sent, t)
-            if out.plan is not None and out.plan.payload is not None:
-                plans.append((uav, out.plan.key, out.plan.payload))
-            if self.k % uav.core.config.diag_every_ticks == 0:
-                uav.reports.add(uav.core.report(now, self.k))
-        for sender, key, payload in plans:
-            for uav in self.uavs:
-                if uav is not sender:
-                    uav.core.on_peer_plan(key, payload, now)
-        for sender in self.uavs:  # the service publishes its state every tick
-            state = sender.core.state_message(now)
-            if state is not None:
-                for uav in self.uavs:
-                    if uav is not sender:
-                        uav.core.on_peer_state(sender.core.state_key, state, now)
+            uav.outgoing[:] = uav.core.poll(now)
+            uav.cycle.tick(now, self.k)
+            uav.cycle_wall_s.append(time.perf_counter() - wall0)
+            self._exchange(uav, uav.outgoing, t)
+            uav.outgoing[:] = []
+        for uav in self.uavs:  # the plans and states published, read before the next tick
+            self._drain(uav, now)
         self._fly(t, t + self.period_s)
         self.k += 1
         self.t_s = self.k * self.period_s
@@ -382,7 +443,29 @@ class FastWorld:
         """End the mission: every companion's last report, as at its shutdown."""
         now = self.epoch_s + self.t_s
         for uav in self.uavs:
-            uav.reports.add(uav.core.report(now, max(0, self.k - 1), final=True))
+            uav.bus.publish(uav.core.diag_key, encode(
+                uav.core.report(now, max(0, self.k - 1), final=True)))
+
+    @property
+    def records(self) -> list:
+        """Every period's record, across a UAV loss."""
+        return [*self._records_before, *self.recorder.records]
+
+    def _apply_uav_loss(self) -> None:
+        """The FaultPlan's UAV loss: the first UAV stops for good (its token stays, as a
+        crashed aircraft's session lingers; its peers drop it when its plans stop)."""
+        at_s = self.faults.uav_lost_at_s
+        if at_s is None or self.lost_at_period is not None or self.t_s + 1e-9 < at_s:
+            return
+        from sitl_sim.harness.recorder import MissionRecorder
+
+        gone = self.uavs.pop(0)
+        log.info("UAV %d lost at t = %.1f s", gone.id, self.t_s)
+        self._records_before += self.recorder.records
+        sc = self.scenario
+        self.recorder = MissionRecorder(len(self.uavs), len(sc.ground), sc.radio,
+                                        self.obstruction, sc.desired_weight)
+        self.lost_at_period = self.k
 
     def _fly(self, t0: float, t1: float) -> None:
         """Step the world's physics grid over (t0, t1]; each autopilot runs on its own
@@ -530,7 +613,7 @@ def run_fast(
     log.info("fast mission: %d periods in %.2f s of wall time", n_periods, wall)
     return MissionResult(
         mode="fast", scenario=sc, duration_s=float(duration_s), seed=int(seed), planner=planner,
-        records=list(world.recorder.records),
+        records=world.records,
         command_arrivals_s={u.id: np.asarray(u.arrivals_s) for u in world.uavs},
         final_network=world.recorder.last_network, extras=extras,
         command_period_s=world.command_period_s,

@@ -460,10 +460,10 @@ class LiveMission:
     def command_period_s(self) -> float:
         """The expected interval between commands: one per control period (ArduPlane), or
         the companion's setpoint period (PX4, streamed between ticks)."""
-        from companion.daemon.config import CompanionConfig
+        from companion.core import CorePolicy
 
         if self.config.autopilot == "px4":
-            return 1.0 / CompanionConfig.__dataclass_fields__["setpoint_rate_hz"].default
+            return 1.0 / CorePolicy.__dataclass_fields__["setpoint_rate_hz"].default
         return self.scenario.planner.control_period_s
 
     def mode_changes(self, uav_id: int) -> list[tuple[float, str]]:

@@ -11,7 +11,7 @@ import pytest
 
 from companion.control.fixed_wing import advance, propagate
 from companion.control.wind import WindEstimator
-from companion.daemon.core import circle_track
+from companion.core import circle_track
 from protocol.mavlink_commands import mavlink2
 from protocol.messages import UavState
 from protocol.params import FleetParams

@@ -9,12 +9,9 @@ order (telemetry, poll, the tick's command, the plan for the next tick) and keep
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 
-from companion.daemon.config import CompanionConfig
-from companion.daemon.core import CompanionCore, PlanRequest, solve
+from companion.core import CompanionCore, CorePolicy, PlanRequest, solve
 from protocol.links.bus import InMemoryNetwork
 from tests.companion.daemon.fakes import IdealAutopilot, scenario, wire
 
@@ -28,7 +25,7 @@ class CoreRig:
 
     def __init__(self, planner: str = "ga", **config) -> None:
         s = scenario()
-        self.config = CompanionConfig(scenario=Path("scenario.json"), uav_id=1,
+        self.config = CorePolicy(uav_id=1,
                                       planner=planner, **config)
         self.core = CompanionCore(s, self.config, rng=np.random.default_rng(1), start_s=T0)
         self.autopilot = IdealAutopilot(s.origin, s.fleet)

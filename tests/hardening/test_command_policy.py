@@ -17,14 +17,12 @@ from __future__ import annotations
 import argparse
 import math
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 
+from companion.core import CompanionCore, CorePolicy, LinkState, LinkSupervisor
 from companion.daemon.autopilot_link import AutopilotLink, LinkSigning, MemoryTransport
-from companion.daemon.config import CompanionConfig
-from companion.daemon.core import CompanionCore, LinkState, LinkSupervisor
 from protocol.mavlink_commands import (
     PlaneMode,
     bank_command,
@@ -36,7 +34,7 @@ from protocol.mavlink_input import FrameReader
 from protocol.scenario import parse_scenario
 from protocol.signing import SigningVerifier, TimestampClock, enable_outgoing
 from protocol.telemetry import AircraftTelemetry
-from tests.companion.daemon.fakes import IdealAutopilot, scenario, wire
+from tests.companion.daemon.fakes import IdealAutopilot, scenario, step, wire
 from tests.hardening.support import SCENARIO
 
 M = mavlink2
@@ -45,7 +43,7 @@ KEY = bytes(range(7, 39))
 
 
 def _core(**overrides) -> CompanionCore:
-    cfg = CompanionConfig(scenario=Path("s.json"), uav_id=1, **overrides)
+    cfg = CorePolicy(uav_id=1, **overrides)
     return CompanionCore(scenario(), cfg, rng=np.random.default_rng(1), start_s=T0)
 
 
@@ -68,7 +66,7 @@ def test_a_planner_that_stops_leaves_the_aircraft_to_the_autopilot():
     for k in range(8):  # normal service: a plan every tick
         t = T0 + k * period
         _feed(core, ap, t)
-        out = core.step(t)
+        out = step(core, t)
         _deliver(ap, out.requests + [out.tick.message])
     assert core.link_state is LinkState.ENGAGED and out.tick.source == "plan"
     last_plan_for = out.plan.request.plan_for_s
@@ -81,7 +79,7 @@ def test_a_planner_that_stops_leaves_the_aircraft_to_the_autopilot():
         tick = core.begin_tick(t)
         _deliver(ap, [tick.message])
         sources.append((round(t - last_plan_for, 3), tick.source, tick.message is None))
-    horizon = core.config.fallback_horizon_s
+    horizon = core.policy.fallback_horizon_s
     for dt, source, silent in sources:
         if dt == 0.0:  # the last plan was made for this tick
             assert source == "plan" and not silent
@@ -215,7 +213,7 @@ def test_signing_key_and_the_new_timings_in_the_toml_file(tmp_path):
     cfg = build_config(load_toml(toml), {"scenario": "s.json", "uav_id": 1},
                        file_name=str(toml))
     assert cfg.signing_key == tmp_path / "keys" / "fleet.key"
-    assert (cfg.fallback_horizon_s, cfg.startup_hold_s) == (0.5, 2.0)
+    assert (cfg.policy.fallback_horizon_s, cfg.policy.startup_hold_s) == (0.5, 2.0)
     toml.write_text("startup_hold_s = 0\n")
     with pytest.raises(ConfigError, match="startup_hold_s: must be > 0"):
         build_config(load_toml(toml), {"scenario": "s.json", "uav_id": 1},

@@ -32,7 +32,7 @@ from tests.hardening.fuzz_inputs import good_fix, good_plan
 from tests.hardening.rig import T0, CoreRig, request_inputs_finite
 from tests.processes import free_port
 
-CORE_LOG = "companion.daemon.core"
+CORE_LOG = "companion.core"
 
 
 def test_forged_vehicle_ids_cannot_grow_the_track_table_or_the_plan(figures):
@@ -54,7 +54,7 @@ def test_forged_vehicle_ids_cannot_grow_the_track_table_or_the_plan(figures):
             assert status in ("created", "accepted")
         rig.tick(t + 0.05)
         most["plan"] = max(most["plan"], len(rig.requests[-1].ground_ids))
-        most["guard"] = max(most["guard"], len(core._fix_seq))
+        most["guard"] = max(most["guard"], len(core.ground.guard))
         k += 1
 
     for _ in range(4):
@@ -69,8 +69,8 @@ def test_forged_vehicle_ids_cannot_grow_the_track_table_or_the_plan(figures):
         most["created"].add(results.count("created"))
         most["refused"].add(results.count("refused"))
         assert len(core.tracker) == limit
-        assert len(core._fix_seq) <= 2 * limit + 1
-        most["guard"] = max(most["guard"], len(core._fix_seq))
+        assert len(core.ground.guard) <= 2 * limit + 1
+        most["guard"] = max(most["guard"], len(core.ground.guard))
         genuine_period()
         assert len(rig.requests[-1].ground_ids) == limit
         for _ in range(int(core.tracker.params.dead_timeout_s / 0.5) + 2):

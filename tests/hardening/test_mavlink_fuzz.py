@@ -36,15 +36,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from companion.core import CompanionCore, CorePolicy
 from companion.daemon.autopilot_link import AutopilotLink, MemoryTransport
-from companion.daemon.config import CompanionConfig
-from companion.daemon.core import CompanionCore
 from protocol.errors import MessageError
 from protocol.mavlink_commands import PlaneMode, mavlink2, set_mode
 from protocol.mavlink_input import FrameReader, Verdict
 from protocol.scenario import parse_scenario
 from protocol.telemetry import AircraftTelemetry
 from sitl_sim.autopilot import Autopilot, AutopilotConfig
+from tests.companion.daemon.fakes import step
 from tests.hardening.mavlink_fuzz_frames import generate
 from tests.hardening.support import (
     GUIDED,
@@ -149,7 +149,7 @@ def _in_process(n: int, seed: int, figures, prefix: str) -> None:
     assert c.received == n_frames == c.outcomes
     assert c.internal_errors == 0
     # relay-companion's link and core: half the frames from the autopilot's own ids.
-    core = CompanionCore(s, CompanionConfig(scenario=Path("s.json"), uav_id=1),
+    core = CompanionCore(s, CorePolicy(uav_id=1),
                          rng=np.random.default_rng(0), start_s=T0)
     transport = MemoryTransport()
     link = AutopilotLink(transport, system_id=1)
@@ -164,7 +164,7 @@ def _in_process(n: int, seed: int, figures, prefix: str) -> None:
             now += 0.01
             core.poll(now)
         if i % 250 == 0:
-            core.step(now)
+            step(core, now)
     lc = link.counters
     want = expected_verdicts(d for _, d in mixed)
     assert (lc.received, lc.truncated, lc.unknown, lc.bad_frames) == (

@@ -81,7 +81,7 @@ def _in_process(n_per_key: int, seed: int, figures, prefix: str) -> None:
     vehicles = tuple(g.id for g in s.ground)
     fuzz = Fuzzer(np.random.default_rng(seed), fleet="default", origin=origin,
                   vehicles=vehicles, peer_id=2, fleet_ids=tuple(u.id for u in s.uavs), own_id=1)
-    oracle = Tracker(core.config.tracker)
+    oracle = Tracker(core.policy.tracker)
     expected: Counter = Counter()
     fixes_sent: list = []
     plans_sent: list = []

@@ -9,7 +9,7 @@ missions of 120 s over the default grid, the crowded scene, head-on, Delft and w
 import pytest
 
 from sitl_sim.harness.experiments.airspace import airspace_specs
-from sitl_sim.harness.experiments.missions import run_mission
+from sitl_sim.harness.experiments.missions import fly_mission
 
 
 def _assert_safe(o):
@@ -41,7 +41,7 @@ def _record(figures, prefix, outcomes):
                                                ("delft", 30.0), ("wind", 40.0)])
 def test_short_missions_keep_the_airspace(scene, duration_s, figures):
     (spec,) = airspace_specs(scene, [1], duration_s, True)
-    o = run_mission(spec)
+    o = fly_mission(spec)
     _assert_safe(o)
     _record(figures, f"airspace.fast.{scene.replace('-', '_')}", [o])
 
@@ -51,6 +51,6 @@ def test_short_missions_keep_the_airspace(scene, duration_s, figures):
 def test_acceptance_missions_keep_the_airspace(scene, figures):
     outcomes = []
     for spec in airspace_specs(scene, [0, 1, 2, 3], 120.0, True):
-        outcomes.append(run_mission(spec))
+        outcomes.append(fly_mission(spec))
         _assert_safe(outcomes[-1])
     _record(figures, f"airspace.acceptance.{scene.replace('-', '_')}", outcomes)

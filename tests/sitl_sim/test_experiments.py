@@ -22,7 +22,7 @@ from scipy import stats as sps
 
 from sitl_sim.harness.experiments import EXPERIMENTS, Context, Settings, run_experiments
 from sitl_sim.harness.experiments.common import directional_verdict
-from sitl_sim.harness.experiments.missions import MissionSpec, run_mission, uniform_horizon_s
+from sitl_sim.harness.experiments.missions import MissionSpec, fly_mission, uniform_horizon_s
 from sitl_sim.harness.experiments.report import (
     HOLDS_VALUES,
     Claim,
@@ -256,8 +256,8 @@ def test_mission_spec_validation():
 
 # -- the mission driver ----------------------------------------------------------------
 def test_faults_change_nothing_before_they_start():
-    nominal = run_mission(MissionSpec(3, 3.0))
-    lost = run_mission(MissionSpec(3, 3.0, uav_lost_at_s=1.5))
+    nominal = fly_mission(MissionSpec(3, 3.0))
+    lost = fly_mission(MissionSpec(3, 3.0, uav_lost_at_s=1.5))
     k = 3  # periods at 0, 0.5, 1.0 s come before the loss
     assert np.array_equal(nominal.mgmc_with[:k], lost.mgmc_with[:k])
     assert np.array_equal(nominal.mgmc_ground, lost.mgmc_ground)
@@ -266,14 +266,14 @@ def test_faults_change_nothing_before_they_start():
 
 
 def test_ground_network_does_not_depend_on_the_fleet():
-    one = run_mission(MissionSpec(4, 2.0, n_uavs=1, planner="loiter"))
-    two = run_mission(MissionSpec(4, 2.0, n_uavs=2))
+    one = fly_mission(MissionSpec(4, 2.0, n_uavs=1, planner="loiter"))
+    two = fly_mission(MissionSpec(4, 2.0, n_uavs=2))
     assert np.array_equal(one.mgmc_ground, two.mgmc_ground)
     assert np.array_equal(one.weak_ground, two.weak_ground)
 
 
 def test_message_loss_drops_the_requested_share():
-    o = run_mission(MissionSpec(5, 4.0, loss_prob=0.3))
+    o = fly_mission(MissionSpec(5, 4.0, loss_prob=0.3))
     dropped, delivered = o.counters["fixes_dropped"], o.counters["fixes_delivered"]
     n = dropped + delivered
     # Binomial(n, 0.3): 5 standard deviations either side.
@@ -292,8 +292,8 @@ def test_results_do_not_depend_on_the_number_of_workers(tmp_path):
 def test_cached_map_runs_each_item_once(tmp_path):
     ctx = Context(Settings(out_dir=tmp_path, jobs=1, progress=False))
     spec = MissionSpec(6, 1.0, planner="none")
-    first = ctx.cached_map(run_mission, [spec, spec], "x")
-    again = ctx.cached_map(run_mission, [MissionSpec(6, 1.0, planner="none")], "x")
+    first = ctx.cached_map(fly_mission, [spec, spec], "x")
+    again = ctx.cached_map(fly_mission, [MissionSpec(6, 1.0, planner="none")], "x")
     assert first[0] is first[1] is again[0]
     assert len(ctx.cache) == 1
 
@@ -301,7 +301,7 @@ def test_cached_map_runs_each_item_once(tmp_path):
 def test_cached_groups_regroups_in_order_and_shares_the_cache(tmp_path):
     ctx = Context(Settings(out_dir=tmp_path, jobs=1, progress=False))
     a, b = MissionSpec(6, 1.0, planner="none"), MissionSpec(7, 1.0, planner="none")
-    res = ctx.cached_groups(run_mission, {"x": [a, b], ("y", 1): [b], "z": []}, "g")
+    res = ctx.cached_groups(fly_mission, {"x": [a, b], ("y", 1): [b], "z": []}, "g")
     assert list(res) == ["x", ("y", 1), "z"] and res["z"] == []
     assert [o.spec for o in res["x"]] == [a, b] and res[("y", 1)][0] is res["x"][1]
     assert len(ctx.cache) == 2

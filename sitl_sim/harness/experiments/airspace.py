@@ -27,7 +27,7 @@ import time
 import numpy as np
 
 from sitl_sim.harness.experiments.common import dynamic_sizes, write_runs_csv
-from sitl_sim.harness.experiments.missions import MissionOutcome, MissionSpec, run_mission
+from sitl_sim.harness.experiments.missions import MissionOutcome, MissionSpec, fly_mission
 from sitl_sim.harness.experiments.report import Claim, ExperimentReport, Table, write_csv
 from sitl_sim.harness.experiments.runner import Context
 from sitl_sim.harness.experiments.stats import paired_difference, summarize
@@ -105,7 +105,7 @@ def beyond_airspace(ctx: Context) -> ExperimentReport:
         for on in (True, False):
             specs[f"{scene}, {'constrained' if on else 'unconstrained'}"] = \
                 airspace_specs(scene, seeds, duration, on)
-    res = ctx.cached_groups(run_mission, specs, desc=name)
+    res = ctx.cached_groups(fly_mission, specs, desc=name)
     csv_path = write_runs_csv(out / "runs.csv", [(label, o) for label, v in res.items()
                                                  for o in v])
     safety_rows = []

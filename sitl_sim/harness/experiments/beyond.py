@@ -50,7 +50,7 @@ from sitl_sim.harness.experiments.common import (
 from sitl_sim.harness.experiments.missions import (
     DEFAULT_HORIZON_S,
     MissionSpec,
-    run_mission,
+    fly_mission,
     uniform_horizon_s,
 )
 from sitl_sim.harness.experiments.report import Claim, ExperimentReport, Table
@@ -124,7 +124,7 @@ def beyond_search(ctx: Context) -> ExperimentReport:
     timed_n = REDUCED_TIMED_ONLY_STEPS if reduced else TIMED_ONLY_STEPS
     specs = {label: [MissionSpec(s, duration, planner=p, horizon_steps_s=h) for s in seeds]
              for label, (p, h) in variants.items()}
-    res = ctx.cached_groups(run_mission, specs, desc=name)
+    res = ctx.cached_groups(fly_mission, specs, desc=name)
     csv_path = write_runs_csv(out / "runs.csv", [(label, o) for label, v in res.items()
                                                  for o in v])
     m = {label: np.array([o.mean_mgmc for o in v]) for label, v in res.items()}
@@ -232,7 +232,7 @@ def beyond_robustness(ctx: Context) -> ExperimentReport:
     seeds, duration = dynamic_sizes(ctx)
     labels = ("nominal", *FAULTS, "2 UAVs from the start")
     specs = {label: [_fault_spec(label, s, duration) for s in seeds] for label in labels}
-    res = ctx.cached_groups(run_mission, specs, desc=name)
+    res = ctx.cached_groups(fly_mission, specs, desc=name)
     csv_path = write_runs_csv(out / "runs.csv", [(label, o) for label, v in res.items()
                                                  for o in v])
     t_s = res["nominal"][0].t_s
@@ -322,7 +322,7 @@ def beyond_beta(ctx: Context) -> ExperimentReport:
     specs = {label: [MissionSpec(s, duration, min_beta=b) for s in seeds]
              for label, b in zip(labels, MIN_BETAS, strict=True)}
     specs["loiter"] = [MissionSpec(s, duration, planner="loiter") for s in seeds]
-    res = ctx.cached_groups(run_mission, specs, desc=name)
+    res = ctx.cached_groups(fly_mission, specs, desc=name)
     csv_path = write_runs_csv(out / "runs.csv", [(label, o) for label, v in res.items()
                                                  for o in v])
     m = {label: np.array([o.mean_mgmc for o in v]) for label, v in res.items()}

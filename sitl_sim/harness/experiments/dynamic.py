@@ -28,7 +28,7 @@ from sitl_sim.harness.experiments.common import (
     write_curves_csv,
     write_runs_csv,
 )
-from sitl_sim.harness.experiments.missions import MissionSpec, run_mission
+from sitl_sim.harness.experiments.missions import MissionSpec, fly_mission
 from sitl_sim.harness.experiments.report import Claim, ExperimentReport, Table
 from sitl_sim.harness.experiments.runner import Context
 from sitl_sim.harness.experiments.stats import (
@@ -77,7 +77,7 @@ def horizon(ctx: Context) -> ExperimentReport:
     seeds, duration = dynamic_sizes(ctx)
     specs = {h: [MissionSpec(s, duration, horizon_steps_s=HORIZON_PRESETS_S[h]) for s in seeds]
              for h in HORIZONS_S}
-    res = ctx.cached_groups(run_mission, specs, desc=name)
+    res = ctx.cached_groups(fly_mission, specs, desc=name)
     means = {h: _means(res[h]) for h in HORIZONS_S}
     summ = {h: summarize(means[h]) for h in HORIZONS_S}
     ratio = {h: summarize(means[h] / means[20]) for h in HORIZONS_S}
@@ -142,7 +142,7 @@ def baselines(ctx: Context) -> ExperimentReport:
     out = ctx.exp_dir(name)
     seeds, duration = dynamic_sizes(ctx)
     specs = {p: [MissionSpec(s, duration, planner=p) for s in seeds] for p in BASELINE_PLANNERS}
-    res = ctx.cached_groups(run_mission, specs, desc=name)
+    res = ctx.cached_groups(fly_mission, specs, desc=name)
     t_s = res["ga"][0].t_s
     curves = {PLANNER_LABELS[p]: stack(res[p], "mgmc_with") for p in BASELINE_PLANNERS}
     csv_path = write_runs_csv(out / "runs.csv", [(p, o) for p in BASELINE_PLANNERS
@@ -223,7 +223,7 @@ def num_uavs(ctx: Context) -> ExperimentReport:
     seeds, duration = dynamic_sizes(ctx)
     counts = list(range(1, (ctx.settings.max_uavs or (3 if ctx.settings.reduced else 4)) + 1))
     specs = {k: [MissionSpec(s, duration, n_uavs=k) for s in seeds] for k in counts}
-    res = ctx.cached_groups(run_mission, specs, desc=name)
+    res = ctx.cached_groups(fly_mission, specs, desc=name)
     t_s = res[counts[0]][0].t_s
     curves = {f"{k} UAV{'s' if k > 1 else ''}": stack(res[k], "mgmc_with") for k in counts}
     curves["no UAVs (ground only)"] = stack(res[counts[0]], "mgmc_ground")
@@ -291,7 +291,7 @@ def dynamics(ctx: Context) -> ExperimentReport:
              for w in TURN_RATES_RAD_S}
     specs |= {("speed", v): [MissionSpec(s, duration, speed_m_s=v) for s in seeds]
               for v in SPEEDS_M_S}
-    res = ctx.cached_groups(run_mission, specs, desc=name)
+    res = ctx.cached_groups(fly_mission, specs, desc=name)
     res_t = {w: res[("turn", w)] for w in TURN_RATES_RAD_S}
     res_v = {v: res[("speed", v)] for v in SPEEDS_M_S}
     t_s = res_t[TURN_RATES_RAD_S[0]][0].t_s
@@ -354,7 +354,7 @@ def with_without(ctx: Context) -> ExperimentReport:
     out = ctx.exp_dir(name)
     seeds, duration = dynamic_sizes(ctx)
     specs = [MissionSpec(s, duration) for s in seeds]
-    res = ctx.cached_map(run_mission, specs, desc=name)
+    res = ctx.cached_map(fly_mission, specs, desc=name)
     t_s = res[0].t_s
     sample = res[0]
     csv_path = write_runs_csv(out / "runs.csv", [("ga_3_uavs", o) for o in res])

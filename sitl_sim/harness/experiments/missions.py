@@ -5,7 +5,7 @@ scenario seed (the city, its traffic and the planners' streams all come from it)
 duration, the fleet and planner settings, and the faults to inject. `scenario_for`
 builds its scenario with the seeded generator (`sitl_sim.citygen`: 12 ground vehicles
 and 30 box buildings in a 1 km street grid, ``n_uavs`` UAVs starting on the city's edge,
-Sec. 5.2), and `run_mission` flies it in `sitl_sim.harness.fast_time.FastWorld`, the
+Sec. 5.2), and `fly_mission` flies it in `sitl_sim.harness.fast_time.FastWorld`, the
 in-memory wiring of the real traffic, autopilots and companion cores.
 
 Every control period the world's recorder scores the TRUE network (true ground
@@ -65,7 +65,7 @@ __all__ = [
     "generated_city",
     "scenario_for",
     "scored_airspace",
-    "run_mission",
+    "fly_mission",
     "uniform_horizon_s",
 ]
 
@@ -257,29 +257,6 @@ def scenario_for(spec: MissionSpec):
     return dataclasses.replace(sc, planner=planner, fleet=fleet, traffic=traffic, sitl=sitl)
 
 
-def _lossy(deliver, prob: float, rng: np.random.Generator, counters: dict, kind: str):
-    """``deliver`` that drops each message with probability ``prob``."""
-
-    def maybe(key, payload, now_s):
-        if rng.random() < prob:
-            counters[f"{kind}_dropped"] = counters.get(f"{kind}_dropped", 0) + 1
-            return "dropped"
-        counters[f"{kind}_delivered"] = counters.get(f"{kind}_delivered", 0) + 1
-        return deliver(key, payload, now_s)
-
-    return maybe
-
-
-def _timed(step, sink: list[float]):
-    def timed(*args, **kwargs):
-        t0 = time.perf_counter()
-        out = step(*args, **kwargs)
-        sink.append(time.perf_counter() - t0)
-        return out
-
-    return timed
-
-
 def scored_airspace(spec: MissionSpec):
     """The airspace a mission is scored against: the scene's, or separation alone."""
     from protocol.airspace import Airspace
@@ -289,44 +266,31 @@ def scored_airspace(spec: MissionSpec):
     return _scene(spec).airspace or Airspace()
 
 
-def run_mission(spec: MissionSpec) -> MissionOutcome:
-    """Fly ``spec`` in fast time; the module docstring says what is recorded."""
+def fly_mission(spec: MissionSpec) -> MissionOutcome:
+    """Fly ``spec`` in fast time; the module docstring says what is recorded. Message
+    loss and the lost UAV are the world's `FaultPlan`."""
     from sitl_sim.harness.fast_time import FastWorld, airspace_summary
-    from sitl_sim.harness.recorder import MissionRecorder
+    from sitl_sim.harness.fault_plan import FaultPlan
 
     sc = scenario_for(spec)
     wall0 = time.perf_counter()
+    faults = FaultPlan(loss_prob=spec.loss_prob, loss_seed=spec.seed,
+                       uav_lost_at_s=spec.uav_lost_at_s)
     world = FastWorld(sc, seed=spec.seed, planner=spec.planner,
-                      score_airspace=scored_airspace(spec))
-    counters: dict[str, int] = {}
-    step_times: dict[int, list[float]] = {}
-    for uav in world.uavs:
-        core = uav.core
-        step_times[uav.id] = []
-        core.step = _timed(core.step, step_times[uav.id])
-        if spec.loss_prob > 0:
-            rng = np.random.default_rng(np.random.SeedSequence([spec.seed, uav.id, 0xA11]))
-            core.on_fix = _lossy(core.on_fix, spec.loss_prob, rng, counters, "fixes")
-            core.on_peer_plan = _lossy(core.on_peer_plan, spec.loss_prob, rng, counters,
-                                       "plans")
+                      score_airspace=scored_airspace(spec), faults=faults)
+    every = list(world.uavs)  # a lost UAV's ticks count too
     n_periods = max(1, int(math.floor(spec.duration_s / world.period_s + 1e-9)))
     rows = []
-    lost = False
     for _ in range(n_periods):
-        if spec.uav_lost_at_s is not None and not lost and \
-                world.t_s + 1e-9 >= spec.uav_lost_at_s:
-            gone = world.uavs.pop(0)
-            log.info("seed %d: UAV %d lost at t = %.1f s", spec.seed, gone.id, world.t_s)
-            world.recorder = MissionRecorder(len(world.uavs), len(sc.ground), sc.radio,
-                                             world.obstruction, sc.desired_weight)
-            lost = True
-            counters["uav_lost_at_period"] = world.k
         rec = world.step()
         w, g = rec.with_uavs, rec.ground_only
         rows.append((rec.t_s, w.mgmc, g.mgmc, w.weak_links, g.weak_links, w.gmc, w.wcc))
     data = np.array(rows, dtype=np.float64)
-    # A UAV's first step loads or compiles the kernels: not an iteration time.
-    steps = np.concatenate([np.asarray(v[1:]) for v in step_times.values()]) * 1e3
+    # A UAV's first tick loads or compiles the kernels: not an iteration time.
+    steps = np.concatenate([np.asarray(u.cycle_wall_s[1:]) for u in every]) * 1e3
+    counters: dict[str, int] = dict(world.fault_counts)
+    if world.lost_at_period is not None:
+        counters["uav_lost_at_period"] = world.lost_at_period
     for uav in world.uavs:
         for name in ("plans_made", "plans_used", "peers_dropped", "fixes_rejected"):
             counters[name] = counters.get(name, 0) + int(getattr(uav.core.counters, name))

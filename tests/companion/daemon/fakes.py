@@ -253,3 +253,13 @@ class FakeLink:
 
     def sent_of(self, kind: str) -> list:
         return [(t, m) for t, m in self.sent if m.get_type() == kind]
+
+
+def step(core, now_s: float):
+    """One tick as fast time drives it: `poll`, then the `ControlCycle` inline (the plan
+    for the next tick solved at once, with time frozen at ``now_s``)."""
+    from companion.core import ControlCycle, StepOutput
+
+    requests = core.poll(now_s)
+    out = ControlCycle(core).tick(now_s, 0)
+    return StepOutput(requests, out.tick, out.plan)

@@ -4,18 +4,23 @@ its GUIDED timeout and the reposition after a lapse, and the fence gate on GUIDE
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from companion.autopilot.setup import RELEASE_GUIDED_TIMEOUT_S, fence_plan
-from companion.daemon.config import CompanionConfig
-from companion.daemon.core import CompanionCore, LinkState
+from companion.core import CompanionCore, CorePolicy, LinkState
 from protocol.geodesy import enu_from_geodetic
 from protocol.mavlink_commands import STANDARD_GRAVITY_M_S2, PlaneMode, euler_from_quaternion
 from protocol.px4_offboard import OFFBOARD_CUSTOM_MODE
-from tests.companion.daemon.fakes import AIRSPACE_JSON, IdealAutopilot, fix_payload, scenario, wire
+from tests.companion.daemon.fakes import (
+    AIRSPACE_JSON,
+    IdealAutopilot,
+    fix_payload,
+    scenario,
+    step,
+    wire,
+)
 
 T0 = 1.7e9
 # Ground vehicles west of the UAV, which flies north: the plans turn left, then straight.
@@ -24,7 +29,7 @@ GROUND = (("g1", -700.0, -300.0), ("g2", -800.0, -100.0), ("g3", -600.0, -200.0)
 
 def make(airspace=None, params=None, **overrides):
     s = scenario(airspace)
-    cfg = CompanionConfig(scenario=Path("scenario.json"), uav_id=1, **overrides)
+    cfg = CorePolicy(uav_id=1, **overrides)
     core = CompanionCore(s, cfg, rng=np.random.default_rng(1), start_s=T0)
     ap = IdealAutopilot(s.origin, s.fleet, params=dict(params or {}),
                         obeys_mode=cfg.guided_mode, state=np.array([0.0, -200.0, 1.5, 0.0]))
@@ -49,7 +54,7 @@ def fly(core, ap, t0_s, t1_s, *, ticks=True, dt_s=0.01):
                 key, payload = fix_payload(core.scenario.origin, gid, e + 2.0 * tick_k, n, t,
                                            tick_k)
                 core.on_fix(key, payload, t)
-            out = core.step(t)
+            out = step(core, t)
             sent = out.requests + list(out.tick.before) + (
                 [out.tick.message] if out.tick.message is not None else [])
         else:
@@ -86,11 +91,12 @@ def test_px4_streams_attitude_and_thrust_at_the_setpoint_rate_in_offboard():
     cmds = [(t, m) for t, m in ap.sent_of("SET_ATTITUDE_TARGET") if t >= 2.0]
     assert all(m.type_mask == 7 and 0.0 <= m.thrust <= 1.0 for _, m in cmds)
     rate_hz = len(cmds) / 4.0
-    assert rate_hz >= 10.0 and rate_hz == pytest.approx(core.config.setpoint_rate_hz, rel=0.1)
+    assert rate_hz >= 10.0 and rate_hz == pytest.approx(core.policy.setpoint_rate_hz, rel=0.1)
     # The plan's u still changes every control period: between two ticks the roll
     # stays that of the last tick's u, atan(-v u / g) (NED roll of the ENU turn rate).
     v = core.scenario.fleet.speed_m_s
-    u_of_tick = {round((tick_s - T0) / core.period_s): u for tick_s, u in core._sent.history}
+    u_of_tick = {round((tick_s - T0) / core.period_s): u
+                 for tick_s, u in core.commanding.sent.history}
     rolls_by_tick: dict[int, set] = {}
     for t, m in cmds:
         k = math.floor(t / core.period_s + 1e-6)

@@ -8,10 +8,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from companion.core import CorePolicy
 from companion.daemon import cli
 from companion.daemon.config import (
-    CompanionConfig,
     ConfigError,
+    DaemonConfig,
     build_config,
     default_mavlink_url,
     load_toml,
@@ -26,12 +27,14 @@ def parse(argv):
 
 
 def test_defaults_follow_the_uav_id():
-    c = CompanionConfig(scenario=Path("s.json"), uav_id=3)
+    c = DaemonConfig.flat(scenario=Path("s.json"), uav_id=3)
     assert c.mavlink_url == "udpin:127.0.0.1:14542" == default_mavlink_url(3)
-    assert c.rng_seed == 3 and CompanionConfig(Path("s"), 3, seed=11).rng_seed == 11
-    assert (c.planner, c.autopilot, c.style, c.fleet) == ("ga", "ardupilot", "bank", "default")
-    assert c.guided_mode == 15 and c.source_component == 191 and c.fence_upload
-    px4 = CompanionConfig(scenario=Path("s.json"), uav_id=3, autopilot="px4")
+    p = c.policy
+    assert p.rng_seed == 3
+    assert DaemonConfig.flat(scenario=Path("s"), uav_id=3, seed=11).policy.rng_seed == 11
+    assert (p.planner, p.autopilot, p.style, p.fleet) == ("ga", "ardupilot", "bank", "default")
+    assert p.guided_mode == 15 and p.source_component == 191 and p.fence_upload
+    px4 = DaemonConfig.flat(scenario=Path("s.json"), uav_id=3, autopilot="px4").policy
     assert (px4.style, px4.guided_mode, px4.setpoint_rate_hz) == ("attitude", 393216, 20.0)
 
 
@@ -39,11 +42,11 @@ def test_example_toml_loads_and_documents_every_key():
     values = load_toml(EXAMPLE)
     c = build_config(values, {"scenario": "s.json", "uav_id": 1}, file_name=str(EXAMPLE))
     text = EXAMPLE.read_text()
-    for name in CompanionConfig.__dataclass_fields__:
-        if name not in ("scenario", "uav_id", "tracker"):
+    for name in [*DaemonConfig.__dataclass_fields__, *CorePolicy.__dataclass_fields__]:
+        if name not in ("scenario", "uav_id", "tracker", "policy"):
             assert f"{name} =" in text, name
     assert "[tracker]" in text
-    assert c.peer_timeout_s == 2.0 and c.tracker == TrackerParams()
+    assert c.policy.peer_timeout_s == 2.0 and c.policy.tracker == TrackerParams()
 
 
 def test_toml_values_paths_and_tracker_table(tmp_path):
@@ -56,9 +59,9 @@ def test_toml_values_paths_and_tracker_table(tmp_path):
     c = build_config(load_toml(f), file_name=str(f))
     assert c.scenario == tmp_path / "sub" / ".." / "scen.json"
     assert c.zenoh_config == Path("/etc/z.json5")
-    assert (c.uav_id, c.planner, c.peer_timeout_s) == (2, "exhaustive", 4)
+    assert (c.uav_id, c.policy.planner, c.policy.peer_timeout_s) == (2, "exhaustive", 4)
     assert c.zenoh_connect == ("tcp/10.0.0.1:7447",)
-    assert c.tracker == TrackerParams(gate_prob=0.95, motion_model="singer")
+    assert c.policy.tracker == TrackerParams(gate_prob=0.95, motion_model="singer")
 
 
 def test_cli_overrides_toml(tmp_path):
@@ -68,17 +71,19 @@ def test_cli_overrides_toml(tmp_path):
                  'mavlink = "udpin:0.0.0.0:15000"\n'
                  'zenoh_listen = ["tcp/0.0.0.0:7447"]\n')
     c = parse(["--config", str(f)])
-    assert (c.planner, c.fleet, c.seed, c.uav_id) == ("exhaustive", "blue", 5, 2)
-    assert (c.autopilot, c.style, c.fence_upload) == ("px4", "body_rate", True)
+    p = c.policy
+    assert (p.planner, p.fleet, p.seed, c.uav_id) == ("exhaustive", "blue", 5, 2)
+    assert (c.policy.autopilot, c.policy.style, c.policy.fence_upload) == ("px4", "body_rate", True)
     c = parse(["--config", str(f), "--planner", "random", "--uav-id", "4", "--seed", "9",
                "--scenario", "b.json", "--autopilot", "ardupilot", "--command-style", "bank",
                "--no-fence-upload", "--mavlink",
                "udpout:127.0.0.1:16000", "--zenoh-listen", "tcp/127.0.0.1:7448", "-v"])
-    assert (c.planner, c.uav_id, c.seed, c.command_style) == ("random", 4, 9, "bank")
-    assert c.autopilot == "ardupilot" and not c.fence_upload
+    p = c.policy
+    assert (p.planner, c.uav_id, p.seed, p.command_style) == ("random", 4, 9, "bank")
+    assert c.policy.autopilot == "ardupilot" and not c.policy.fence_upload
     assert c.scenario == Path("b.json") and c.mavlink == "udpout:127.0.0.1:16000"
     assert c.zenoh_listen == ("tcp/127.0.0.1:7448",) and c.log_level == "DEBUG"
-    assert c.fleet == "blue"  # no flag: the file's value stays
+    assert c.policy.fleet == "blue"  # no flag: the file's value stays
 
 
 @settings(max_examples=30, deadline=None)
@@ -89,8 +94,8 @@ def test_the_flag_wins_whenever_given(file_planner, flag_planner, timeout, uav):
     values = {"scenario": Path("s.json"), "uav_id": uav, "planner": file_planner,
               "peer_timeout_s": timeout}
     c = build_config(values, {"planner": flag_planner}, file_name="c.toml")
-    assert c.planner == (flag_planner or file_planner)
-    assert c.peer_timeout_s == timeout and c.uav_id == uav
+    assert c.policy.planner == (flag_planner or file_planner)
+    assert c.policy.peer_timeout_s == timeout and c.uav_id == uav
 
 
 @pytest.mark.parametrize("text, where", [

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import logging
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,9 +11,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from companion.control.planning import UavTrack, horizon_times_s, plan_step, track_positions_m
-from companion.daemon.config import CompanionConfig
-from companion.daemon.core import (
+from companion.core import (
     CompanionCore,
+    CorePolicy,
     LinkState,
     LinkSupervisor,
     SequenceGuard,
@@ -29,16 +28,23 @@ from protocol import keys
 from protocol.mavlink_commands import PlaneMode, decode_turn_command, mavlink2
 from protocol.messages import Plan, UavState, decode, decode_as
 from protocol.telemetry import AircraftTelemetry
-from tests.companion.daemon.fakes import IdealAutopilot, fix_payload, plan_payload, scenario, wire
+from tests.companion.daemon.fakes import (
+    IdealAutopilot,
+    fix_payload,
+    plan_payload,
+    scenario,
+    step,
+    wire,
+)
 
 M = mavlink2
 T0 = 1.7e9  # UNIX time of the tests' start
-CORE_LOG = "companion.daemon.core"
+CORE_LOG = "companion.core"
 
 
 def make_core(**overrides) -> CompanionCore:
     s = scenario()
-    cfg = CompanionConfig(scenario=Path("scenario.json"), uav_id=1, **overrides)
+    cfg = CorePolicy(uav_id=1, **overrides)
     return CompanionCore(s, cfg, rng=np.random.default_rng(cfg.rng_seed), start_s=T0)
 
 
@@ -70,7 +76,7 @@ def run_loop(core, ap, n_ticks, start_k=0, fixes=True):
                               ("g3", 0.0, 300.0)):
                 key, payload = fix_payload(core.scenario.origin, gid, e + 2.0 * k, n, t, k)
                 core.on_fix(key, payload, t)
-        out = core.step(t)
+        out = step(core, t)
         deliver(ap, out.requests)
         if out.tick.message is not None:
             deliver(ap, [out.tick.message])
@@ -106,7 +112,7 @@ def _bad_fixes(origin):
 def test_invalid_fixes_are_counted_logged_rate_limited_and_lose_nothing(caplog):
     core = make_core()
     origin = core.scenario.origin
-    oracle = Tracker(core.config.tracker)
+    oracle = Tracker(core.policy.tracker)
     bad = _bad_fixes(origin)
     caplog.set_level(logging.WARNING, logger=CORE_LOG)
     for k in range(4):
@@ -426,7 +432,7 @@ def test_streams_are_re_requested_while_telemetry_is_missing():
 # -- the pipeline ---------------------------------------------------------------------
 def test_no_commands_before_the_autopilot_is_heard():
     core = make_core()
-    out = core.step(T0)
+    out = step(core, T0)
     assert out.tick.message is None and out.tick.link_state is LinkState.WAITING
     assert out.plan is None and out.requests == []
     assert core.counters.commands_sent == 0
@@ -525,7 +531,7 @@ def test_a_missed_tick_falls_back_on_the_plan_and_late_plans_are_discarded():
     assert core.counters.plans_late == 1 and core.counters.missed_ticks == 1
     # Long after the last plan nothing is sent: no stale command, no hold; the
     # autopilot's GUIDED timeout takes over.
-    t_far = t7 + core.config.fallback_horizon_s + 1.0
+    t_far = t7 + core.policy.fallback_horizon_s + 1.0
     feed(core, ap, t_far)
     far = core.begin_tick(t_far)
     assert far.source == "withheld" and far.message is None
@@ -570,7 +576,7 @@ def test_two_companions_plan_around_each_other():
     cores, aps = [], []
     for uav_id in (1, 2):
         s = scenario()
-        cfg = CompanionConfig(scenario=Path("scenario.json"), uav_id=uav_id)
+        cfg = CorePolicy(uav_id=uav_id)
         core = CompanionCore(s, cfg, rng=np.random.default_rng(uav_id), start_s=T0)
         start = s.uav(uav_id)
         ap = IdealAutopilot(s.origin, s.fleet, system_id=uav_id, state=np.array(
@@ -585,7 +591,7 @@ def test_two_companions_plan_around_each_other():
             ap.advance_to(t - T0)
             for sample_s, msg in ap.take():
                 core.on_telemetry(msg, T0 + sample_s)
-            out = core.step(t)
+            out = step(core, t)
             for msg in out.requests + [out.tick.message]:
                 if msg is not None:
                     ap.handle(wire(msg, core.uav_id, 191))

@@ -12,8 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.daemon.config import CompanionConfig
-from companion.daemon.service import CompanionService, InlineRunner
+from companion.core import InlineRunner
+from companion.daemon.config import DaemonConfig
+from companion.daemon.service import CompanionService
 from protocol import keys
 from protocol.links.bus import InMemoryNetwork
 from protocol.mavlink_commands import PlaneMode
@@ -40,7 +41,7 @@ class Harness:
         runner = runner(self.clock) if runner is not None else InlineRunner()
         self.net = InMemoryNetwork()
         self.ground = self.net.bus()  # the test's publisher of fixes
-        self.config = CompanionConfig(scenario=write_scenario(tmp_path), uav_id=1, **cfg)
+        self.config = DaemonConfig.flat(scenario=write_scenario(tmp_path), uav_id=1, **cfg)
         self.link = None
         self.duration_s = duration_s
         self.events: list = []  # (fake time, callable) run once that time has come
@@ -238,7 +239,7 @@ def test_reports_every_few_ticks(tmp_path):
 
 
 def test_the_report_link_states_are_the_supervisors():
-    from companion.daemon.core import LinkState
+    from companion.core import LinkState
 
     assert tuple(s.value for s in LinkState) == LINK_STATES
 
@@ -293,15 +294,15 @@ def test_slow_plans_never_delay_a_command(tmp_path):
     h.run()
     cmds = h.commands()
     assert on_grid(cmds, 0.5, 0.0) and np.allclose(np.diff(cmds), 0.5)
-    c, s = h.service.core.counters, h.service.counters
+    c, overruns = h.service.core.counters, h.service.counter_values()["plans_overrun"]
     # Each plan takes 0.7 s > T: every one comes after its tick and is discarded, the
     # next tick finds it still running; the commands are the hold command throughout.
-    assert c.plans_late >= 5 and s.plans_overrun >= 5 and c.commands_planned == 0
+    assert c.plans_late >= 5 and overruns >= 5 and c.commands_planned == 0
     assert c.commands_sent == len(cmds) == c.commands_hold + c.commands_fallback
 
 
 def test_signal_handlers_only_set_flags():
-    svc = CompanionService(CompanionConfig(scenario=Path("s.json"), uav_id=1))
+    svc = CompanionService(DaemonConfig.flat(scenario=Path("s.json"), uav_id=1))
     old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         svc.install_signal_handlers()
@@ -342,7 +343,7 @@ def test_a_repeated_handler_exception_logs_one_traceback_and_a_bounded_rate(tmp_
     shed = sum(svc._inbox.shed().values())  # a key holds its newest 64: the rest is shed
     assert svc.counters.handler_errors > 6000 and svc.counters.handler_errors + shed >= 10_000
     assert sum(r.exc_info is not None for r in errors) == 1
-    assert len(errors) <= 20.0 / h.config.invalid_log_interval_s + 1, len(errors)
+    assert len(errors) <= 20.0 / h.config.policy.invalid_log_interval_s + 1, len(errors)
     assert "more since the last such line" in errors[-1].getMessage()
     print(f"\n{svc.counters.handler_errors} failing samples in 20 s: {len(errors)} lines, "
           f"{sum(r.exc_info is not None for r in errors)} traceback")

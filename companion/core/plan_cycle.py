@@ -1,0 +1,159 @@
+"""One plan: its frozen inputs (`PlanRequest`), the planner call (`solve`) and what
+comes of it (`PlanOutput`: the Plan message to share and the pending command).
+
+The inputs of the plan for t_{k+1}, fixed right after the command of t_k is sent:
+
+* the own state at t_{k+1} (`companion.core.own_state.predict_own_state`);
+* u_{-1} of Eqs. 29 and 33 is the command sent at t_k (the one in effect just before
+  t_{k+1}); before any command it is the measured turn rate snapped to the grid;
+* ground vehicles are the tracker's predictions at the horizon times t_{k+1} + (0,
+  cumsum of the horizon steps) (Sec. 4.2.4, PAPER-NOTES);
+* peers are their latest plans (`companion.core.peers`), interpolated to those times
+  by `companion.control.planning`;
+* the wind is the autopilot's WIND, or the wind triangle of the telemetry
+  (`companion.control.wind`); the own state and the whole tree are propagated with
+  its drift;
+* with an ``airspace`` in the scenario the plan keeps its hard constraints
+  (`companion.control.safety`); a plan for which no sequence was safe is a conflict,
+  logged and counted (``plan_conflicts``), and one the safety filter had to replace is
+  counted ``plans_substituted``. The plan shared is the ground track, about every
+  second, so that a peer interpolating it does not cut the turns into chords.
+
+A request is a frozen value, so the daemon solves it in a worker thread while its main
+thread keeps commanding; a plan that finishes after its tick has passed is discarded
+(counted late).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion.comms.network import Obstructing
+from companion.control.planners import Planner, PlanResult
+from companion.control.planning import UavTrack, horizon_times_s, plan_step
+from protocol.messages import Plan
+from protocol.scenario import Scenario
+
+__all__ = ["Clock", "PlanRequest", "PlanOutcome", "PlanOutput", "StepOutput", "solve",
+           "warm_up_request", "plan_message"]
+
+Clock = Callable[[], float]
+
+
+@dataclass(frozen=True, eq=False)
+class PlanRequest:
+    """Every input of one plan, fixed when it is prepared (safe to solve in a thread)."""
+
+    plan_for_s: float  # t_0 of the horizon: the tick whose command this plans
+    stamp_s: float  # when it was prepared
+    planner: Planner
+    own_state: np.ndarray  # (4,) predicted at plan_for_s
+    previous_command_rad_s: float  # u_{-1}
+    altitude_m: float
+    ground_ids: tuple[str, ...]
+    ground_pos_m: np.ndarray  # (N + 1, V, 3) tracker predictions at the horizon times
+    peer_ids: tuple[int, ...]
+    peer_tracks: tuple[UavTrack, ...]
+    scenario: Scenario
+    obstruction: Obstructing | None
+    uav_id: int = 0
+    wind_enu_m_s: tuple[float, float] = (0.0, 0.0)
+
+
+def warm_up_request(scenario: Scenario, uav_id: int, planner: Planner,
+                    obstruction: Obstructing | None) -> PlanRequest:
+    """A plan from the scenario's start positions, to compile the kernels before flight.
+
+    The other UAVs of the scenario, if any, are held at their start points.
+    """
+    uav = scenario.uav(uav_id)
+    times = horizon_times_s(scenario.planner, 0.0)
+    g = np.array([gs.position_m for gs in scenario.ground], dtype=np.float64).reshape(-1, 3)
+    others = [u for u in scenario.uavs if u.id != uav_id]
+    tracks = tuple(UavTrack(np.array([0.0]), np.array([u.position_m], dtype=np.float64))
+                   for u in others)
+    return PlanRequest(
+        plan_for_s=0.0, stamp_s=0.0, planner=planner,
+        own_state=np.array([uav.position_m[0], uav.position_m[1], uav.heading_rad, 0.0]),
+        previous_command_rad_s=0.0, altitude_m=float(uav.position_m[2]),
+        ground_ids=tuple(gs.id for gs in scenario.ground),
+        ground_pos_m=np.repeat(g[None], len(times), axis=0), peer_ids=tuple(u.id for u in others),
+        peer_tracks=tracks, scenario=scenario, obstruction=obstruction, uav_id=uav_id)
+
+
+@dataclass(frozen=True, eq=False)
+class PlanOutcome:
+    result: PlanResult
+    beta: int
+
+
+def solve(request: PlanRequest, rng: np.random.Generator, *, budget_s: float | None,
+          clock: Clock) -> PlanOutcome:
+    """One planner call for ``request`` (`companion.control.planning.plan_step`); pure."""
+    s = request.scenario
+    problem, result = plan_step(
+        request.planner, rng, budget_s=budget_s, clock=clock,
+        own_state=request.own_state, previous_command_rad_s=request.previous_command_rad_s,
+        altitude_m=request.altitude_m, ground_pos_m=request.ground_pos_m,
+        other_tracks=request.peer_tracks, now_s=request.plan_for_s,
+        desired_weight=s.desired_weight, radio=s.radio, fleet=s.fleet, planner=s.planner,
+        obstruction=request.obstruction, airspace=s.airspace, own_id=request.uav_id,
+        other_ids=request.peer_ids, wind_enu_m_s=request.wind_enu_m_s,
+    )
+    return PlanOutcome(result, int(problem.beta))
+
+
+@dataclass(frozen=True, eq=False)
+class PlanOutput:
+    """The result of accepting one plan: the message to publish and its log fields."""
+
+    request: PlanRequest
+    result: PlanResult | None
+    beta: int | None
+    plan: Plan | None  # the message (None when the plan failed or came late)
+    payload: bytes | None
+    key: str
+    status: str  # "ok" | "late" | "error"
+    error: str = ""
+
+    @property
+    def fields(self) -> dict[str, object]:
+        r = self.result
+        return {
+            "status": self.status,
+            "planner": self.request.planner.name,
+            "cost": None if r is None else r.cost,
+            "beta": self.beta,
+            "plan_time_s": None if r is None else r.wall_time_s,
+            "stop_reason": None if r is None else r.stop_reason,
+            "evaluations": None if r is None else r.evaluations,
+            "tracks": len(self.request.ground_ids),
+            "peers": len(self.request.peer_ids),
+            "safety": None if r is None else r.safety,
+        }
+
+
+@dataclass(frozen=True, eq=False)
+class StepOutput:
+    requests: list  # MAVLink requests from `poll`, to send before the command
+    tick: object  # companion.core.commanding.TickCommand
+    plan: PlanOutput | None
+
+
+
+def plan_message(uav_id: int, result: PlanResult, beta: int, metric: str, seq: int,
+                 stamp_s: float) -> Plan:
+    """The Plan to share: the ground track (about every second) when the planner gave
+    one, else the horizon points."""
+    times, positions = (result.track_times_s, result.track_positions_m) \
+        if len(result.track_times_s) else (result.times_s, result.positions_m)
+    return Plan(
+        uav_id=uav_id,
+        times_s=tuple(float(x) for x in times),
+        positions_m=tuple(tuple(float(c) for c in p) for p in positions),
+        commands_rad_s=tuple(float(u) for u in result.commands_rad_s),
+        cost=float(result.cost), metric=metric, beta=int(beta), seq=seq,
+        stamp_s=float(stamp_s))
