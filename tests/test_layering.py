@@ -80,3 +80,61 @@ def test_the_links_import_only_protocol_of_the_project():
 ])
 def test_the_stand_ins_never_import_the_companion(package, banned):
     assert _offences(_modules(package), banned) == []
+
+
+def _in_daemon(path: Path) -> bool:
+    return (ROOT / "companion" / "daemon") in path.parents
+
+
+def test_the_companion_outside_its_daemon_does_no_io():
+    """The core, the models and the planners are pure; only companion/daemon/ does I/O."""
+    pure = [p for p in _modules("companion") if not _in_daemon(p)]
+    assert len(pure) > 30
+    assert _offences(pure, IO_MODULES) == []
+    assert "threading" in _imports(ROOT / "companion" / "daemon" / "service.py")
+
+
+def test_the_harness_never_imports_the_daemon():
+    """Fast time and the benchmarks wire the pure core (companion.core), not the daemon."""
+    assert _offences(_modules("sitl_sim/harness"), ("companion.daemon",)) == []
+
+
+def _calls(path: Path, names: set[str]) -> list[str]:
+    tree = ast.parse(path.read_text(encoding="utf-8"), str(path))
+    return [f"{path.relative_to(ROOT)}:{n.lineno} calls {n.func.attr}"
+            for n in ast.walk(tree) if isinstance(n, ast.Call)
+            and isinstance(n.func, ast.Attribute) and n.func.attr in names]
+
+
+def test_the_tick_sequence_exists_once():
+    """begin_tick -> prepare_plan -> accept_plan is written in ControlCycle only; the
+    daemon and fast time both drive it."""
+    cycle = ROOT / "companion" / "core" / "control_cycle.py"
+    steps = {"begin_tick", "prepare_plan", "accept_plan"}
+    assert {c.rsplit(" ", 1)[1] for c in _calls(cycle, steps)} == steps
+    # (the facade's own delegation to its Commanding is not a tick sequence)
+    facade = ROOT / "companion" / "core" / "companion.py"
+    elsewhere = [c for pkg in ("companion", "sitl_sim") for p in _modules(pkg) if p != cycle
+                 for c in _calls(p, steps) if not (p == facade and "begin_tick" in c)]
+    assert elsewhere == []
+    for shell in ("companion/daemon/service.py", "sitl_sim/harness/fast_time.py"):
+        assert _calls(ROOT / shell, {"tick"}), f"{shell} does not drive the ControlCycle"
+        assert "companion.core.ControlCycle" in _imports(ROOT / shell)
+
+
+def test_nothing_patches_the_core_outside_tests():
+    """No module assigns over a CompanionCore method (faults are a FaultPlan)."""
+    import companion.core.companion as cc
+
+    methods = {n for n, v in vars(cc.CompanionCore).items() if callable(v)}
+    found = []
+    for pkg in ("companion", "sitl_sim", "protocol"):
+        for p in _modules(pkg):
+            for node in ast.walk(ast.parse(p.read_text(encoding="utf-8"), str(p))):
+                targets = node.targets if isinstance(node, ast.Assign) else []
+                found += [f"{p.relative_to(ROOT)}:{node.lineno} assigns .{t.attr}"
+                          for t in targets if isinstance(t, ast.Attribute)
+                          and t.attr in methods and t.attr != "__init__"
+                          and not (isinstance(t.value, ast.Name) and t.value.id == "self")]
+    assert methods >= {"on_fix", "on_peer_plan", "begin_tick", "poll"}
+    assert found == []
