@@ -77,7 +77,7 @@ MAX_COORD_M = 1.0e6  # |ENU coordinate| beyond 1000 km is not a relay mission
 MAX_PLAN_POINTS = 256
 _MIN_STAMP_S = 0.0
 _MAX_STAMP_S = 1.0e11  # far beyond any real UNIX time, well inside float precision
-# CompanionReport: the autopilot link states (companion.daemon.core.LinkState), the
+# CompanionReport: the autopilot link states (companion.core.LinkState), the
 # counters every report carries, and the bounds that keep a report under ~25 kB.
 LINK_STATES = ("waiting", "engaging", "engaged", "yielded", "lost")
 REQUIRED_COUNTERS = ("ticks", "plans_made", "plan_conflicts", "plans_substituted")

@@ -2,7 +2,7 @@
 
 Pure state machine: values in (the fence items, the parameters, the autopilot's MAVLink
 replies, ``now_s``), MAVLink messages out. The core drives it from its link supervision
-(`companion.daemon.core`): `start` when the autopilot is (re)found, `on_message` with
+(`companion.core`): `start` when the autopilot is (re)found, `on_message` with
 every message from it, `poll` on every pass; the same code runs in the daemon and in
 fast time.
 

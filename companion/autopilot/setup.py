@@ -1,6 +1,6 @@
 """What the companion does for its autopilot besides the turn commands, per autopilot type.
 
-Pure (values in, MAVLink messages out, ``now_s`` passed in); `companion.daemon.core`
+Pure (values in, MAVLink messages out, ``now_s`` passed in); `companion.core`
 owns one `AutopilotSetup` and one `CommandEncoder`, feeds them from its link supervision,
 and sends what they return. The same code runs in relay-companion and in fast time.
 

@@ -7,7 +7,7 @@
                     [--no-fence-upload] [--seed S] [--signing-key FILE]
                     [--takeover] [-v] [--log-level LEVEL]
 
-`main` maps the command line onto a `CompanionConfig` (TOML file first, flags on top),
+`main` maps the command line onto a `DaemonConfig` (TOML file first, flags on top),
 configures logging, then runs `CompanionService(config).run()`. A bad flag, file, URL,
 signing key or value prints one line naming it and exits 2; SIGINT or SIGTERM stops
 the service cleanly (exit 0), a second signal skips the waiting. A ``udpin:`` port
@@ -164,7 +164,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def config_from_args(args: argparse.Namespace):
-    """The `CompanionConfig` of parsed arguments: the TOML file, then the flags."""
+    """The `DaemonConfig` of parsed arguments: the TOML file, then the flags."""
     file_values = load_toml(args.config) if args.config is not None else {}
     cli = {
         "scenario": args.scenario,

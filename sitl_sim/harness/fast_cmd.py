@@ -59,7 +59,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     from protocol.scenario import load_scenario
-    from sitl_sim.harness.fast_time import run_fast
+    from sitl_sim.harness.fast_mission import run_fast
     from sitl_sim.harness.mission import format_summary, write_outputs
 
     scenario = load_scenario(args.scenario)

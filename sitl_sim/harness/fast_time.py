@@ -3,16 +3,23 @@
 Theory of operation. `FastWorld` wires, in memory, exactly the pieces the real-time
 mission runs as separate processes:
 
+- the bus: the shipped `protocol.links.bus.InMemoryNetwork`, one `InMemoryBus` for
+  each companion, one for the ground traffic and one for the harness, with the real
+  keys, the real payload limits and real liveliness tokens (each companion declares its
+  own; its peers see them appear, as over Zenoh). A companion's subscriptions put what
+  arrives in its inbox, which it reads before each tick and after the period's plans
+  are out (`FastWorld._drain`), as the service drains its inbox;
 - ground traffic: `sitl_sim.ground.publisher.GroundPublisher` over `Traffic` (seeded as
-  relay-ground seeds it), its payloads caught by a `MemorySink`: GPS fixes at the GPS
-  rate, truth at 1 / T_s;
+  relay-ground seeds it), publishing on its bus: GPS fixes at the GPS rate, truth at
+  1 / T_s (to the harness's subscription);
 - one autopilot per UAV: the pure state machine relay-sitl wraps, of the profile
   ``autopilot`` names (`sitl_sim.autopilot.make_autopilot`: ArduPlane's `Autopilot`,
   which starts in LOITER and obeys SET_ATTITUDE_TARGET's roll only in GUIDED, or
   `Px4Autopilot`, which starts in AUTO_LOITER and flies offboard attitude setpoints in
   OFFBOARD), stepped on its physics grid (``sitl.rate_hz``), like the process;
-- one `companion.daemon.core.CompanionCore` per UAV, the pure core of relay-companion:
-  tracker, planner, link supervision. Every message between an autopilot and its
+- one `companion.core.CompanionCore` per UAV, the pure core of relay-companion
+  (tracker, planner, link supervision), driven by the same `companion.core.ControlCycle`
+  as the daemon, with the inline runner. Every message between an autopilot and its
   companion is packed into MAVLink 2 bytes and parsed back, as over UDP, so float32
   fields round exactly as on the wire; the companion's 1 Hz heartbeat is sent too.
 
@@ -23,14 +30,17 @@ ground station on the link would, since building them is most of an autopilot's 
 
 One control period [t_k, t_(k+1)) of T_s:
 
-    1. traffic published up to t_k; every GPS fix goes to every companion;
+    0. the `FaultPlan` (`sitl_sim.harness.fault_plan`), if any, is applied: a UAV
+       lost at its time; each fix and peer plan reaching an inbox may be lost;
+    1. traffic published up to t_k; every GPS fix reaches every companion's inbox;
     2. the recorder scores the TRUE network at t_k (`MissionRecorder`);
-    3. every companion steps at t_k (`CompanionCore.step`): the command of tick t_k goes
-       to its autopilot at once, then it plans for t_(k+1) and its Plan goes to every
-       peer (the bus delivers within milliseconds, long before the next tick); its
-       CompanionReport of the tick (`CompanionCore.report`, every ``diag_every_ticks``)
-       goes to its `sitl_sim.harness.diagnostics.ReportLog`, as the diag topic's do in
-       a real-time run, and a last one when the mission ends;
+    3. every companion polls and ticks at t_k (`ControlCycle.tick`, inline): the command
+       of tick t_k goes to its autopilot at once, then it plans for t_(k+1); its
+       UavState, its Plan and its CompanionReport (every ``diag_every_ticks``) are
+       published, and read by the peers before the next tick (the bus delivers within
+       milliseconds). The harness records the reports from the diag topic in one
+       `sitl_sim.harness.diagnostics.ReportLog` per UAV, as in a real-time run, and a
+       last one when the mission ends;
     4. the autopilots fly to t_(k+1), one physics step at a time; their telemetry
        reaches the companions with the simulated time it was produced at. A HEARTBEAT
        (or a reply) is handed over at once and the companion's link supervision runs
@@ -45,25 +55,22 @@ One control period [t_k, t_(k+1)) of T_s:
 
 Start. Each autopilot may boot later than the traffic (``aircraft_start_s``), as in a
 real-time run, where the SITLs start once relay-ground publishes; until then its UAV
-sits at its start position and nothing reaches it. `replay_aircraft_starts` turns a
-run's summary into the boots that reproduce its delays from boot to first command.
+sits at its start position and nothing reaches it
+(`sitl_sim.harness.fast_mission.replay_aircraft_starts` replays a real-time run's).
 
 The planners get no wall-time budget (their clock is the simulated time), so a mission
 is a pure function of the scenario, the options and the seed. UNIX times in the
 messages are ``FAST_EPOCH_UNIX_S + t``.
 
-`run_fast(scenario, duration_s, seed, planner, ...)` returns a `MissionResult` and writes
-nothing; `apply_overrides` gives the experiment knobs (metric, horizon preset, fleet,
-number of UAVs).
+`sitl_sim.harness.fast_mission.run_fast` flies a whole mission in a `FastWorld`.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import math
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -72,13 +79,11 @@ from protocol.airspace import Airspace
 from protocol.errors import ProtocolError
 from protocol.mavlink_commands import companion_heartbeat, mavlink2
 from protocol.messages import CompanionReport, TruthSample, decode_as, encode
-from protocol.params import HORIZON_PRESETS_S, METRICS
 from protocol.scenario import Scenario
 from sitl_sim.harness.diagnostics import ReportLog
 from sitl_sim.harness.fault_plan import FaultPlan
 
-__all__ = ["FAST_EPOCH_UNIX_S", "TELEMETRY_TYPES", "apply_overrides", "FastWorld", "run_fast",
-           "replay_aircraft_starts"]
+__all__ = ["FAST_EPOCH_UNIX_S", "TELEMETRY_TYPES", "FastWorld"]
 
 log = logging.getLogger(__name__)
 
@@ -95,50 +100,6 @@ _UNREAD_STREAMS = ("SYS_STATUS", "GPS_RAW_INT", "HOME_POSITION", "EXTENDED_SYS_S
 _EPS_S = 1e-9
 _MONITOR_RATE_HZ = 10.0  # the telemetry rate the companions ask for
 _EXCHANGE_MAX = 10_000  # messages of one exchange at one instant (a runaway guard)
-
-
-def apply_overrides(
-    scenario: Scenario,
-    *,
-    metric: str | None = None,
-    horizon_s: int | None = None,
-    speed_m_s: float | None = None,
-    max_turn_rate_rad_s: float | None = None,
-    n_uavs: int | None = None,
-) -> Scenario:
-    """``scenario`` with experiment overrides (None keeps the scenario's value).
-
-    ``horizon_s`` picks a Table 3 row (5, 10, 15, 20, 25); ``n_uavs`` keeps the first N
-    UAVs of the scenario.
-    """
-    planner, fleet, uavs = scenario.planner, scenario.fleet, scenario.uavs
-    if metric is not None:
-        if metric not in METRICS:
-            raise ProtocolError("--metric", f"must be one of {list(METRICS)}, got {metric!r}")
-        planner = dataclasses.replace(planner, metric=metric)
-    if horizon_s is not None:
-        if horizon_s not in HORIZON_PRESETS_S:
-            raise ProtocolError("--horizon", f"must be one of {sorted(HORIZON_PRESETS_S)} "
-                                             f"(Table 3), got {horizon_s!r}")
-        planner = dataclasses.replace(planner, horizon_steps_s=HORIZON_PRESETS_S[horizon_s])
-    changes = {}
-    if speed_m_s is not None:
-        changes["speed_m_s"] = speed_m_s
-    if max_turn_rate_rad_s is not None:
-        changes["max_turn_rate_rad_s"] = max_turn_rate_rad_s
-    if changes:
-        try:
-            fleet = dataclasses.replace(fleet, **changes)
-        except ProtocolError as exc:
-            flag = {"speed_m_s": "--speed", "max_turn_rate_rad_s": "--max-turn-rate"}.get(
-                exc.path, exc.path)
-            raise ProtocolError(flag, exc.message) from None
-    if n_uavs is not None:
-        if not 1 <= n_uavs <= len(uavs):
-            raise ProtocolError("--uavs", f"must be in 1..{len(uavs)} (the scenario's UAVs), "
-                                          f"got {n_uavs!r}")
-        uavs = uavs[:n_uavs]
-    return dataclasses.replace(scenario, planner=planner, fleet=fleet, uavs=uavs)
 
 
 class _BusSink:
@@ -503,118 +464,3 @@ def _aircraft_starts(value: float | Mapping[int, float], uav_ids: list[int]
                                                           f"got {x!r}")
         out[i] = float(x)
     return out
-
-
-def replay_aircraft_starts(run_summary: dict) -> dict[int, float]:
-    """Per-UAV ``aircraft_start_s`` that replays a real-time run's start in fast time.
-
-    In the run, UAV i's autopilot booted at A_i and its first command came delta_i
-    later, at its companion's first tick after the boot. In fast time the companions
-    tick on the grid k T_s, so a boot at A'_i = m T_s - (delta_i mod T_s) gives the same
-    delay to the first tick after the boot; m T_s is the grid point nearest A_i +
-    delta_i, so the boot moves by at most T_s / 2 against the traffic (one period later
-    if that would be before mission time 0).
-    """
-    period = float(run_summary["control_period_s"])
-    starts = run_summary["aircraft_start_s"]
-    out = {}
-    for u in run_summary["uavs"]:
-        a = starts.get(str(u["id"]))
-        first = u.get("first_command_s")
-        if a is None or first is None:
-            out[u["id"]] = max(0.0, float(a or 0.0))
-            continue
-        delta = max(0.0, first - a) % period
-        start = round((a + delta) / period) * period - delta
-        out[u["id"]] = start + period if start < 0.0 else start
-    return out
-
-
-def airspace_summary(monitor, scenario: Scenario, counters: list[dict]) -> dict:
-    """summary.json's ``"airspace"``: the monitor's figures and the companions' conflicts."""
-    out = monitor.summary()
-    out["constrained"] = scenario.airspace is not None
-    out["plan_conflicts"] = sum(c.get("plan_conflicts", 0) for c in counters)
-    out["plans_substituted"] = sum(c.get("plans_substituted", 0) for c in counters)
-    return out
-
-
-def run_fast(
-    scenario: Scenario,
-    duration_s: float,
-    seed: int = 0,
-    planner: str = "ga",
-    *,
-    metric: str | None = None,
-    horizon_s: int | None = None,
-    speed_m_s: float | None = None,
-    max_turn_rate_rad_s: float | None = None,
-    n_uavs: int | None = None,
-    aircraft_start_s: float | Mapping[int, float] = 0.0,
-    city=None,
-    obstruction=None,
-    on_period: Callable | None = None,
-    progress: bool = False,
-    autopilot: str = "ardupilot",
-):
-    """A whole mission in fast time; returns its `MissionResult` (writes nothing).
-
-    ``on_period(world, record)`` is called after every period. ``city`` / ``obstruction``
-    may be passed in to share them between runs of one scenario. ``aircraft_start_s``
-    (one value, or one per UAV id) boots the autopilots that long after the traffic
-    starts, holding the UAVs at their start positions until then: a real-time run
-    starts them once relay-ground publishes, and `replay_aircraft_starts` of its
-    summary replays that start. ``autopilot`` picks the stand-in's profile and the
-    companions' autopilot type ("ardupilot" or "px4").
-    """
-    from sitl_sim.harness.mission import AUTOPILOT_CHOICES, PLANNER_CHOICES, MissionResult
-
-    if not (math.isfinite(duration_s) and duration_s > 0):
-        raise ProtocolError("--duration", f"must be a finite number > 0, got {duration_s!r}")
-    if planner not in PLANNER_CHOICES:
-        raise ProtocolError("--planner", f"must be one of {list(PLANNER_CHOICES)}, got "
-                                         f"{planner!r}")
-    if autopilot not in AUTOPILOT_CHOICES:
-        raise ProtocolError("--autopilot", f"must be one of {list(AUTOPILOT_CHOICES)}, got "
-                                           f"{autopilot!r}")
-    sc = apply_overrides(scenario, metric=metric, horizon_s=horizon_s, speed_m_s=speed_m_s,
-                         max_turn_rate_rad_s=max_turn_rate_rad_s, n_uavs=n_uavs)
-    wall0 = time.perf_counter()
-    world = FastWorld(sc, seed=seed, planner=planner, city=city, obstruction=obstruction,
-                      aircraft_start_s=aircraft_start_s, autopilot=autopilot)
-    n_periods = max(1, int(math.floor(duration_s / world.period_s + 1e-9)))
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=n_periods, desc="relay-sim fast", unit="period", leave=False)
-    try:
-        for _ in range(n_periods):
-            rec = world.step()
-            if on_period is not None:
-                on_period(world, rec)
-            if bar is not None:
-                bar.update(1)
-    finally:
-        if bar is not None:
-            bar.close()
-    wall = time.perf_counter() - wall0
-    world.finish()
-    world.airspace_monitor.finish()
-    extras = {
-        "wall_time_s": wall,
-        "final_modes": {str(u.id): u.autopilot.mode.name for u in world.uavs},
-        "aircraft_start_s": {str(u.id): u.start_s for u in world.uavs},
-        "airspace": airspace_summary(world.airspace_monitor, sc,
-                                     [u.reports.counters for u in world.uavs]),
-        "autopilot": autopilot,
-        "fence": {str(u.id): u.core.setup.fence_state for u in world.uavs},
-    }
-    log.info("fast mission: %d periods in %.2f s of wall time", n_periods, wall)
-    return MissionResult(
-        mode="fast", scenario=sc, duration_s=float(duration_s), seed=int(seed), planner=planner,
-        records=world.records,
-        command_arrivals_s={u.id: np.asarray(u.arrivals_s) for u in world.uavs},
-        final_network=world.recorder.last_network, extras=extras,
-        command_period_s=world.command_period_s,
-        diagnostics={u.id: u.reports.diagnostics(world.epoch_s) for u in world.uavs})

@@ -500,7 +500,7 @@ class LiveMission:
             "events": self.events,
         }
         if self.airspace_monitor is not None:
-            from sitl_sim.harness.fast_time import airspace_summary
+            from sitl_sim.harness.fast_mission import airspace_summary
 
             self.airspace_monitor.finish()
             extras["airspace"] = airspace_summary(

@@ -12,7 +12,7 @@ from protocol.airspace import Airspace
 from protocol.buildings import load_city
 from protocol.fence_items import fence_items
 from protocol.scenario import load_scenario
-from sitl_sim.harness.fast_time import run_fast
+from sitl_sim.harness.fast_mission import run_fast
 from sitl_sim.scenarios import DEFAULT_SCENARIO
 
 COM_OF_LOSS_T_S = 1.0  # PX4's default offboard-loss timeout (the px4 profile's too)

@@ -19,7 +19,7 @@ from protocol.errors import ProtocolError
 from protocol.params import HORIZON_PRESETS_S
 from protocol.scenario import load_scenario
 from sitl_sim.ground.traffic import Traffic
-from sitl_sim.harness.fast_time import apply_overrides, replay_aircraft_starts, run_fast
+from sitl_sim.harness.fast_mission import apply_overrides, replay_aircraft_starts, run_fast
 from sitl_sim.harness.mission import summary, write_outputs
 from sitl_sim.scenarios import DEFAULT_SCENARIO
 

@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from protocol.scenario import load_scenario
-from sitl_sim.harness.fast_time import replay_aircraft_starts, run_fast
+from sitl_sim.harness.fast_mission import replay_aircraft_starts, run_fast
 from sitl_sim.scenarios import DEFAULT_SCENARIO
 from tests.system import cli_mission, tail
 from tests.system.test_mission_run import MISSION_ARGS, MISSION_S

@@ -269,7 +269,8 @@ def scored_airspace(spec: MissionSpec):
 def fly_mission(spec: MissionSpec) -> MissionOutcome:
     """Fly ``spec`` in fast time; the module docstring says what is recorded. Message
     loss and the lost UAV are the world's `FaultPlan`."""
-    from sitl_sim.harness.fast_time import FastWorld, airspace_summary
+    from sitl_sim.harness.fast_mission import airspace_summary
+    from sitl_sim.harness.fast_time import FastWorld
     from sitl_sim.harness.fault_plan import FaultPlan
 
     sc = scenario_for(spec)
