@@ -12,8 +12,9 @@ each UAV plans only its own commands. At a control step at time ``now_s`` it nee
   point: a shared plan is at most one control period old, so the gap is short, and
   holding never invents a turn the other UAV did not announce.
 
-`build_problem` assembles the node arrays in the order [other UAVs..., ground...]
-behind this UAV and builds the `PlanningProblem`; `plan_step` adds the planner call,
+`PlanInputs` holds every input of one plan; `build_problem` assembles its node arrays
+in the order [other UAVs..., ground...] behind this UAV and builds the
+`PlanningProblem`; `plan_step` adds the planner call,
 so a daemon or a fast-time simulator makes one call per UAV per control step. With an
 ``airspace`` it also builds the hard constraints (`companion.control.safety`): the other UAVs'
 tracks, at the separation each is owed (right of way by id), and the turn-back margin
@@ -42,8 +43,8 @@ from companion.control.safety import (
 from protocol.airspace import Airspace
 from protocol.params import FleetParams, PlannerParams, RadioParams
 
-__all__ = ["UavTrack", "horizon_times_s", "track_positions_m", "build_constraints",
-           "build_problem", "plan_step"]
+__all__ = ["UavTrack", "PlanInputs", "horizon_times_s", "track_positions_m",
+           "build_constraints", "build_problem", "plan_step"]
 
 log = logging.getLogger(__name__)
 
@@ -83,17 +84,17 @@ def track_positions_m(track: UavTrack, query_s: np.ndarray) -> np.ndarray:
                             for a in range(3)])
 
 
-def _ground(ground_pos_m: object, n_points: int, ground_height_m: float | None) -> np.ndarray:
-    g = np.asarray(ground_pos_m, dtype=np.float64)
+def _ground(ground_enu_m: object, n_points: int, ground_height_m: float | None) -> np.ndarray:
+    g = np.asarray(ground_enu_m, dtype=np.float64)
     if g.ndim != 3 or g.shape[0] != n_points or g.shape[2] not in (2, 3):
-        raise ValueError(f"ground_pos_m: expected shape ({n_points}, m, 2) or ({n_points}, "
+        raise ValueError(f"ground_enu_m: expected shape ({n_points}, m, 2) or ({n_points}, "
                          f"m, 3), one row per horizon time, got {g.shape}")
     if g.shape[2] == 2:
         if ground_height_m is None:
-            raise ValueError("ground_height_m: needed when ground_pos_m has no z column")
+            raise ValueError("ground_height_m: needed when ground_enu_m has no z column")
         g = np.concatenate([g, np.full(g.shape[:2] + (1,), float(ground_height_m))], axis=2)
     if not np.all(np.isfinite(g)):
-        raise ValueError("ground_pos_m: every coordinate must be finite (no NaN or inf)")
+        raise ValueError("ground_enu_m: every coordinate must be finite (no NaN or inf)")
     return g
 
 
@@ -119,75 +120,82 @@ def build_constraints(
                        margin_m=turn_back_margin_m(fleet, wind_enu_m_s))
 
 
-def build_problem(
-    *,
-    own_state: np.ndarray,
-    previous_command_rad_s: float,
-    altitude_m: float,
-    ground_pos_m: np.ndarray,
-    other_tracks: Sequence[UavTrack] = (),
-    now_s: float = 0.0,
-    desired_weight: float,
-    radio: RadioParams,
-    fleet: FleetParams,
-    planner: PlannerParams,
-    obstruction: Obstructing | None = None,
-    ground_height_m: float | None = None,
-    radios: NodeRadios | None = None,
-    beta: int | None = None,
-    airspace: Airspace | None = None,
-    own_id: int = 0,
-    other_ids: Sequence[int] | None = None,
-    wind_enu_m_s: Sequence[float] = (0.0, 0.0),
-) -> PlanningProblem:
-    """The `PlanningProblem` of one UAV at ``now_s``.
+@dataclass(frozen=True, eq=False)
+class PlanInputs:
+    """Every input of one UAV's plan, in the scenario's local ENU frame (x east, y north,
+    z up; metres, radians, seconds). The core fills it (`companion.core.plan_cycle`),
+    `build_problem` turns it into the `PlanningProblem`.
 
-    ``ground_pos_m`` is (N + 1, m, 3), or (N + 1, m, 2) with ``ground_height_m``, at
-    `horizon_times_s` (planner, now_s). ``radios`` (optional) lists the radios in node
-    order [this UAV, other UAVs in ``other_tracks`` order, ground vehicles]. With an
-    ``airspace``, ``own_id`` and ``other_ids`` (one per track; default: all with the
-    right of way over us) set who gives way. ``wind_enu_m_s`` is the wind estimate.
+    ``ground_enu_m`` is (N + 1, m, 3), or (N + 1, m, 2) with ``ground_height_m``, at
+    `horizon_times_s` (planner, plan_for_s). ``radios`` (optional) lists the radios in
+    node order [this UAV, peers in ``peer_tracks`` order, ground vehicles]. With an
+    ``airspace``, ``own_id`` and ``peer_ids`` (one per track; default: all with the right
+    of way over us) set who gives way. ``wind_enu_m_s`` is the wind estimate.
     """
-    times = horizon_times_s(planner, now_s)
-    ground = _ground(ground_pos_m, len(times), ground_height_m)
-    for i, tr in enumerate(other_tracks):
+
+    own_state_enu: np.ndarray  # (4,) x_m, y_m, psi_rad (ENU heading), omega_rad_s
+    previous_command_rad_s: float  # u_{-1} of Eqs. 29 and 33
+    altitude_m: float
+    ground_enu_m: np.ndarray  # the ground vehicles at the horizon times
+    desired_weight: float  # W_d
+    radio: RadioParams
+    fleet: FleetParams
+    planner: PlannerParams
+    peer_tracks: Sequence[UavTrack] = ()
+    peer_ids: Sequence[int] | None = None
+    plan_for_s: float = 0.0  # t_0 of the horizon
+    obstruction: Obstructing | None = None
+    ground_height_m: float | None = None
+    radios: NodeRadios | None = None
+    beta: int | None = None
+    airspace: Airspace | None = None
+    own_id: int = 0
+    wind_enu_m_s: Sequence[float] = (0.0, 0.0)
+
+
+def build_problem(inputs: PlanInputs) -> PlanningProblem:
+    """The `PlanningProblem` of one UAV's ``inputs`` at ``inputs.plan_for_s``."""
+    i = inputs
+    times = horizon_times_s(i.planner, i.plan_for_s)
+    ground = _ground(i.ground_enu_m, len(times), i.ground_height_m)
+    for k, tr in enumerate(i.peer_tracks):
         if not isinstance(tr, UavTrack):
-            raise ValueError(f"other_tracks[{i}]: expected a UavTrack, got {type(tr).__name__}")
-    others = np.stack([track_positions_m(tr, times) for tr in other_tracks], axis=1) \
-        if other_tracks else np.zeros((len(times), 0, 3))
+            raise ValueError(f"peer_tracks[{k}]: expected a UavTrack, got {type(tr).__name__}")
+    others = np.stack([track_positions_m(tr, times) for tr in i.peer_tracks], axis=1) \
+        if i.peer_tracks else np.zeros((len(times), 0, 3))
     fixed = np.concatenate([others, ground], axis=1)
-    is_uav = np.concatenate([np.ones(len(other_tracks), dtype=np.bool_),
+    is_uav = np.concatenate([np.ones(len(i.peer_tracks), dtype=np.bool_),
                              np.zeros(ground.shape[1], dtype=np.bool_)])
     constraints = None
-    if airspace is not None:
-        ids = other_ids if other_ids is not None else [-1] * len(other_tracks)
+    if i.airspace is not None:
+        ids = i.peer_ids if i.peer_ids is not None else [-1] * len(i.peer_tracks)
         constraints = build_constraints(
-            airspace, own_id=own_id, altitude_m=altitude_m, other_ids=ids,
-            other_tracks=other_tracks, fleet=fleet, planner=planner,
-            wind_enu_m_s=wind_enu_m_s)
-    wind = (float(wind_enu_m_s[0]), float(wind_enu_m_s[1]))
+            i.airspace, own_id=i.own_id, altitude_m=i.altitude_m, other_ids=ids,
+            other_tracks=i.peer_tracks, fleet=i.fleet, planner=i.planner,
+            wind_enu_m_s=i.wind_enu_m_s)
+    wind = (float(i.wind_enu_m_s[0]), float(i.wind_enu_m_s[1]))
     return PlanningProblem(
-        own_state, previous_command_rad_s, fixed, is_uav, desired_weight,
-        altitude_m=altitude_m, radio=radio, fleet=fleet, planner=planner,
-        obstruction=obstruction, radios=radios, beta=beta, now_s=now_s,
+        i.own_state_enu, i.previous_command_rad_s, fixed, is_uav, i.desired_weight,
+        altitude_m=i.altitude_m, radio=i.radio, fleet=i.fleet, planner=i.planner,
+        obstruction=i.obstruction, radios=i.radios, beta=i.beta, now_s=i.plan_for_s,
         constraints=constraints, wind_enu_m_s=wind,
     )
 
 
 def plan_step(
     planner_impl: Planner,
+    inputs: PlanInputs,
     rng: np.random.Generator | None = None,
     *,
     budget_s: float | None = None,
     clock: Clock = time.perf_counter,
-    **inputs,
 ) -> tuple[PlanningProblem, PlanResult]:
     """`build_problem` (``inputs``) then ``planner_impl.plan``; returns both.
 
     ``budget_s`` covers the whole step: the planner gets what the build left of it.
     """
     start = clock()
-    problem = build_problem(**inputs)
+    problem = build_problem(inputs)
     remaining = None if budget_s is None else max(0.0, budget_s - (clock() - start))
     result = planner_impl.plan(problem, rng, budget_s=remaining, clock=clock)
     log.debug("plan_step: %s -> u0=%s in %.3g s", planner_impl.name, result.command_rad_s,

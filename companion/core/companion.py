@@ -58,6 +58,7 @@ from companion.core.plan_cycle import (
     PlanOutput,
     PlanRequest,
     plan_message,
+    scenario_inputs,
 )
 from companion.core.policy import CorePolicy
 from companion.tracking.tracker import Tracker
@@ -286,13 +287,12 @@ class CompanionCore:
         self._peers_used = tuple(peers)
         tracks = tuple(extend_track(tr, float(times[-1])) for tr in peers.values())
         planner = self.planner if self.supervisor.commanding else self._hold_planner
-        return PlanRequest(
-            plan_for_s=float(plan_for_s), stamp_s=float(now_s), planner=planner,
-            own_state=own, previous_command_rad_s=previous,
-            altitude_m=float(t.pos_enu_m[2]), ground_ids=prediction.vehicle_ids,
-            ground_pos_m=ground, peer_ids=tuple(peers), peer_tracks=tracks,
-            scenario=self.scenario, obstruction=self.obstruction, uav_id=self.uav_id,
-            wind_enu_m_s=wind)
+        inputs = scenario_inputs(
+            self.scenario, self.uav_id, own_state_enu=own, previous_command_rad_s=previous,
+            altitude_m=float(t.pos_enu_m[2]), ground_enu_m=ground, peer_tracks=tracks,
+            peer_ids=tuple(peers), plan_for_s=float(plan_for_s),
+            obstruction=self.obstruction, wind_enu_m_s=wind)
+        return PlanRequest(planner, inputs, float(now_s), prediction.vehicle_ids)
 
     def accept_plan(self, request: PlanRequest, outcome: PlanOutcome | BaseException,
                     now_s: float) -> PlanOutput:

@@ -33,34 +33,42 @@ import numpy as np
 
 from companion.comms.network import Obstructing
 from companion.control.planners import Planner, PlanResult
-from companion.control.planning import UavTrack, horizon_times_s, plan_step
+from companion.control.planning import PlanInputs, UavTrack, horizon_times_s, plan_step
 from protocol.messages import Plan
 from protocol.scenario import Scenario
 
-__all__ = ["Clock", "PlanRequest", "PlanOutcome", "PlanOutput", "StepOutput", "solve",
-           "warm_up_request", "plan_message"]
+__all__ = ["Clock", "PlanRequest", "scenario_inputs", "PlanOutcome", "PlanOutput",
+           "StepOutput", "solve", "warm_up_request", "plan_message"]
 
 Clock = Callable[[], float]
 
 
 @dataclass(frozen=True, eq=False)
 class PlanRequest:
-    """Every input of one plan, fixed when it is prepared (safe to solve in a thread)."""
+    """One plan to solve, fixed when it is prepared (safe to solve in a thread): the
+    planner and its `PlanInputs`, when they were taken, and which ground vehicles they
+    hold."""
 
-    plan_for_s: float  # t_0 of the horizon: the tick whose command this plans
-    stamp_s: float  # when it was prepared
     planner: Planner
-    own_state: np.ndarray  # (4,) predicted at plan_for_s
-    previous_command_rad_s: float  # u_{-1}
-    altitude_m: float
-    ground_ids: tuple[str, ...]
-    ground_pos_m: np.ndarray  # (N + 1, V, 3) tracker predictions at the horizon times
-    peer_ids: tuple[int, ...]
-    peer_tracks: tuple[UavTrack, ...]
-    scenario: Scenario
-    obstruction: Obstructing | None
-    uav_id: int = 0
-    wind_enu_m_s: tuple[float, float] = (0.0, 0.0)
+    inputs: PlanInputs
+    stamp_s: float  # when it was prepared
+    ground_ids: tuple[str, ...]  # the vehicles of inputs.ground_enu_m, in order
+
+    @property
+    def plan_for_s(self) -> float:
+        """t_0 of the horizon: the tick whose command this plans."""
+        return self.inputs.plan_for_s
+
+    @property
+    def peer_ids(self) -> tuple[int, ...]:
+        return tuple(self.inputs.peer_ids or ())
+
+
+def scenario_inputs(scenario: Scenario, uav_id: int, **inputs) -> PlanInputs:
+    """`PlanInputs` with the scenario's part (W_d, radio, fleet, planner, airspace)."""
+    return PlanInputs(desired_weight=scenario.desired_weight, radio=scenario.radio,
+                      fleet=scenario.fleet, planner=scenario.planner,
+                      airspace=scenario.airspace, own_id=uav_id, **inputs)
 
 
 def warm_up_request(scenario: Scenario, uav_id: int, planner: Planner,
@@ -75,13 +83,13 @@ def warm_up_request(scenario: Scenario, uav_id: int, planner: Planner,
     others = [u for u in scenario.uavs if u.id != uav_id]
     tracks = tuple(UavTrack(np.array([0.0]), np.array([u.position_m], dtype=np.float64))
                    for u in others)
-    return PlanRequest(
-        plan_for_s=0.0, stamp_s=0.0, planner=planner,
-        own_state=np.array([uav.position_m[0], uav.position_m[1], uav.heading_rad, 0.0]),
+    inputs = scenario_inputs(
+        scenario, uav_id,
+        own_state_enu=np.array([uav.position_m[0], uav.position_m[1], uav.heading_rad, 0.0]),
         previous_command_rad_s=0.0, altitude_m=float(uav.position_m[2]),
-        ground_ids=tuple(gs.id for gs in scenario.ground),
-        ground_pos_m=np.repeat(g[None], len(times), axis=0), peer_ids=tuple(u.id for u in others),
-        peer_tracks=tracks, scenario=scenario, obstruction=obstruction, uav_id=uav_id)
+        ground_enu_m=np.repeat(g[None], len(times), axis=0), peer_tracks=tracks,
+        peer_ids=tuple(u.id for u in others), plan_for_s=0.0, obstruction=obstruction)
+    return PlanRequest(planner, inputs, 0.0, tuple(gs.id for gs in scenario.ground))
 
 
 @dataclass(frozen=True, eq=False)
@@ -93,16 +101,8 @@ class PlanOutcome:
 def solve(request: PlanRequest, rng: np.random.Generator, *, budget_s: float | None,
           clock: Clock) -> PlanOutcome:
     """One planner call for ``request`` (`companion.control.planning.plan_step`); pure."""
-    s = request.scenario
-    problem, result = plan_step(
-        request.planner, rng, budget_s=budget_s, clock=clock,
-        own_state=request.own_state, previous_command_rad_s=request.previous_command_rad_s,
-        altitude_m=request.altitude_m, ground_pos_m=request.ground_pos_m,
-        other_tracks=request.peer_tracks, now_s=request.plan_for_s,
-        desired_weight=s.desired_weight, radio=s.radio, fleet=s.fleet, planner=s.planner,
-        obstruction=request.obstruction, airspace=s.airspace, own_id=request.uav_id,
-        other_ids=request.peer_ids, wind_enu_m_s=request.wind_enu_m_s,
-    )
+    problem, result = plan_step(request.planner, request.inputs, rng, budget_s=budget_s,
+                                clock=clock)
     return PlanOutcome(result, int(problem.beta))
 
 

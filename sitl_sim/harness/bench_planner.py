@@ -127,7 +127,7 @@ def iteration_ms(scene: BenchScene, planner_name: str, rng: np.random.Generator,
     class of ``planner_name``, e.g. `companion.control.planners.ga.GaPlanner.plan`).
     """
     from companion.control.planners import make_planner
-    from companion.control.planning import build_problem
+    from companion.control.planning import PlanInputs, build_problem
 
     grid_levels = int(round(scene.fleet.max_turn_rate_rad_s / scene.fleet.turn_rate_step_rad_s))
     prev = float(rng.integers(-grid_levels, grid_levels + 1)) * scene.fleet.turn_rate_step_rad_s
@@ -138,13 +138,13 @@ def iteration_ms(scene: BenchScene, planner_name: str, rng: np.random.Generator,
     build = build_problem if build is None else build
     plan = type(planner).plan if plan is None else plan
     t0 = time.perf_counter()
-    problem = build(
-        own_state=own, previous_command_rad_s=prev, altitude_m=scene.altitude_m,
-        ground_pos_m=scene.ground_pos_m, other_tracks=scene.other_tracks,
+    problem = build(PlanInputs(
+        own_state_enu=own, previous_command_rad_s=prev, altitude_m=scene.altitude_m,
+        ground_enu_m=scene.ground_pos_m, peer_tracks=scene.other_tracks,
         desired_weight=scene.desired_weight, radio=scene.radio, fleet=scene.fleet,
         planner=scene.planner, obstruction=scene.obstruction, airspace=scene.airspace,
-        own_id=1, other_ids=scene.other_ids,
-    )
+        own_id=1, peer_ids=scene.other_ids,
+    ))
     plan(planner, problem, rng)
     return (time.perf_counter() - t0) * 1e3
 

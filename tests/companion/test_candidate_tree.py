@@ -10,14 +10,14 @@ import pytest
 from companion.control.candidate_tree import build_tree, reference_tree, tree_bound
 from companion.control.command_grid import CommandGrid
 from companion.control.nmpc_cost import horizon_offsets_s
-from companion.control.planning import build_problem
+from companion.control.planning import PlanInputs, build_problem
 from protocol.params import FleetParams, PlannerParams
 
 from .test_safety import _scene
 
 
 def _trees(inputs, constrained: bool):
-    prob = build_problem(**inputs)
+    prob = build_problem(PlanInputs(**inputs))
     grid = CommandGrid.from_fleet(prob.fleet)
     kw = dict(max_level=grid.max_level, step_rad_s=grid.step_rad_s, steps_s=prob.steps_s,
               times_s=prob.times_s, fleet=prob.fleet, wind_enu_m_s=prob.wind_enu_m_s,
@@ -51,7 +51,7 @@ def test_a_narrow_grid_and_other_horizons():
         inputs = _scene(rng)
         inputs["fleet"] = FleetParams(max_turn_rate_rad_s=max_turn[0])
         inputs["planner"] = PlannerParams(min_beta=2, horizon_steps_s=steps)
-        inputs["ground_pos_m"] = np.repeat(inputs["ground_pos_m"][:1], len(steps) + 1, axis=0)
+        inputs["ground_enu_m"] = np.repeat(inputs["ground_enu_m"][:1], len(steps) + 1, axis=0)
         inputs["previous_command_rad_s"] = 0.0
         got, want = _trees(inputs, True)
         for field in ("level", "parent", "state", "area_m", "violation_m_s", "slack_m"):

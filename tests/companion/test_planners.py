@@ -31,6 +31,7 @@ from companion.control.planners.ga import (
     wheel,
 )
 from companion.control.planning import (
+    PlanInputs,
     UavTrack,
     build_problem,
     horizon_times_s,
@@ -434,10 +435,10 @@ def test_plan_step_builds_the_same_problem_as_by_hand():
     ground_xy = rng.uniform(-500, 500, (6, 4, 2))
     shared = [UavTrack(times - 0.5, rng.uniform(-500, 500, (6, 3))) for _ in range(2)]
     own = np.array([10.0, -30.0, 0.4, 0.1])
-    inputs = dict(own_state=own, previous_command_rad_s=0.1, altitude_m=120.0,
-                  ground_pos_m=ground_xy, ground_height_m=1.5, other_tracks=shared,
-                  now_s=now, desired_weight=15.0, radio=RADIO, fleet=FLEET, planner=planner)
-    prob, res = plan_step(make_planner("exhaustive"), None, **inputs)
+    inputs = dict(own_state_enu=own, previous_command_rad_s=0.1, altitude_m=120.0,
+                  ground_enu_m=ground_xy, ground_height_m=1.5, peer_tracks=shared,
+                  plan_for_s=now, desired_weight=15.0, radio=RADIO, fleet=FLEET, planner=planner)
+    prob, res = plan_step(make_planner("exhaustive"), PlanInputs(**inputs))
     others = np.stack([track_positions_m(t, times) for t in shared], axis=1)
     ground = np.concatenate([ground_xy, np.full((6, 4, 1), 1.5)], axis=2)
     by_hand = PlanningProblem(own, 0.1, np.concatenate([others, ground], axis=1),
@@ -446,17 +447,17 @@ def test_plan_step_builds_the_same_problem_as_by_hand():
                               now_s=now)
     assert np.array_equal(prob.leaf_costs, by_hand.leaf_costs)
     assert res.times_s[0] == now and res.cost == by_hand.leaf_costs.min()
-    assert np.array_equal(build_problem(**inputs).leaf_costs, by_hand.leaf_costs)
+    assert np.array_equal(build_problem(PlanInputs(**inputs)).leaf_costs, by_hand.leaf_costs)
     # The whole-step budget is shared: a fake clock that has run out leaves a deadline stop.
-    _, late = plan_step(GaPlanner(), np.random.default_rng(0), budget_s=0.5,
-                        clock=StepClock(1.0), **inputs)
+    _, late = plan_step(GaPlanner(), PlanInputs(**inputs), np.random.default_rng(0),
+                        budget_s=0.5, clock=StepClock(1.0))
     assert late.stop_reason == "deadline"
     with pytest.raises(ValueError, match="ground_height_m"):
-        build_problem(**{**inputs, "ground_height_m": None})
-    with pytest.raises(ValueError, match=r"ground_pos_m: expected shape \(6, m, 2\)"):
-        build_problem(**{**inputs, "ground_pos_m": ground_xy[:5]})
-    with pytest.raises(ValueError, match="other_tracks\\[0\\]"):
-        build_problem(**{**inputs, "other_tracks": [np.zeros((6, 3))]})
+        build_problem(PlanInputs(**{**inputs, "ground_height_m": None}))
+    with pytest.raises(ValueError, match=r"ground_enu_m: expected shape \(6, m, 2\)"):
+        build_problem(PlanInputs(**{**inputs, "ground_enu_m": ground_xy[:5]}))
+    with pytest.raises(ValueError, match="peer_tracks\\[0\\]"):
+        build_problem(PlanInputs(**{**inputs, "peer_tracks": [np.zeros((6, 3))]}))
 
 
 def test_exhaustive_sequences_are_every_feasible_one():

@@ -15,7 +15,7 @@ from shapely.geometry import Point, Polygon
 
 from companion.control.fixed_wing import substep_counts
 from companion.control.planners import make_planner
-from companion.control.planning import UavTrack, build_problem
+from companion.control.planning import PlanInputs, UavTrack, build_problem
 from companion.control.safety import _signed_distance, required_separation_m, turn_back_margin_m
 from protocol.airspace import Airspace, Separation, signed_distance_m
 from protocol.params import FleetParams, PlannerParams, RadioParams
@@ -100,25 +100,25 @@ def _scene(rng, *, n_peers=2, wind=(0.0, 0.0), airspace=None):
         ids.append(int(rng.integers(1, 6)))
     ground = np.repeat(rng.uniform(-300, 300, (1, 4, 3)), 6, axis=0)
     ground[..., 2] = 1.5
-    return dict(own_state=own, previous_command_rad_s=float(own[3]), altitude_m=100.0,
-                ground_pos_m=ground, other_tracks=tuple(tracks), now_s=100.0,
+    return dict(own_state_enu=own, previous_command_rad_s=float(own[3]), altitude_m=100.0,
+                ground_enu_m=ground, peer_tracks=tuple(tracks), plan_for_s=100.0,
                 desired_weight=20.0, radio=RADIO, fleet=FLEET, planner=PLANNER,
-                airspace=airspace, own_id=3, other_ids=tuple(ids), wind_enu_m_s=wind)
+                airspace=airspace, own_id=3, peer_ids=tuple(ids), wind_enu_m_s=wind)
 
 
 def _brute_leaf(inputs, seq, margin):
     a = inputs["airspace"]
-    t, path = _rk4_path(inputs["own_state"], [0.1 * s for s in seq],
+    t, path = _rk4_path(inputs["own_state_enu"], [0.1 * s for s in seq],
                         PLANNER.horizon_steps_s, FLEET, inputs["wind_enu_m_s"])
     area = []
     for p in path:
         vals = [_shapely_sd(a.keep_in_m, p)] + [-_shapely_sd(z, p) for z in a.no_fly_m]
         area.append(min(vals) - margin)
     slack = [math.inf]
-    for tr, pid in zip(inputs["other_tracks"], inputs["other_ids"], strict=True):
+    for tr, pid in zip(inputs["peer_tracks"], inputs["peer_ids"], strict=True):
         req = required_separation_m(a, PLANNER, inputs["own_id"], pid)
         for tk, p in zip(t, path, strict=True):
-            q = [np.interp(inputs["now_s"] + tk, tr.times_s, tr.positions_m[:, i])
+            q = [np.interp(inputs["plan_for_s"] + tk, tr.times_s, tr.positions_m[:, i])
                  for i in range(3)]
             if abs(q[2] - inputs["altitude_m"]) < a.separation.vertical_m:
                 slack.append(math.hypot(p[0] - q[0], p[1] - q[1]) - req)
@@ -130,7 +130,7 @@ def test_every_leaf_is_checked_at_every_sub_step_like_the_brute_force(wind):
     rng = np.random.default_rng(7)
     for _ in range(3):
         inputs = _scene(rng, wind=wind)
-        prob = build_problem(**inputs)
+        prob = build_problem(PlanInputs(**inputs))
         margin = turn_back_margin_m(FLEET, wind)
         assert prob.constraints.margin_m == pytest.approx(margin)
         for i in rng.choice(len(prob.sequences), 25, replace=False):
@@ -158,7 +158,7 @@ def test_every_planner_flies_a_safe_sequence_whenever_one_exists(name):
     planner = make_planner(name)
     tested = 0
     for _ in range(12):
-        prob = build_problem(**_scene(rng))
+        prob = build_problem(PlanInputs(**_scene(rng)))
         if not prob.any_safe or prob.leaf_safe.all():
             continue
         tested += 1
@@ -181,10 +181,10 @@ def test_when_nothing_is_safe_the_largest_separation_wins_then_area_then_cost():
                    None, (), Separation(50.0, 15.0))
     ground = np.zeros((6, 3, 3))
     ground[:, :, 0] = [-200.0, 0.0, 200.0]
-    prob = build_problem(own_state=own, previous_command_rad_s=0.0, altitude_m=100.0,
-                         ground_pos_m=ground, other_tracks=(peer,), now_s=100.0,
+    prob = build_problem(PlanInputs(own_state_enu=own, previous_command_rad_s=0.0, altitude_m=100.0,
+                         ground_enu_m=ground, peer_tracks=(peer,), plan_for_s=100.0,
                          desired_weight=20.0, radio=RADIO, fleet=FLEET, planner=PLANNER,
-                         airspace=air, own_id=2, other_ids=(1,))
+                         airspace=air, own_id=2, peer_ids=(1,)))
     assert not prob.any_safe
     keys = [(-min(prob.leaf_slack_m[i], 0.0), prob.leaf_violation_m_s[i], prob.leaf_costs[i], i)
             for i in range(len(prob.sequences))]
@@ -201,7 +201,7 @@ def test_an_unconstrained_problem_is_unchanged():
     rng = np.random.default_rng(5)
     inputs = _scene(rng)
     inputs.pop("airspace")
-    prob = build_problem(**inputs)
+    prob = build_problem(PlanInputs(**inputs))
     assert prob.constraints is None and prob.leaf_safe.all()
     result = make_planner("exhaustive").plan(prob, None)
     assert result.safety == "unconstrained"
@@ -211,10 +211,10 @@ def test_an_unconstrained_problem_is_unchanged():
 def test_the_shared_ground_track_follows_the_flown_path_with_wind():
     rng = np.random.default_rng(2)
     inputs = _scene(rng, wind=(6.0, 2.0))
-    prob = build_problem(**inputs)
+    prob = build_problem(PlanInputs(**inputs))
     result = make_planner("ga").plan(prob, np.random.default_rng(0))
     seq = [float(u) for u in result.commands_rad_s]
-    t, path = _rk4_path(inputs["own_state"], seq, PLANNER.horizon_steps_s, FLEET, (6.0, 2.0))
+    t, path = _rk4_path(inputs["own_state_enu"], seq, PLANNER.horizon_steps_s, FLEET, (6.0, 2.0))
     assert np.all(np.diff(result.track_times_s) <= 1.0 + 1e-9)
     # Every shared point lies on the flown path; between points, a peer's linear
     # interpolation of a turn is within half a metre of it.
@@ -229,13 +229,13 @@ def test_the_shared_ground_track_follows_the_flown_path_with_wind():
 def test_peers_out_of_the_vertical_band_do_not_count():
     rng = np.random.default_rng(4)
     inputs = _scene(rng, n_peers=1)
-    tr = inputs["other_tracks"][0]
-    own_xy = inputs["own_state"][:2]
+    tr = inputs["peer_tracks"][0]
+    own_xy = inputs["own_state_enu"][:2]
     # The peer sits right on top of us, but 30 m higher (vertical separation 15 m).
     pos = np.column_stack([np.repeat(own_xy[None], len(tr.times_s), 0),
                            np.full(len(tr.times_s), 130.0)])
-    inputs["other_tracks"] = (UavTrack(tr.times_s, pos),)
-    prob = build_problem(**inputs)
+    inputs["peer_tracks"] = (UavTrack(tr.times_s, pos),)
+    prob = build_problem(PlanInputs(**inputs))
     assert np.all(np.isinf(prob.leaf_slack_m))
 
 
@@ -245,10 +245,10 @@ def test_keep_in_violations_are_integrated_over_time():
     air = Airspace(((-300.0, -300.0), (300.0, -300.0), (300.0, 300.0), (-300.0, 300.0)),
                    None, (), Separation())
     ground = np.zeros((6, 2, 3))
-    prob = build_problem(own_state=np.array([250.0, 0.0, 0.0, 0.0]),
-                         previous_command_rad_s=0.0, altitude_m=100.0, ground_pos_m=ground,
+    prob = build_problem(PlanInputs(own_state_enu=np.array([250.0, 0.0, 0.0, 0.0]),
+                         previous_command_rad_s=0.0, altitude_m=100.0, ground_enu_m=ground,
                          desired_weight=20.0, radio=RADIO, fleet=FLEET, planner=PLANNER,
-                         airspace=air)
+                         airspace=air))
     assert not prob.any_safe
     result = make_planner("none").plan(prob, None)
     assert result.safety == "conflict"

@@ -72,8 +72,9 @@ class CoreRig:
 
 def request_inputs_finite(request: PlanRequest) -> bool:
     """Whether every number the planner is given is finite."""
-    arrays = [request.own_state, request.ground_pos_m,
-              np.array([request.previous_command_rad_s, request.altitude_m])]
-    for track in request.peer_tracks:
+    i = request.inputs
+    arrays = [i.own_state_enu, i.ground_enu_m,
+              np.array([i.previous_command_rad_s, i.altitude_m])]
+    for track in i.peer_tracks:
         arrays += [track.times_s, track.positions_m]
     return all(bool(np.all(np.isfinite(np.asarray(a, dtype=float)))) for a in arrays)

@@ -227,13 +227,13 @@ def test_planning_inputs_stay_finite_through_every_fault_at_once(figures):
     assert gone and all("g3" not in r.ground_ids for r in gone)
     last = rig.requests[-1]
     i3 = last.ground_ids.index("g3")
-    assert last.ground_pos_m[0, i3, 0] > 1500.0
+    assert last.inputs.ground_enu_m[0, i3, 0] > 1500.0
     # g1's outliers never pulled its planned position off the road.
     for r in rig.requests[10:]:
         i1 = r.ground_ids.index("g1")
         t0 = r.plan_for_s - T0
         truth = np.array([-300.0 + 7.0 * t0, 20.0 * math.sin(0.05 * t0)])
-        assert np.linalg.norm(r.ground_pos_m[0, i1, :2] - truth) < 10.0
+        assert np.linalg.norm(r.inputs.ground_enu_m[0, i1, :2] - truth) < 10.0
     figures("gps_faults.all_at_once.periods", len(rig.requests))
     figures("gps_faults.all_at_once.plans", len(rig.outputs))
     figures("gps_faults.all_at_once.nan_payloads", nan_payloads)

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from companion.control.planners.ga import GaPlanner
-from companion.control.planning import build_problem
+from companion.control.planning import PlanInputs, build_problem
 from sitl_sim.harness.bench_planner import make_scene
 from sitl_sim.harness.faithful_ga import IndividualProblem, faithful_iteration_ms, faithful_problem
 
@@ -13,11 +13,11 @@ def _both(setting: str, prev_rad_s: float = 0.1):
     sc = make_scene(setting, 3)
     own = sc.own_state.copy()
     own[2], own[3] = 0.7, prev_rad_s
-    table = build_problem(own_state=own, previous_command_rad_s=prev_rad_s,
-                          altitude_m=sc.altitude_m, ground_pos_m=sc.ground_pos_m,
-                          other_tracks=sc.other_tracks, desired_weight=sc.desired_weight,
+    table = build_problem(PlanInputs(own_state_enu=own, previous_command_rad_s=prev_rad_s,
+                          altitude_m=sc.altitude_m, ground_enu_m=sc.ground_pos_m,
+                          peer_tracks=sc.other_tracks, desired_weight=sc.desired_weight,
                           radio=sc.radio, fleet=sc.fleet, planner=sc.planner,
-                          obstruction=sc.obstruction)
+                          obstruction=sc.obstruction))
     return sc, table, faithful_problem(sc, own, prev_rad_s)
 
 

@@ -10,7 +10,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion.control.planning import UavTrack, horizon_times_s, plan_step, track_positions_m
+from companion.control.planning import (
+    PlanInputs,
+    UavTrack,
+    horizon_times_s,
+    plan_step,
+    track_positions_m,
+)
 from companion.core import (
     CompanionCore,
     CorePolicy,
@@ -214,7 +220,7 @@ def test_own_plans_are_ignored_and_peer_plans_are_used():
     req = core.prepare_plan(T0 + 0.5, T0 + 0.1)
     assert req.peer_ids == (2,)
     times = horizon_times_s(core.scenario.planner, T0 + 0.5)
-    got = track_positions_m(req.peer_tracks[0], times)
+    got = track_positions_m(req.inputs.peer_tracks[0], times)
     # Linear inside the plan, then along its last segment (20 m/s east) beyond its end.
     np.testing.assert_allclose(got[:, 0], 20.0 * (times - T0), atol=1e-6)
     np.testing.assert_allclose(got[:, 1:], [[200.0, 100.0]] * len(times), atol=1e-9)
@@ -231,11 +237,12 @@ def test_the_planner_sees_the_peer_where_its_plan_says():
     times = horizon_times_s(s.planner, T0 + 0.5)
     peer = UavTrack(times, 20.0 * np.column_stack([times - T0, 0 * times, 0 * times])
                     + [0.0, 200.0, 100.0])
-    _, want = plan_step(core.planner, np.random.default_rng(3), own_state=req.own_state,
-                        previous_command_rad_s=req.previous_command_rad_s,
-                        altitude_m=req.altitude_m, ground_pos_m=req.ground_pos_m,
-                        other_tracks=[peer], now_s=T0 + 0.5, desired_weight=s.desired_weight,
-                        radio=s.radio, fleet=s.fleet, planner=s.planner)
+    i = req.inputs
+    _, want = plan_step(core.planner, PlanInputs(
+        own_state_enu=i.own_state_enu, previous_command_rad_s=i.previous_command_rad_s,
+        altitude_m=i.altitude_m, ground_enu_m=i.ground_enu_m, peer_tracks=[peer],
+        plan_for_s=T0 + 0.5, desired_weight=s.desired_weight, radio=s.radio, fleet=s.fleet,
+        planner=s.planner), np.random.default_rng(3))
     assert got.result.cost == pytest.approx(want.cost, rel=1e-9)
     np.testing.assert_array_equal(got.result.commands_rad_s, want.commands_rad_s)
 
@@ -603,7 +610,7 @@ def test_two_companions_plan_around_each_other():
         request = core.prepare_plan(T0 + 10 * period, T0 + 9.5 * period)
         assert request.peer_ids == (other_id,)
         shared = last[other_id].plan
-        np.testing.assert_allclose(request.peer_tracks[0].times_s[:len(shared.times_s)],
+        np.testing.assert_allclose(request.inputs.peer_tracks[0].times_s[:len(shared.times_s)],
                                    shared.times_s)
-        np.testing.assert_allclose(request.peer_tracks[0].positions_m[:len(shared.times_s)],
+        np.testing.assert_allclose(request.inputs.peer_tracks[0].positions_m[:len(shared.times_s)],
                                    shared.positions_m)
