@@ -20,7 +20,7 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q --durations=40
 
 # docs/SAFETY.md: every test that records a figure for it (slow ones too) writes what it
 # measured into docs/safety/figures.json, then relay-sim safety-report renders the document
