@@ -22,11 +22,12 @@ Theory of operation (the uvicorn shape). `CompanionService(config).run()` is
   core within the input budget (at most ``input_budget_fraction`` T of work and
   ``input_max_per_period`` samples per period, and never past the next tick; the rest
   waits, and its oldest samples are shed by newer ones), drain the MAVLink link into
-  the core, send our 1 Hz heartbeat and then what
-  ``core.poll`` asks for, collect a finished plan (publish it), and when t_k comes, send the
-  tick's ONE command first, then publish the UavState and submit the plan for t_{k+1}
-  to the planner thread with a deadline of ``planning_fraction`` T after t_k. The
-  thread only computes (`core.solve` on a frozen `PlanRequest`); the main thread keeps
+  the core, send our 1 Hz heartbeat and then what ``core.poll`` asks for, collect a
+  finished plan (``cycle.collect``: publish it), and when t_k comes, run the tick of the
+  `companion.core.ControlCycle`: the tick's ONE command first, then the UavState, then
+  the plan for t_{k+1} submitted to the planner thread (`ThreadRunner`) with a deadline
+  of ``planning_fraction`` T after t_k. The thread only computes
+  (`companion.core.solve` on a frozen `PlanRequest`); the main thread keeps
   receiving and is never blocked by it, so a slow plan cannot delay a command: the
   core falls back on the previous plan for at most ``fallback_horizon_s`` and then
   withholds commands (a hung planner leaves the aircraft to the autopilot's GUIDED
