@@ -10,8 +10,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from companion.tracking.kalman import gated_update, predict, reference_predict, reference_update
+from companion.tracking.measurement import H
 from companion.tracking.motion_models import ConstantAcceleration, Singer
-from companion.tracking.tracker import H, TrackerParams
+from companion.tracking.tracker import TrackerParams
 
 
 def _random_covariance(rng: np.random.Generator, n: int, scale: float) -> np.ndarray:

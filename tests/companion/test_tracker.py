@@ -21,6 +21,7 @@ from scipy.integrate import quad_vec
 from scipy.linalg import expm
 from scipy.stats import chi2
 
+from companion.tracking.measurement import H, InvalidFixError, measurement_covariance, validate_fix
 from companion.tracking.motion_models import (
     ConstantAcceleration,
     Singer,
@@ -29,23 +30,16 @@ from companion.tracking.motion_models import (
     singer_axis_noise,
     singer_axis_transition,
 )
-from companion.tracking.tracker import (
+from companion.tracking.track import Track, TrackState
+from companion.tracking.track_filter import (
     FilterState,
-    FixStatus,
-    H,
-    InvalidFixError,
-    Track,
-    Tracker,
-    TrackerParams,
-    TrackState,
     _transition_and_noise,
     filter_step,
     kalman_update,
-    measurement_covariance,
     predict_positions,
     propagate,
-    validate_fix,
 )
+from companion.tracking.tracker import FixStatus, Tracker, TrackerParams
 from protocol.errors import ProtocolError
 
 SIGMA_M = 3.0

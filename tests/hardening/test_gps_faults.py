@@ -29,7 +29,8 @@ import numpy as np
 import pytest
 
 from companion.tracking.motion_models import POS_INDEX
-from companion.tracking.tracker import TrackerParams, TrackState
+from companion.tracking.track import TrackState
+from companion.tracking.tracker import TrackerParams
 from tests.hardening.fuzz_inputs import good_fix
 from tests.hardening.rig import T0, CoreRig, request_inputs_finite
 
