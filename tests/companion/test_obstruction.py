@@ -234,7 +234,7 @@ def test_prism_lines_through_vertices_and_along_edges():
 
 def test_mesh_fallback_agrees_when_forced():
     """The winding-number path (used if hit signs ever fail to balance) is exact too."""
-    from companion.comms.obstruction import _mesh_by_winding
+    from companion.comms.obstruction_meshes import _mesh_by_winding
 
     torus = trimesh.creation.torus(major_radius=6, minor_radius=2)
     tri = np.ascontiguousarray(np.asarray(torus.vertices)[torus.faces].reshape(-1, 9))
@@ -252,7 +252,7 @@ def test_mesh_fallback_agrees_when_forced():
 
 def test_unbalanced_hits_fall_back_to_the_winding_number():
     """Hit signs that do not sum to zero send the mesh to the winding-number path."""
-    from companion.comms.obstruction import _mesh_by_winding, _mesh_intervals
+    from companion.comms.obstruction_meshes import _mesh_by_winding, _mesh_intervals
 
     box = trimesh.creation.box(extents=(2, 2, 2))
     # Without its floor, a line up through the box has one hit (an exit) only.
