@@ -284,7 +284,8 @@ def _ground(p: CityParams, layout: GridLayout, buildings: list[BoxSpec],
     """Vehicles drawn uniformly over the length of the city's road graph."""
     import shapely
 
-    from sitl_sim.ground.roads import RoadParams, build_road_graph
+    from sitl_sim.ground.road_params import RoadParams
+    from sitl_sim.ground.roads import build_road_graph
 
     if p.n_ground == 0:
         return []

@@ -1,6 +1,8 @@
 """Ground vehicles: simulated traffic, and bridges from real ones.
 
-- `roads`: the road graph, centre-lines of the free space between building footprints;
+- `roads`: the road graph, centre-lines of the free space between building footprints
+  (`medial_axis` finds them, `road_graph` holds and routes on them, `road_params` its
+  settings);
 - `traffic`: pure, seeded vehicle motion on it and the GPS fixes of that motion;
 - `publisher`: what is published when (keys, payloads, sequence numbers, stamps);
 - `cli`: ``relay-ground``, the Zenoh shell around them;

@@ -57,7 +57,8 @@ from protocol.geodesy import geodetic_from_enu
 from protocol.messages import GroundFix, TruthSample
 from protocol.params import TrafficParams
 from protocol.scenario import GroundSpec, Origin, Scenario
-from sitl_sim.ground.roads import GraphPoint, RoadGraph, road_graph_for_scenario
+from sitl_sim.ground.road_graph import GraphPoint, RoadGraph
+from sitl_sim.ground.roads import road_graph_for_scenario
 
 __all__ = [
     "MotionParams",

@@ -15,12 +15,8 @@ from scipy.sparse.csgraph import connected_components
 from protocol.errors import ProtocolError, ScenarioError
 from protocol.scenario import load_scenario
 from sitl_sim.citygen import CityParams, generate_city
-from sitl_sim.ground.roads import (
-    RoadParams,
-    build_road_graph,
-    road_graph_for_scenario,
-    scenario_footprints,
-)
+from sitl_sim.ground.road_params import RoadParams
+from sitl_sim.ground.roads import build_road_graph, road_graph_for_scenario, scenario_footprints
 from sitl_sim.scenarios import SCENARIO_DIR
 
 
