@@ -35,7 +35,8 @@ from typing import ClassVar
 
 import numpy as np
 
-from companion.control.nmpc_cost import SAFETY_STATES, PlanningProblem
+from companion.control.cost_tables import SAFETY_STATES
+from companion.control.nmpc_cost import PlanningProblem
 
 __all__ = [
     "STOP_REASONS",

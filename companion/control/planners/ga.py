@@ -52,7 +52,8 @@ import numpy as np
 from numba import njit
 
 from companion.control.command_grid import MOVES
-from companion.control.nmpc_cost import PlanningProblem, _leaf_index_kernel
+from companion.control.cost_tables import _leaf_index_kernel
+from companion.control.nmpc_cost import PlanningProblem
 from companion.control.planners.base import (
     Budget,
     Clock,
