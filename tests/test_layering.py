@@ -6,6 +6,8 @@
   pymavlink's mavutil: the contracts are pure.
 - `companion` never imports `sitl_sim`; `sitl_sim.autopilot` and `sitl_sim.ground` (the
   stand-ins for hardware) never import `companion`.
+- One concept per module: no module under `companion/`, `protocol/` or `sitl_sim/` is
+  over 600 lines.
 
 Every import counts, also one inside a function.
 """
@@ -19,6 +21,10 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 IO_MODULES = ("threading", "socket", "zenoh", "pymavlink.mavutil")
+MAX_MODULE_LINES = 600
+# Modules over MAX_MODULE_LINES that are being split right now, exempt until then: each
+# entry goes once its module is split (test_split_pending_modules_are_still_too_long).
+_SPLIT_PENDING = {"companion/daemon/core.py"}
 
 
 def _imports(path: Path) -> set[str]:
@@ -80,3 +86,26 @@ def test_the_links_import_only_protocol_of_the_project():
 ])
 def test_the_stand_ins_never_import_the_companion(package, banned):
     assert _offences(_modules(package), banned) == []
+
+
+def _line_counts() -> dict[str, int]:
+    """Lines (as ``wc -l`` counts them) of every module of the three packages."""
+    return {p.relative_to(ROOT).as_posix(): len(p.read_text(encoding="utf-8").splitlines())
+            for package in ("companion", "protocol", "sitl_sim") for p in _modules(package)}
+
+
+def test_no_module_is_over_600_lines():
+    counts = _line_counts()
+    assert len(counts) > 100
+    long = [f"{path}: {n} lines" for path, n in sorted(counts.items())
+            if n > MAX_MODULE_LINES and path not in _SPLIT_PENDING]
+    assert long == [], (f"over {MAX_MODULE_LINES} lines, split by concept (one concept per "
+                        f"module): {'; '.join(long)}")
+
+
+def test_split_pending_modules_are_still_too_long():
+    counts = _line_counts()
+    for path in sorted(_SPLIT_PENDING):
+        assert path in counts, f"{path} (in _SPLIT_PENDING) does not exist: remove it there"
+        assert counts[path] > MAX_MODULE_LINES, (
+            f"{path} is {counts[path]} lines now: remove it from _SPLIT_PENDING")
