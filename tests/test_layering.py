@@ -79,15 +79,6 @@ def test_the_links_import_only_protocol_of_the_project():
     assert _offences(links, ("companion", "sitl_sim")) == []
 
 
-@pytest.mark.parametrize("package, banned", [
-    ("companion", ("sitl_sim",)),
-    ("sitl_sim/autopilot", ("companion",)),
-    ("sitl_sim/ground", ("companion",)),
-])
-def test_the_stand_ins_never_import_the_companion(package, banned):
-    assert _offences(_modules(package), banned) == []
-
-
 def _line_counts() -> dict[str, int]:
     """Lines (as ``wc -l`` counts them) of every module of the three packages."""
     return {p.relative_to(ROOT).as_posix(): len(p.read_text(encoding="utf-8").splitlines())
@@ -109,3 +100,12 @@ def test_split_pending_modules_are_still_too_long():
         assert path in counts, f"{path} (in _SPLIT_PENDING) does not exist: remove it there"
         assert counts[path] > MAX_MODULE_LINES, (
             f"{path} is {counts[path]} lines now: remove it from _SPLIT_PENDING")
+
+
+@pytest.mark.parametrize("package, banned", [
+    ("companion", ("sitl_sim",)),
+    ("sitl_sim/autopilot", ("companion",)),
+    ("sitl_sim/ground", ("companion",)),
+])
+def test_the_stand_ins_never_import_the_companion(package, banned):
+    assert _offences(_modules(package), banned) == []

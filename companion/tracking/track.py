@@ -29,7 +29,6 @@ from enum import StrEnum
 
 import numpy as np
 
-from companion.logs import LogLimiter
 from companion.tracking.measurement import Fix, InvalidFixError, validate_fix
 from companion.tracking.motion_models import MotionModel
 from companion.tracking.params import TrackerParams
@@ -41,6 +40,7 @@ from companion.tracking.track_filter import (
     predict_positions,
 )
 from protocol.fields import check
+from protocol.links.logs import LogLimiter
 
 __all__ = ["TrackState", "TrackCounters", "UpdateResult", "TrackStatus", "Track"]
 

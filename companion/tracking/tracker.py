@@ -42,7 +42,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.logs import LogLimiter
 from companion.tracking.params import TrackerParams
 from companion.tracking.track import (
     Track,
@@ -56,6 +55,7 @@ from companion.tracking.track import (
 )
 from companion.tracking.track_filter import FixStatus, predict_positions
 from protocol.errors import fmt_value
+from protocol.links.logs import LogLimiter
 
 # TrackerParams and FixStatus are the tracker's settings and its verdict on each fix:
 # callers of `Tracker` take them from here.
