@@ -6,6 +6,8 @@
   pymavlink's mavutil: the contracts are pure.
 - `companion` never imports `sitl_sim`; `sitl_sim.autopilot` and `sitl_sim.ground` (the
   stand-ins for hardware) never import `companion`.
+- One concept per module: no module under `companion/`, `protocol/` or `sitl_sim/` is
+  over 600 lines.
 
 Every import counts, also one inside a function.
 """
@@ -19,6 +21,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 IO_MODULES = ("threading", "socket", "zenoh", "pymavlink.mavutil")
+MAX_MODULE_LINES = 600
 
 
 def _imports(path: Path) -> set[str]:
@@ -71,6 +74,21 @@ def test_the_links_import_only_protocol_of_the_project():
     links = [p for p in _modules("protocol") if _in_links(p)]
     assert links
     assert _offences(links, ("companion", "sitl_sim")) == []
+
+
+def _line_counts() -> dict[str, int]:
+    """Lines (as ``wc -l`` counts them) of every module of the three packages."""
+    return {p.relative_to(ROOT).as_posix(): len(p.read_text(encoding="utf-8").splitlines())
+            for package in ("companion", "protocol", "sitl_sim") for p in _modules(package)}
+
+
+def test_no_module_is_over_600_lines():
+    counts = _line_counts()
+    assert len(counts) > 100
+    long = [f"{path}: {n} lines" for path, n in sorted(counts.items())
+            if n > MAX_MODULE_LINES]
+    assert long == [], (f"over {MAX_MODULE_LINES} lines, split by concept (one concept per "
+                        f"module): {'; '.join(long)}")
 
 
 @pytest.mark.parametrize("package, banned", [
