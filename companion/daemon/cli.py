@@ -32,6 +32,7 @@ from companion.autopilot.setup import AUTOPILOTS, STYLES
 from companion.control.planners import PLANNERS
 from companion.daemon.config import LOG_LEVELS, build_config, load_toml
 from protocol.errors import ProtocolError
+from protocol.links import cli as console
 from protocol.links.mavlink import check_mavlink_url
 from protocol.links.zenoh_config import zenoh_config
 from protocol.signing import load_key
@@ -40,32 +41,7 @@ __all__ = ["build_parser", "config_from_args", "parse_fault", "main"]
 
 log = logging.getLogger(__name__)
 
-
-class _OneLineParser(argparse.ArgumentParser):
-    """argparse that reports a bad flag in one line (and exits 2)."""
-
-    def error(self, message: str):
-        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
-
-
-def _uav_id(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if not 1 <= n <= 255:
-        raise argparse.ArgumentTypeError(f"must be in 1..255 (the MAVLink system id), got {n}")
-    return n
-
-
-def _seed(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if n < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {n}")
-    return n
+PROG = "relay-companion"
 
 
 _FAULT_KEYS = {"planner-hang-after": "planner_hang_after_s",
@@ -95,8 +71,8 @@ def parse_fault(text: str):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = _OneLineParser(
-        prog="relay-companion",
+    p = console.Parser(
+        prog=PROG,
         description=(
             "The companion of one relay UAV: tracks the ground vehicles from their GPS\n"
             "fixes over Zenoh, plans its turn-rate commands with the GA-NMPC around its\n"
@@ -115,27 +91,16 @@ def build_parser() -> argparse.ArgumentParser:
             "  relay-companion --scenario s.json --uav-id 1 --config companion.toml "
             "--planner exhaustive"
         ),
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-        allow_abbrev=False,
     )
-    p.add_argument("--scenario", type=Path, metavar="FILE",
-                   help="scenario JSON file (format v1): map, radio, fleet, planner")
-    p.add_argument("--uav-id", type=_uav_id, metavar="N",
-                   help="which UAV of the scenario this is; also its MAVLink system id")
+    console.add_scenario_uav(p, required=False)  # or from the TOML file
     p.add_argument("--config", type=Path, metavar="FILE.toml",
                    help="TOML configuration (see companion/daemon/example.toml); the flags "
                         "override it")
     p.add_argument("--mavlink", metavar="URL",
                    help="autopilot link, a pymavlink URL (default udpin:127.0.0.1:<14540+N-1>, "
                         "where relay-sitl sends by default)")
-    p.add_argument("--fleet", metavar="NAME", help="fleet name in the Zenoh keys (default "
-                                                   "'default')")
-    p.add_argument("--zenoh-connect", action="append", metavar="EP",
-                   help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
-    p.add_argument("--zenoh-listen", action="append", metavar="EP",
-                   help="Zenoh endpoint to listen on (repeatable)")
-    p.add_argument("--zenoh-config", type=Path, metavar="FILE",
-                   help="Zenoh JSON5 configuration; the endpoint flags are inserted on top")
+    console.add_fleet(p, default=None)  # None: the TOML file's, else "default"
+    console.add_zenoh_options(p, mode=False)
     p.add_argument("--planner", choices=sorted(PLANNERS), help="planner (default ga)")
     p.add_argument("--autopilot", choices=AUTOPILOTS,
                    help="the autopilot flown: ardupilot (ArduPlane, GUIDED; default) or px4 "
@@ -147,12 +112,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-fence-upload", action="store_true",
                    help="do not upload the scenario's airspace as the autopilot's geofence "
                         "(and do not wait for it before asking for GUIDED / OFFBOARD)")
-    p.add_argument("--seed", type=_seed, metavar="S",
+    p.add_argument("--seed", type=console.int_in(0), metavar="S",
                    help="planner random seed (default: the UAV id)")
-    p.add_argument("--signing-key", type=Path, metavar="FILE",
-                   help="MAVLink 2 signing with the autopilot: a file with the shared 32-byte "
-                        "key (raw, or 64 hex characters). Everything sent is signed; "
-                        "unsigned, MAVLink 1, wrongly signed and replayed frames are dropped")
+    console.add_signing_key(p, "with the autopilot")
     p.add_argument("--takeover", action="store_true",
                    help="start even if this UAV's liveliness token is already alive in the "
                         "fleet (a deliberate restart while the old process is still "
@@ -185,26 +147,27 @@ def config_from_args(args: argparse.Namespace):
     return build_config(file_values, cli, file_name=str(args.config) if args.config else None)
 
 
-def main(argv: list[str] | None = None) -> int:
+def _checked_config(args: argparse.Namespace):
+    """The configuration, its URL, Zenoh settings and key file checked before anything
+    is opened (each a one-line error)."""
+    config = config_from_args(args)
+    check_mavlink_url(config.mavlink_url)
+    zenoh_config(config.zenoh_config, config.zenoh_connect, config.zenoh_listen)
+    if config.signing_key is not None:
+        load_key(config.signing_key)  # a bad key file fails now, in one line
+    return config
+
+
+def _run(args: argparse.Namespace) -> int:
     from companion.daemon.service import CompanionService
 
-    args = build_parser().parse_args(argv)
-    try:
-        config = config_from_args(args)
-        check_mavlink_url(config.mavlink_url)
-        zenoh_config(config.zenoh_config, config.zenoh_connect, config.zenoh_listen)
-        if config.signing_key is not None:
-            load_key(config.signing_key)  # a bad key file fails now, in one line
-    except ProtocolError as exc:
-        print(f"relay-companion: error: {exc}", file=sys.stderr)
-        return 2
-    logging.basicConfig(level=getattr(logging, config.log_level),
-                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    try:
-        return CompanionService(config, fault=args.fault, takeover=args.takeover).run()
-    except ProtocolError as exc:
-        print(f"relay-companion: error: {exc}", file=sys.stderr)
-        return 2
+    config = _checked_config(args)
+    console.setup_logging(config.log_level)
+    return CompanionService(config, fault=args.fault, takeover=args.takeover).run()
+
+
+def main(argv: list[str] | None = None) -> int:
+    return console.run_main(PROG, _run, build_parser().parse_args(argv))
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -14,6 +14,9 @@ other (`companion -> protocol <- sitl_sim`):
                   pymavlink's mavutil set to MAVLink 2, the budgeted receive loop
     signing       the signed sender: key file, timestamp clock and its persistence
     logs          log lines no input can flood (`LogLimiter`, `DropWarner`)
+    cli           the console scripts' shell: the one-line parser (no abbreviations,
+                  exit 2), the shared options (scenario and UAV id, fleet, Zenoh, signing
+                  key, verbosity), the log format, the exit-2 error line, the stop signals
 
 It imports only `protocol` and third-party libraries. Zenoh and pymavlink's mavutil are
 imported where they are used, so importing a module here opens nothing.

@@ -54,6 +54,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from protocol.errors import ProtocolError
+from protocol.links import cli as console
 from protocol.links.logs import DropWarner
 from protocol.links.mavlink import (
     LinkError,
@@ -116,16 +117,6 @@ def _speedup(text: str) -> float:
     return k
 
 
-def _uav_id(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if not 1 <= n <= 255:
-        raise argparse.ArgumentTypeError(f"must be in 1..255 (the MAVLink system id), got {n}")
-    return n
-
-
 def initial_mode(profile: str, text: str):
     """The ``--mode`` of ``profile``: an ArduPlane mode flown here, or PX4's AUTO_LOITER /
     AUTO_RTL. `ProtocolError` naming ``--mode`` otherwise."""
@@ -149,15 +140,8 @@ def initial_mode(profile: str, text: str):
     return mode
 
 
-class _OneLineParser(argparse.ArgumentParser):
-    """argparse that reports a bad flag in one line (and exits 2)."""
-
-    def error(self, message: str):
-        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
-
-
 def build_parser() -> argparse.ArgumentParser:
-    p = _OneLineParser(
+    p = console.Parser(
         prog="relay-sitl",
         description=(
             "Fixed-wing autopilot stand-in that speaks MAVLink 2 like ArduPlane (--profile\n"
@@ -179,13 +163,8 @@ def build_parser() -> argparse.ArgumentParser:
             "A link udpout:127.0.0.1:14550 is what QGroundControl listens for; with MAVProxy\n"
             "use mavproxy.py --master udpin:127.0.0.1:14550."
         ),
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-        allow_abbrev=False,
     )
-    p.add_argument("--scenario", required=True, type=Path, metavar="FILE",
-                   help="scenario JSON file (format v1)")
-    p.add_argument("--uav-id", required=True, type=_uav_id, metavar="N",
-                   help="which UAV of the scenario to fly; also its MAVLink system id")
+    console.add_scenario_uav(p)
     p.add_argument("--link", action="append", metavar="URL", default=None,
                    help="pymavlink connection URL (udpin:, udpout:, tcpin:, tcp:, serial "
                         "device); repeat for several links, e.g. one for the companion and "
@@ -207,12 +186,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "#27627; 1.16 takes setpoints without thrust)")
     p.add_argument("--mode", default=None, metavar="MODE",
                    help="flight mode at start (default LOITER; px4: AUTO_LOITER or AUTO_RTL)")
-    p.add_argument("--signing-key", type=Path, metavar="FILE",
-                   help="MAVLink 2 signing: a file with the shared 32-byte key (raw, or 64 "
-                        "hex characters). Every frame sent is signed; unsigned, MAVLink 1, "
-                        "wrongly signed and replayed frames are counted and dropped")
-    p.add_argument("-v", "--verbose", action="count", default=0,
-                   help="more logging (-v INFO, -vv DEBUG)")
+    console.add_signing_key(p, "on every link")
+    console.add_verbosity(p)
     return p
 
 
@@ -460,19 +435,14 @@ def _recv_datagram(conn) -> tuple[bytes, tuple | None]:
     return data, address
 
 
+def _run(args: argparse.Namespace) -> int:
+    return SitlServer(SitlConfig.from_args(args)).run()
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    logging.basicConfig(
-        level={0: logging.WARNING, 1: logging.INFO}.get(args.verbose, logging.DEBUG),
-        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-    )
-    try:
-        server = SitlServer(SitlConfig.from_args(args))
-        return server.run()
-    except ProtocolError as exc:
-        print(f"relay-sitl: error: {exc}", file=sys.stderr)
-        return 2
+    args = build_parser().parse_args(argv)
+    console.setup_logging(console.log_level(args))
+    return console.run_main("relay-sitl", _run, args)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import logging
-import signal
 import sys
 import threading
 import time
@@ -27,24 +26,19 @@ from collections.abc import Callable
 
 from protocol import keys
 from protocol.errors import ProtocolError
+from protocol.links import cli as console
 from protocol.links.bus import Bus, ZenohBus
-from protocol.links.zenoh_config import zenoh_config
 
-__all__ = ["build_parser", "add_zenoh_arguments", "traffic_from_args", "config_from_args",
-           "BusSink", "install_signals", "serve", "main"]
+__all__ = ["build_parser", "traffic_from_args", "BusSink", "serve", "run", "main"]
 
 log = logging.getLogger(__name__)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="relay-ground",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-        allow_abbrev=False,
-    )
+    p = console.Parser(prog="relay-ground", description=__doc__)
     p.add_argument("--scenario", required=True, help="scenario file (format v1)")
-    add_zenoh_arguments(p)
+    console.add_fleet(p)
+    console.add_zenoh_options(p)
     p.add_argument("--rate-hz", type=float, default=None,
                    help="GPS fix rate (default: the scenario's traffic.gps_rate_hz)")
     p.add_argument("--truth-rate-hz", type=float, default=None,
@@ -62,23 +56,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="simulated seconds per wall-clock second (default 1)")
     p.add_argument("--summary-s", type=float, default=10.0,
                    help="wall-clock seconds between summary log lines (default 10)")
-    p.add_argument("-v", "--verbose", action="count", default=0,
-                   help="-v for DEBUG (INFO is the default)")
-    p.add_argument("-q", "--quiet", action="store_true", help="warnings and errors only")
+    console.add_verbosity(p, quiet=True)
     return p
-
-
-def add_zenoh_arguments(p: argparse.ArgumentParser) -> None:
-    """--fleet and the Zenoh flags that `config_from_args` reads (shared by the bridges)."""
-    p.add_argument("--fleet", default=keys.DEFAULT_FLEET, help="fleet name in the keys")
-    p.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT", default=[],
-                   help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
-    p.add_argument("--zenoh-listen", action="append", metavar="ENDPOINT", default=[],
-                   help="Zenoh endpoint to listen on (repeatable)")
-    p.add_argument("--zenoh-mode", choices=("peer", "client"), default=None,
-                   help="Zenoh session mode (default: the config's, else peer)")
-    p.add_argument("--zenoh-config", metavar="FILE", default=None,
-                   help="Zenoh JSON5 configuration file, applied before the flags above")
 
 
 def traffic_from_args(base, args: argparse.Namespace):
@@ -95,12 +74,6 @@ def traffic_from_args(base, args: argparse.Namespace):
     except ProtocolError as exc:
         flag = overrides.get(exc.path, (exc.path, None))[0]
         raise ProtocolError(flag, exc.message) from None
-
-
-def config_from_args(args: argparse.Namespace):
-    """The zenoh.Config of ``--zenoh-config``, ``--zenoh-mode`` and the endpoint flags."""
-    return zenoh_config(args.zenoh_config, args.zenoh_connect, args.zenoh_listen,
-                        mode=args.zenoh_mode)
 
 
 class BusSink:
@@ -152,19 +125,6 @@ def serve(publisher, stop: threading.Event, *, speedup: float = 1.0,
             worst_late_s = 0.0
 
 
-def install_signals(stop: threading.Event) -> None:
-    """SIGINT / SIGTERM set ``stop``; a second one exits at once (code 130)."""
-    def handler(signum, frame):  # noqa: ARG001 - the signal API's signature
-        if stop.is_set():
-            log.warning("second %s: exiting now", signal.Signals(signum).name)
-            raise SystemExit(130)
-        log.info("%s: stopping", signal.Signals(signum).name)
-        stop.set()
-
-    signal.signal(signal.SIGINT, handler)
-    signal.signal(signal.SIGTERM, handler)
-
-
 def run(args: argparse.Namespace, stop: threading.Event | None = None) -> int:
     import numpy as np
 
@@ -177,7 +137,7 @@ def run(args: argparse.Namespace, stop: threading.Event | None = None) -> int:
     stop = stop or threading.Event()
     scenario = load_scenario(args.scenario)
     traffic_params = traffic_from_args(scenario.traffic, args)
-    conf = config_from_args(args)
+    conf = console.zenoh_from_args(args)
     t_build = time.perf_counter()
     traffic = Traffic.from_scenario(scenario, np.random.default_rng(args.seed),
                                     traffic=traffic_params)
@@ -205,16 +165,7 @@ def run(args: argparse.Namespace, stop: threading.Event | None = None) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    level = logging.WARNING if args.quiet else (logging.DEBUG if args.verbose else logging.INFO)
-    logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    stop = threading.Event()
-    install_signals(stop)
-    try:
-        return run(args, stop)
-    except ProtocolError as exc:
-        print(f"relay-ground: error: {exc}", file=sys.stderr)
-        return 2
+    return console.serve_main(build_parser(), run, argv)
 
 
 if __name__ == "__main__":  # pragma: no cover

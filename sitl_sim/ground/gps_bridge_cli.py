@@ -36,24 +36,19 @@ from pathlib import Path
 
 from protocol import keys
 from protocol.errors import ProtocolError
+from protocol.links import cli as console
 from protocol.links.bus import ZenohBus
 from protocol.mavlink_input import WarnLimiter
-from sitl_sim.ground.cli import BusSink, add_zenoh_arguments, config_from_args, install_signals
+from sitl_sim.ground.cli import BusSink
 from sitl_sim.ground.gps_bridge import DEFAULT_MAX_ACCURACY_M, STAMP_SOURCES, GpsBridge
 from sitl_sim.ground.gpsd_client import GpsdClient, SourceLost, parse_endpoint
 from sitl_sim.ground.nmea import DEFAULT_UERE_M, NmeaReader
 from sitl_sim.ground.nmea_port import NmeaFile, NmeaPort, SourceEnded, is_url
 
 __all__ = ["build_parser", "make_source", "serve_source", "add_bridge_arguments",
-           "check_bridge_args", "check_positive", "OneLineParser", "configure_logging",
-           "run_bridge", "bridge_main", "run", "main"]
+           "check_bridge_args", "check_positive", "run_bridge", "run", "main"]
 
 log = logging.getLogger(__name__)
-
-
-class OneLineParser(argparse.ArgumentParser):
-    def error(self, message: str):
-        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
 
 
 def add_bridge_arguments(p: argparse.ArgumentParser) -> None:
@@ -69,14 +64,13 @@ def add_bridge_arguments(p: argparse.ArgumentParser) -> None:
                    help="at most one repeated warning of a kind per S seconds (default 10)")
     p.add_argument("--summary-s", type=float, default=30.0, metavar="S",
                    help="seconds between summary log lines (default 30)")
-    add_zenoh_arguments(p)
-    p.add_argument("-v", "--verbose", action="store_true", help="DEBUG logging")
-    p.add_argument("-q", "--quiet", action="store_true", help="warnings and errors only")
+    console.add_fleet(p)
+    console.add_zenoh_options(p)
+    console.add_verbosity(p, quiet=True)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = OneLineParser(prog="relay-gps-bridge", description=__doc__, allow_abbrev=False,
-                       formatter_class=argparse.RawDescriptionHelpFormatter,
+    p = console.Parser(prog="relay-gps-bridge", description=__doc__,
                        epilog="examples:\n"
                               "  relay-gps-bridge --id g1 --gpsd localhost\n"
                               "  relay-gps-bridge --id g2 --nmea /dev/ttyACM0 --baud 38400 "
@@ -187,14 +181,9 @@ def _summary(source, bridge: GpsBridge) -> None:
              f"; {source.name}: {extra}" if extra else "")
 
 
-def configure_logging(args: argparse.Namespace) -> None:
-    level = logging.WARNING if args.quiet else (logging.DEBUG if args.verbose else logging.INFO)
-    logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-
-
 def run_bridge(args: argparse.Namespace, source, stop: threading.Event, **bridge_kw) -> int:
     """Open the Zenoh bus and serve ``source`` through a `GpsBridge` until ``stop``."""
-    bus = ZenohBus(config_from_args(args))
+    bus = ZenohBus(console.zenoh_from_args(args))
     try:
         key = keys.ground_gps(args.fleet, args.id)
         bridge = GpsBridge(args.id, BusSink(bus), fleet=args.fleet,
@@ -216,21 +205,8 @@ def run(args: argparse.Namespace, stop: threading.Event) -> int:
     return run_bridge(args, source, stop, stamp=args.stamp)
 
 
-def bridge_main(parser: argparse.ArgumentParser, run_fn, argv: list[str] | None) -> int:
-    """Parse, configure logging and signals, run; a ProtocolError is one line, exit 2."""
-    args = parser.parse_args(argv)
-    configure_logging(args)
-    stop = threading.Event()
-    install_signals(stop)
-    try:
-        return run_fn(args, stop)
-    except ProtocolError as exc:
-        print(f"{parser.prog}: error: {exc}", file=sys.stderr)
-        return 2
-
-
 def main(argv: list[str] | None = None) -> int:
-    return bridge_main(build_parser(), run, argv)
+    return console.serve_main(build_parser(), run, argv)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -34,8 +34,10 @@ import threading
 import time
 from collections import Counter
 from collections.abc import Callable
+from dataclasses import KW_ONLY, dataclass, field
 
 from protocol.errors import ProtocolError
+from protocol.links import cli as console
 from protocol.links.mavlink import (
     LinkError,
     drain,
@@ -46,15 +48,8 @@ from protocol.links.mavlink import (
 from protocol.links.signing import load_signing_key
 from protocol.mavlink_input import FrameReader, WarnLimiter
 from protocol.signing import SigningVerifier, TimestampClock
+from sitl_sim.ground import gps_bridge_cli as bridge_cli
 from sitl_sim.ground.gps_bridge import NoFix, Reading
-from sitl_sim.ground.gps_bridge_cli import (
-    OneLineParser,
-    add_bridge_arguments,
-    bridge_main,
-    check_bridge_args,
-    check_positive,
-    run_bridge,
-)
 from sitl_sim.ground.gpsd_client import SourceLost
 from sitl_sim.ground.mavlink_bridge import DEFAULT_ACCURACY_M, MavlinkFixes
 from sitl_sim.ground.nmea import DEFAULT_UERE_M
@@ -67,14 +62,7 @@ _RX_BUDGET = 200  # reads per read() call
 _SILENCE_S = 5.0
 
 
-def _system(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if not 1 <= n <= 255:
-        raise argparse.ArgumentTypeError(f"must be in 1..255, got {n}")
-    return n
+_system = console.int_in(1, 255)  # a MAVLink system or component id
 
 
 def check_url(url: str) -> str:
@@ -85,8 +73,7 @@ def check_url(url: str) -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = OneLineParser(prog="relay-mavlink-bridge", description=__doc__, allow_abbrev=False,
-                       formatter_class=argparse.RawDescriptionHelpFormatter,
+    p = console.Parser(prog="relay-mavlink-bridge", description=__doc__,
                        epilog="examples:\n"
                               "  relay-mavlink-bridge --id g7 --mavlink udpin:0.0.0.0:14550\n"
                               "  relay-mavlink-bridge --id g8 --mavlink /dev/ttyUSB0 --baud "
@@ -108,31 +95,31 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--uere-m", type=float, default=DEFAULT_UERE_M, metavar="M",
                    help=f"UERE for GPS_RAW_INT's HDOP when it has no h_acc "
                         f"(default {DEFAULT_UERE_M:g})")
-    p.add_argument("--signing-key", metavar="FILE", default=None,
-                   help="accept only frames signed with this MAVLink 2 key")
-    add_bridge_arguments(p)
+    console.add_signing_key(p, "with the vehicle", signs=False)
+    bridge_cli.add_bridge_arguments(p)
     return p
 
 
+@dataclass(eq=False)
 class MavlinkSource:
     """One MAVLink link, checked frames in, `Reading`s out (the bridge's source shape)."""
 
-    def __init__(self, url: str, fixes: MavlinkFixes, *, baud: int = 57600,
-                 verifier: SigningVerifier | None = None, warn_interval_s: float = 10.0,
-                 unix_clock: Callable[[], float] = time.time,
-                 clock: Callable[[], float] = time.monotonic) -> None:
-        self.url = url
-        self.baud = baud
-        self.fixes = fixes
-        self.verifier = verifier
-        self.unix_clock = unix_clock
-        self.clock = clock
-        self.rejected: Counter = Counter()
-        self._warn = WarnLimiter(warn_interval_s)
-        self._conn = None
-        self._reader: FrameReader | None = None
-        self._last_position_s = 0.0
-        self._silence_reported_s = 0.0
+    url: str
+    fixes: MavlinkFixes
+    _: KW_ONLY
+    baud: int = 57600
+    verifier: SigningVerifier | None = None
+    warn_interval_s: float = 10.0
+    unix_clock: Callable[[], float] = time.time
+    clock: Callable[[], float] = time.monotonic
+    rejected: Counter = field(default_factory=Counter, init=False)  # dropped, by verdict
+    _conn: object = field(default=None, init=False, repr=False)
+    _reader: FrameReader | None = field(default=None, init=False, repr=False)
+    _last_position_s: float = field(default=0.0, init=False, repr=False)
+    _silence_reported_s: float = field(default=0.0, init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        self._warn = WarnLimiter(self.warn_interval_s)
 
     @property
     def name(self) -> str:
@@ -208,10 +195,10 @@ class MavlinkSource:
 
 
 def run(args: argparse.Namespace, stop: threading.Event) -> int:
-    check_bridge_args(args)
+    bridge_cli.check_bridge_args(args)
     check_url(args.mavlink)
     for flag in ("max_rate_hz", "accuracy_m", "uere_m"):
-        check_positive(f"--{flag.replace('_', '-')}", getattr(args, flag))
+        bridge_cli.check_positive(f"--{flag.replace('_', '-')}", getattr(args, flag))
     if args.baud <= 0:
         raise ProtocolError("--baud", f"must be > 0, got {args.baud}")
     verifier = None
@@ -222,7 +209,7 @@ def run(args: argparse.Namespace, stop: threading.Event) -> int:
                          default_accuracy_m=args.accuracy_m)
     source = MavlinkSource(args.mavlink, fixes, baud=args.baud, verifier=verifier,
                            warn_interval_s=args.warn_interval_s)
-    code = run_bridge(args, source, stop)
+    code = bridge_cli.run_bridge(args, source, stop)
     if source.rejected:
         log.info("frames dropped: %s", ", ".join(f"{k} {v}" for k, v in
                                                  sorted(source.rejected.items())))
@@ -230,7 +217,7 @@ def run(args: argparse.Namespace, stop: threading.Event) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    return bridge_main(build_parser(), run, argv)
+    return console.serve_main(build_parser(), run, argv)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -36,16 +36,15 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
+from protocol.links.cli import add_subcommand
+
 SUITES = ("comms", "planner", "input", "pruning", "fast")
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    p = sub.add_parser(
-        "bench",
-        help="benchmark the hot kernels (medians over repeats, one core)",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
+    p = add_subcommand(sub, "bench",
+                       "benchmark the hot kernels (medians over repeats, one core)",
+                       __doc__)
     p.add_argument("suite", choices=SUITES, help="which benchmark suite to run")
     p.add_argument("--repeats", type=int, default=5, help="timed repeats per figure (default 5)")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")

@@ -13,10 +13,9 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import logging
 import sys
 
-from protocol.errors import ProtocolError
+from protocol.links.cli import Parser, add_verbosity, log_level, run_main, setup_logging
 
 # Subcommand modules, in the order --help lists them.
 SUBCOMMANDS: tuple[str, ...] = (
@@ -32,26 +31,17 @@ SUBCOMMANDS: tuple[str, ...] = (
 )
 
 
-class _Parser(argparse.ArgumentParser):
-    """argparse without abbreviated options; the subcommands' parsers are of this class
-    too (argparse makes them with the class of their parent)."""
-
-    def __init__(self, *args, **kwargs) -> None:
-        kwargs.setdefault("allow_abbrev", False)
-        super().__init__(*args, **kwargs)
-
-
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(
+    parser = Parser(
         prog="relay-sim",
         description=(
             "Communication-relay UAVs over a city. Evaluate a scenario's network, place "
             "relays statically (PSO), generate cities, run whole missions over localhost "
             "or in fast time, reproduce the paper's experiments, and benchmark the kernels."
         ),
+        formatter_class=argparse.HelpFormatter,
     )
-    parser.add_argument("-v", "--verbose", action="count", default=0,
-                        help="more logging (-v INFO, -vv DEBUG)")
+    add_verbosity(parser)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for module_name in SUBCOMMANDS:
         module = importlib.import_module(module_name)
@@ -63,18 +53,12 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    logging.basicConfig(
-        level={0: logging.WARNING, 1: logging.INFO}.get(args.verbose, logging.DEBUG),
-        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-    )
+    setup_logging(log_level(args))
     if not getattr(args, "_run", None):
         parser.print_help()
         return 2
     try:
-        return int(args._run(args) or 0)
-    except ProtocolError as exc:
-        print(f"relay-sim {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+        return run_main(f"relay-sim {args.command}", lambda: int(args._run(args) or 0))
     except KeyboardInterrupt:
         print(f"relay-sim {args.command}: interrupted", file=sys.stderr)
         return 130

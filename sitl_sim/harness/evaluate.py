@@ -26,7 +26,8 @@ import logging
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
-from sitl_sim.scenarios import DEFAULT_SCENARIO
+from protocol.links.cli import add_subcommand
+from sitl_sim.scenarios import add_scenario_argument
 
 if TYPE_CHECKING:
     from companion.comms.network import NetworkEval, Obstructing
@@ -38,14 +39,10 @@ log = logging.getLogger(__name__)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    p = sub.add_parser(
-        "evaluate",
-        help="link weights, spanning tree and metrics of a scenario's start positions",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    p.add_argument("scenario", nargs="?", default=str(DEFAULT_SCENARIO),
-                   help=f"scenario file (default: the built-in {DEFAULT_SCENARIO.name})")
+    p = add_subcommand(sub, "evaluate",
+                       "link weights, spanning tree and metrics of a scenario's start positions",
+                       __doc__)
+    add_scenario_argument(p)
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     return p
 

@@ -52,6 +52,7 @@ import sys
 from pathlib import Path
 
 from protocol.errors import ProtocolError
+from protocol.links.cli import add_subcommand
 from sitl_sim.harness.executors import EXECUTORS
 
 __all__ = ["add_parser", "run", "NAMES"]
@@ -64,12 +65,9 @@ NAMES = ("all", "static-sample", "static-mc", "horizon", "baselines", "num-uavs"
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    p = sub.add_parser(
-        "experiment",
-        help="reproduce the paper's results (Sec. 5) and go past them",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
+    p = add_subcommand(sub, "experiment",
+                       "reproduce the paper's results (Sec. 5) and go past them",
+                       __doc__)
     p.add_argument("name", metavar="NAME", help=f"one of: {', '.join(NAMES)}")
     p.add_argument("--runs", type=int, default=None, metavar="R",
                    help="runs (scenes / scenarios) per setting (default: the paper's)")

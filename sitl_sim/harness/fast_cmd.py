@@ -21,6 +21,7 @@ import logging
 import sys
 from pathlib import Path
 
+from protocol.links.cli import add_subcommand
 from protocol.params import HORIZON_PRESETS_S, METRICS
 from sitl_sim.harness.mission import add_common_arguments, default_out_dir
 
@@ -30,12 +31,7 @@ log = logging.getLogger(__name__)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    p = sub.add_parser(
-        "fast",
-        help="run a whole mission in fast time, in one process",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
+    p = add_subcommand(sub, "fast", "run a whole mission in fast time, in one process", __doc__)
     add_common_arguments(p, default_duration_s=120.0)
     p.add_argument("--metric", choices=METRICS, default=None,
                    help="planning metric J_z (default: the scenario's)")

@@ -36,7 +36,7 @@ import numpy as np
 
 from sitl_sim.harness.diagnostics import UavDiagnostics
 from sitl_sim.harness.recorder import CommandStats, PeriodRecord, command_stats, series_means
-from sitl_sim.scenarios import DEFAULT_SCENARIO
+from sitl_sim.scenarios import add_scenario_argument
 
 if TYPE_CHECKING:
     from companion.comms.network import NetworkEval
@@ -254,8 +254,7 @@ def _positive_seconds(text: str) -> float:
 
 def add_common_arguments(p: argparse.ArgumentParser, *, default_duration_s: float) -> None:
     """SCENARIO --duration --out --seed --planner --autopilot, shared by `run` and `fast`."""
-    p.add_argument("scenario", nargs="?", default=str(DEFAULT_SCENARIO),
-                   help=f"scenario file (default: the built-in {DEFAULT_SCENARIO.name})")
+    add_scenario_argument(p)
     p.add_argument("--duration", type=_positive_seconds, default=default_duration_s,
                    metavar="S", help=f"mission length in seconds (default {default_duration_s:g})")
     p.add_argument("--out", type=Path, default=None, metavar="DIR",

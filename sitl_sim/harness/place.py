@@ -54,7 +54,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from protocol.errors import ProtocolError
-from sitl_sim.scenarios import DEFAULT_SCENARIO
+from protocol.links.cli import add_subcommand
+from sitl_sim.scenarios import add_scenario_argument
 
 if TYPE_CHECKING:
     import numpy as np
@@ -73,14 +74,10 @@ _MAX_UAV_ID = 255  # MAVLink system ids
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    p = sub.add_parser(
-        "place",
-        help="place relay UAVs statically by particle swarm optimisation (Sec. 4.1)",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    p.add_argument("scenario", nargs="?", default=str(DEFAULT_SCENARIO),
-                   help=f"scenario file (default: the built-in {DEFAULT_SCENARIO.name})")
+    p = add_subcommand(sub, "place",
+                       "place relay UAVs statically by particle swarm optimisation (Sec. 4.1)",
+                       __doc__)
+    add_scenario_argument(p)
     p.add_argument("--metric", default=None, metavar="{gmc,wcc,mgmc}",
                    help="the metric to minimise (default: the scenario's planner.metric)")
     p.add_argument("--seed", type=int, default=1, help="random seed (default 1)")

@@ -11,22 +11,17 @@ from __future__ import annotations
 
 import argparse
 import logging
-import signal
 import sys
 import threading
 
 from protocol.errors import ProtocolError
+from protocol.links.cli import add_subcommand, stop_on_signals
 
 log = logging.getLogger(__name__)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    p = sub.add_parser(
-        "router",
-        help="run a standalone Zenoh router (no zenohd needed)",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
+    p = add_subcommand(sub, "router", "run a standalone Zenoh router (no zenohd needed)", __doc__)
     p.add_argument("--listen", action="append", default=[], metavar="EP",
                    help="endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable; "
                         "default tcp/127.0.0.1:7447 when no --config is given)")
@@ -55,14 +50,7 @@ def run(args: argparse.Namespace) -> int:
 
     conf = build_config(args)
     stop = threading.Event()
-
-    def on_signal(signum, _frame) -> None:
-        if stop.is_set():  # a second signal forces the exit
-            sys.exit(130)
-        stop.set()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    stop_on_signals(stop)  # a second signal forces the exit
     try:
         session = zenoh.open(conf)
     except zenoh.ZError as exc:

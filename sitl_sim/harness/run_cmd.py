@@ -63,6 +63,7 @@ import numpy as np
 
 from protocol import keys
 from protocol.errors import ProtocolError
+from protocol.links.cli import add_fleet, add_subcommand
 from sitl_sim.harness.diagnostics import ReportLog
 from sitl_sim.harness.mission import add_common_arguments, default_out_dir, planner_seed
 
@@ -570,17 +571,14 @@ and every process's log (logs/).
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    p = sub.add_parser(
-        "run",
-        help="run a whole mission over localhost as real processes",
-        description=RUN_DESCRIPTION,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
+    p = add_subcommand(sub, "run",
+                       "run a whole mission over localhost as real processes",
+                       RUN_DESCRIPTION)
     add_common_arguments(p, default_duration_s=60.0)
     p.add_argument("--zenoh-router", action="append", default=[], metavar="EP",
                    help="use this external zenohd router (e.g. tcp/10.0.0.1:7447) instead of "
                         "the embedded one; repeat to spread the companions over several")
-    p.add_argument("--fleet", default=keys.DEFAULT_FLEET, help="fleet name in the Zenoh keys")
+    add_fleet(p)
     p.add_argument("--no-plots", action="store_true", help="skip map.png and metrics.png")
     return p
 

@@ -47,6 +47,7 @@ from pathlib import Path
 from typing import Any
 
 from protocol.errors import ProtocolError
+from protocol.links.cli import add_subcommand
 
 __all__ = ["FIGURES_VERSION", "NAME_RE", "check_name", "check_value", "load_figures",
            "merge_figures", "prune_figures", "render", "typed_figures", "used_names",
@@ -250,12 +251,9 @@ def typed_figures(template: str) -> list[tuple[int, str]]:
 
 # -- the command ----------------------------------------------------------------------
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    p = sub.add_parser(
-        "safety-report",
-        help="render docs/SAFETY.md from the figures the hardening tests measured",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
+    p = add_subcommand(sub, "safety-report",
+                       "render docs/SAFETY.md from the figures the hardening tests measured",
+                       __doc__)
     p.add_argument("--figures", type=Path, default=DEFAULT_FIGURES, metavar="FILE",
                    help=f"the recorded figures (default {DEFAULT_FIGURES.relative_to(_ROOT)})")
     p.add_argument("--template", type=Path, default=DEFAULT_TEMPLATE, metavar="FILE",

@@ -29,6 +29,7 @@ import sys
 from pathlib import Path
 
 from protocol.errors import ProtocolError
+from protocol.links.cli import add_subcommand
 
 __all__ = ["add_parser", "run", "params_from_args"]
 
@@ -45,12 +46,7 @@ _FLAGS = {"size_m": "--size-m", "n_buildings": "--buildings", "n_ground": "--gro
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    p = sub.add_parser(
-        "scenario",
-        help="generate a seeded grid-city scenario file",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
+    p = add_subcommand(sub, "scenario", "generate a seeded grid-city scenario file", __doc__)
     p.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
     p.add_argument("--uavs", type=int, default=3, help="number of UAVs (default 3)")
     p.add_argument("--ground", type=int, default=12, help="number of ground vehicles (12)")

@@ -25,7 +25,7 @@ Randomness comes only from the generator passed in.
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import KW_ONLY, dataclass, field
 
 import numpy as np
 
@@ -88,21 +88,22 @@ def _text(obj: object) -> bytes:
     return json.dumps(obj, separators=(",", ":")).encode()
 
 
+@dataclass(eq=False)
 class Fuzzer:
     """Draws bad inputs (module docstring) from ``rng``."""
 
-    def __init__(self, rng: np.random.Generator, *, fleet: str, origin: Origin,
-                 vehicles: tuple[str, ...], peer_id: int, fleet_ids: tuple[int, ...],
-                 own_id: int) -> None:
-        self.rng = rng
-        self.fleet = fleet
-        self.origin = origin
-        self.vehicles = vehicles
-        self.peer_id = peer_id
-        self.own_id = own_id
-        self.fleet_ids = fleet_ids
-        self.silent_ids = tuple(i for i in fleet_ids if i not in (own_id, peer_id))
-        self._n = 0
+    rng: np.random.Generator
+    _: KW_ONLY
+    fleet: str
+    origin: Origin
+    vehicles: tuple[str, ...]
+    peer_id: int
+    fleet_ids: tuple[int, ...]
+    own_id: int
+    _n: int = field(default=0, init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        self.silent_ids = tuple(i for i in self.fleet_ids if i not in (self.own_id, self.peer_id))
 
     # -- helpers --------------------------------------------------------------------
     def _pick(self, seq):
