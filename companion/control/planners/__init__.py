@@ -3,8 +3,8 @@
     planner = make_planner("ga")
     result = planner.plan(problem, rng, budget_s=0.4)
 
-Every planner implements `Planner.plan` and returns a `PlanResult` (see
-`companion.control.planners.base`).
+Every planner implements `Planner.search` (`Planner.plan` starts its budget) and returns
+a `PlanResult` (see `companion.control.planners.base`).
 """
 
 from __future__ import annotations

@@ -141,11 +141,12 @@ def make_result(
 
 
 class Planner(ABC):
-    """Chooses one UAV's command sequence for one control step."""
+    """Chooses one UAV's command sequence for one control step.
+
+    A planner implements `search`; `plan` starts the budget and calls it."""
 
     name: ClassVar[str]
 
-    @abstractmethod
     def plan(
         self,
         problem: PlanningProblem,
@@ -155,6 +156,12 @@ class Planner(ABC):
         clock: Clock = time.perf_counter,
     ) -> PlanResult:
         """The best plan found for ``problem`` within ``budget_s`` seconds of ``clock``."""
+        return self.search(problem, rng, Budget(budget_s, clock))
+
+    @abstractmethod
+    def search(self, problem: PlanningProblem, rng: np.random.Generator | None,
+               budget: Budget) -> PlanResult:
+        """The best plan found for ``problem`` before ``budget`` expires."""
 
 
 def require_rng(name: str, rng: object) -> np.random.Generator:

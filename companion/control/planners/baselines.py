@@ -17,14 +17,12 @@ J_d and a predicted trajectory like any planner's.
 from __future__ import annotations
 
 import logging
-import time
 
 import numpy as np
 
 from companion.control.nmpc_cost import PlanningProblem
 from companion.control.planners.base import (
     Budget,
-    Clock,
     Planner,
     PlanResult,
     make_result,
@@ -41,15 +39,8 @@ class RandomPlanner(Planner):
 
     name = "random"
 
-    def plan(
-        self,
-        problem: PlanningProblem,
-        rng: np.random.Generator | None = None,
-        *,
-        budget_s: float | None = None,
-        clock: Clock = time.perf_counter,
-    ) -> PlanResult:
-        budget = Budget(budget_s, clock)
+    def search(self, problem: PlanningProblem, rng: np.random.Generator | None,
+               budget: Budget) -> PlanResult:
         rng = require_rng(self.name, rng)
         seq = problem.grid.random_walk(problem.previous_level, problem.n_steps, rng)[0]
         return make_result(self.name, problem, seq, 1, budget, "baseline")
@@ -66,15 +57,8 @@ class LoiterPlanner(Planner):
                              f"got {direction!r}")
         self.direction = direction
 
-    def plan(
-        self,
-        problem: PlanningProblem,
-        rng: np.random.Generator | None = None,
-        *,
-        budget_s: float | None = None,
-        clock: Clock = time.perf_counter,
-    ) -> PlanResult:
-        budget = Budget(budget_s, clock)
+    def search(self, problem: PlanningProblem, rng: np.random.Generator | None,
+               budget: Budget) -> PlanResult:
         target = self.direction * problem.grid.max_level
         steps = np.arange(1, problem.n_steps + 1)
         gap = target - problem.previous_level
@@ -87,14 +71,7 @@ class HoldPlanner(Planner):
 
     name = "none"
 
-    def plan(
-        self,
-        problem: PlanningProblem,
-        rng: np.random.Generator | None = None,
-        *,
-        budget_s: float | None = None,
-        clock: Clock = time.perf_counter,
-    ) -> PlanResult:
-        budget = Budget(budget_s, clock)
+    def search(self, problem: PlanningProblem, rng: np.random.Generator | None,
+               budget: Budget) -> PlanResult:
         seq = np.full(problem.n_steps, problem.previous_level, dtype=np.int64)
         return make_result(self.name, problem, seq, 1, budget, "baseline")

@@ -12,12 +12,11 @@ penalised cost, so an unsafe sequence (issue 11) never beats a safe one. Stop re
 from __future__ import annotations
 
 import logging
-import time
 
 import numpy as np
 
 from companion.control.nmpc_cost import PlanningProblem
-from companion.control.planners.base import Budget, Clock, Planner, PlanResult, make_result
+from companion.control.planners.base import Budget, Planner, PlanResult, make_result
 
 __all__ = ["ExhaustivePlanner"]
 
@@ -34,15 +33,8 @@ class ExhaustivePlanner(Planner):
             raise ValueError(f"chunk: must be an integer >= 1, got {chunk!r}")
         self.chunk = chunk
 
-    def plan(
-        self,
-        problem: PlanningProblem,
-        rng: np.random.Generator | None = None,
-        *,
-        budget_s: float | None = None,
-        clock: Clock = time.perf_counter,
-    ) -> PlanResult:
-        budget = Budget(budget_s, clock)
+    def search(self, problem: PlanningProblem, rng: np.random.Generator | None,
+               budget: Budget) -> PlanResult:
         seqs = problem.sequences
         best, best_cost, evaluations = 0, np.inf, 0
         stop = "exhausted"

@@ -46,7 +46,6 @@ from __future__ import annotations
 
 import logging
 import math
-import time
 
 import numpy as np
 from numba import njit
@@ -55,7 +54,6 @@ from companion.control.command_grid import MOVES
 from companion.control.nmpc_cost import PlanningProblem, _leaf_index_kernel
 from companion.control.planners.base import (
     Budget,
-    Clock,
     Planner,
     PlanResult,
     make_result,
@@ -312,15 +310,8 @@ class GaPlanner(Planner):
             raise ValueError(f"params: expected PlannerParams or None, got {params!r}")
         self.params = params
 
-    def plan(
-        self,
-        problem: PlanningProblem,
-        rng: np.random.Generator | None = None,
-        *,
-        budget_s: float | None = None,
-        clock: Clock = time.perf_counter,
-    ) -> PlanResult:
-        budget = Budget(budget_s, clock)
+    def search(self, problem: PlanningProblem, rng: np.random.Generator | None,
+               budget: Budget) -> PlanResult:
         rng = require_rng(self.name, rng)
         p = self.params or problem.planner
         m, n_g, b = p.population, p.generations, p.fitness_exponent
