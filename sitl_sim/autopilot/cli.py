@@ -55,15 +55,9 @@ from pathlib import Path
 
 from protocol.errors import ProtocolError
 from protocol.links import cli as console
+from protocol.links import mavlink
 from protocol.links.logs import DropWarner
-from protocol.links.mavlink import (
-    LinkError,
-    check_mavlink_url,
-    drain,
-    is_datagram_link,
-    open_connection,
-    parse_mavlink_url,
-)
+from protocol.links.mavlink import LinkError
 from protocol.links.signing import LinkSigning, load_signing_key
 from protocol.mavlink_commands import mode_number
 from protocol.mavlink_input import Frame, FrameReader, Verdict
@@ -94,7 +88,7 @@ def default_link(uav_id: int) -> str:
 
 def check_link_url(url: str) -> str:
     """Validate a pymavlink connection URL; raise `LinkError` naming ``--link`` if bad."""
-    return check_mavlink_url(url, "--link", **_URL_RULES)
+    return mavlink.check_mavlink_url(url, "--link", **_URL_RULES)
 
 
 def _wind(text: str) -> tuple[float, float]:
@@ -280,13 +274,13 @@ class SitlServer:
                      self._signing.timestamp_file)
             verifier = self._signing.verifier()
         for url in cfg.links:
-            conn = open_connection(parse_mavlink_url(url, "--link", **_URL_RULES), "--link",
-                                   source_system=cfg.uav_id,
-                                   source_component=ap_config.component_id)
+            parsed = mavlink.parse_mavlink_url(url, "--link", **_URL_RULES)
+            conn = mavlink.open_connection(parsed, "--link", source_system=cfg.uav_id,
+                                           source_component=ap_config.component_id)
             if self._signing is not None:
                 self._signing.sign_outgoing(conn.mav, link_id=len(self._links))
             self._links.append(conn)
-            self._readers.append(FrameReader(verifier, datagrams=is_datagram_link(conn)))
+            self._readers.append(FrameReader(verifier, datagrams=mavlink.is_datagram_link(conn)))
             log.info("link %d: %s", len(self._links) - 1, url)
         if cfg.tlog_path is not None:
             try:
@@ -366,7 +360,7 @@ class SitlServer:
         else:
             def recv():
                 return conn.recv(_CHUNK), None
-        for data, address in drain(recv, _RX_BUDGET, what=f"link {i}"):
+        for data, address in mavlink.drain(recv, _RX_BUDGET, what=f"link {i}"):
             frames = reader.feed(bytes(data), time.time())
             if signed_server and any(f.verdict in _KEY_PROVEN for f in frames):
                 # Signed with the key: this address may hear the telemetry from now on.

@@ -38,13 +38,7 @@ from dataclasses import KW_ONLY, dataclass, field
 
 from protocol.errors import ProtocolError
 from protocol.links import cli as console
-from protocol.links.mavlink import (
-    LinkError,
-    drain,
-    is_datagram_link,
-    open_connection,
-    parse_mavlink_url,
-)
+from protocol.links import mavlink
 from protocol.links.signing import load_signing_key
 from protocol.mavlink_input import FrameReader, WarnLimiter
 from protocol.signing import SigningVerifier, TimestampClock
@@ -68,7 +62,7 @@ _system = console.int_in(1, 255)  # a MAVLink system or component id
 def check_url(url: str) -> str:
     """``url`` if it is a network URL with a port or a serial device, else ProtocolError.
     The host need not resolve yet: the bridge retries a link that is not there."""
-    parse_mavlink_url(url, "--mavlink", resolve=False)
+    mavlink.parse_mavlink_url(url, "--mavlink", resolve=False)
     return url
 
 
@@ -131,12 +125,12 @@ class MavlinkSource:
 
     def open(self) -> None:
         try:
-            self._conn = open_connection(parse_mavlink_url(self.url, resolve=False),
-                                         baud=self.baud, source_system=255,
-                                         autoreconnect=False)
-        except LinkError as exc:  # pymavlink's OSError, SerialException, ValueError
+            url = mavlink.parse_mavlink_url(self.url, resolve=False)
+            self._conn = mavlink.open_connection(url, baud=self.baud, source_system=255,
+                                                 autoreconnect=False)
+        except mavlink.LinkError as exc:  # pymavlink's OSError, SerialException, ValueError
             raise SourceLost(exc.message) from None
-        self._reader = FrameReader(self.verifier, datagrams=is_datagram_link(self._conn))
+        self._reader = FrameReader(self.verifier, datagrams=mavlink.is_datagram_link(self._conn))
         self._last_position_s = self._silence_reported_s = self.clock()
 
     def close(self) -> None:
@@ -161,8 +155,8 @@ class MavlinkSource:
 
         out: list[Reading] = []
         reads = 0
-        for data, _ in drain(lambda: (conn.recv(), None), _RX_BUDGET if ready else 0,
-                             on_error=lost):
+        for data, _ in mavlink.drain(lambda: (conn.recv(), None), _RX_BUDGET if ready else 0,
+                                     on_error=lost):
             reads += 1
             out += self._frames(bytes(data))
         if ready and reads == 0 and self.url.startswith("tcp"):
