@@ -54,15 +54,10 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from protocol.errors import ProtocolError
+from protocol.links import cli as console
+from protocol.links import mavlink
 from protocol.links.logs import DropWarner
-from protocol.links.mavlink import (
-    LinkError,
-    check_mavlink_url,
-    drain,
-    is_datagram_link,
-    open_connection,
-    parse_mavlink_url,
-)
+from protocol.links.mavlink import LinkError
 from protocol.links.signing import LinkSigning, load_signing_key
 from protocol.mavlink_commands import mode_number
 from protocol.mavlink_input import Frame, FrameReader, Verdict
@@ -93,7 +88,7 @@ def default_link(uav_id: int) -> str:
 
 def check_link_url(url: str) -> str:
     """Validate a pymavlink connection URL; raise `LinkError` naming ``--link`` if bad."""
-    return check_mavlink_url(url, "--link", **_URL_RULES)
+    return mavlink.check_mavlink_url(url, "--link", **_URL_RULES)
 
 
 def _wind(text: str) -> tuple[float, float]:
@@ -114,16 +109,6 @@ def _speedup(text: str) -> float:
     if not (math.isfinite(k) and 0 < k <= 1000):
         raise argparse.ArgumentTypeError(f"must be in (0, 1000], got {text!r}")
     return k
-
-
-def _uav_id(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if not 1 <= n <= 255:
-        raise argparse.ArgumentTypeError(f"must be in 1..255 (the MAVLink system id), got {n}")
-    return n
 
 
 def initial_mode(profile: str, text: str):
@@ -149,15 +134,8 @@ def initial_mode(profile: str, text: str):
     return mode
 
 
-class _OneLineParser(argparse.ArgumentParser):
-    """argparse that reports a bad flag in one line (and exits 2)."""
-
-    def error(self, message: str):
-        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
-
-
 def build_parser() -> argparse.ArgumentParser:
-    p = _OneLineParser(
+    p = console.Parser(
         prog="relay-sitl",
         description=(
             "Fixed-wing autopilot stand-in that speaks MAVLink 2 like ArduPlane (--profile\n"
@@ -179,13 +157,8 @@ def build_parser() -> argparse.ArgumentParser:
             "A link udpout:127.0.0.1:14550 is what QGroundControl listens for; with MAVProxy\n"
             "use mavproxy.py --master udpin:127.0.0.1:14550."
         ),
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-        allow_abbrev=False,
     )
-    p.add_argument("--scenario", required=True, type=Path, metavar="FILE",
-                   help="scenario JSON file (format v1)")
-    p.add_argument("--uav-id", required=True, type=_uav_id, metavar="N",
-                   help="which UAV of the scenario to fly; also its MAVLink system id")
+    console.add_scenario_uav(p)
     p.add_argument("--link", action="append", metavar="URL", default=None,
                    help="pymavlink connection URL (udpin:, udpout:, tcpin:, tcp:, serial "
                         "device); repeat for several links, e.g. one for the companion and "
@@ -207,12 +180,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "#27627; 1.16 takes setpoints without thrust)")
     p.add_argument("--mode", default=None, metavar="MODE",
                    help="flight mode at start (default LOITER; px4: AUTO_LOITER or AUTO_RTL)")
-    p.add_argument("--signing-key", type=Path, metavar="FILE",
-                   help="MAVLink 2 signing: a file with the shared 32-byte key (raw, or 64 "
-                        "hex characters). Every frame sent is signed; unsigned, MAVLink 1, "
-                        "wrongly signed and replayed frames are counted and dropped")
-    p.add_argument("-v", "--verbose", action="count", default=0,
-                   help="more logging (-v INFO, -vv DEBUG)")
+    console.add_signing_key(p, "on every link")
+    console.add_verbosity(p)
     return p
 
 
@@ -305,13 +274,13 @@ class SitlServer:
                      self._signing.timestamp_file)
             verifier = self._signing.verifier()
         for url in cfg.links:
-            conn = open_connection(parse_mavlink_url(url, "--link", **_URL_RULES), "--link",
-                                   source_system=cfg.uav_id,
-                                   source_component=ap_config.component_id)
+            parsed = mavlink.parse_mavlink_url(url, "--link", **_URL_RULES)
+            conn = mavlink.open_connection(parsed, "--link", source_system=cfg.uav_id,
+                                           source_component=ap_config.component_id)
             if self._signing is not None:
                 self._signing.sign_outgoing(conn.mav, link_id=len(self._links))
             self._links.append(conn)
-            self._readers.append(FrameReader(verifier, datagrams=is_datagram_link(conn)))
+            self._readers.append(FrameReader(verifier, datagrams=mavlink.is_datagram_link(conn)))
             log.info("link %d: %s", len(self._links) - 1, url)
         if cfg.tlog_path is not None:
             try:
@@ -391,7 +360,7 @@ class SitlServer:
         else:
             def recv():
                 return conn.recv(_CHUNK), None
-        for data, address in drain(recv, _RX_BUDGET, what=f"link {i}"):
+        for data, address in mavlink.drain(recv, _RX_BUDGET, what=f"link {i}"):
             frames = reader.feed(bytes(data), time.time())
             if signed_server and any(f.verdict in _KEY_PROVEN for f in frames):
                 # Signed with the key: this address may hear the telemetry from now on.
@@ -460,19 +429,14 @@ def _recv_datagram(conn) -> tuple[bytes, tuple | None]:
     return data, address
 
 
+def _run(args: argparse.Namespace) -> int:
+    return SitlServer(SitlConfig.from_args(args)).run()
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    logging.basicConfig(
-        level={0: logging.WARNING, 1: logging.INFO}.get(args.verbose, logging.DEBUG),
-        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-    )
-    try:
-        server = SitlServer(SitlConfig.from_args(args))
-        return server.run()
-    except ProtocolError as exc:
-        print(f"relay-sitl: error: {exc}", file=sys.stderr)
-        return 2
+    args = build_parser().parse_args(argv)
+    console.setup_logging(console.log_level(args))
+    return console.run_main("relay-sitl", _run, args)
 
 
 if __name__ == "__main__":  # pragma: no cover
