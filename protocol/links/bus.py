@@ -305,6 +305,9 @@ class InMemoryNetwork:
         self._live_subs: list[tuple[object, object, LivelinessHandler]] = []
         self._tokens: list[tuple[object, str]] = []  # (bus, key)
         self.published: list[tuple[str, bytes]] = []
+        # key -> the subscriptions it matches, rebuilt when the subscriptions change: a
+        # publish costs one dict lookup, not a key-expression match per subscriber.
+        self._routes: dict[str, list[tuple[object, DataHandler]]] = {}
 
     def bus(self) -> InMemoryBus:
         return InMemoryBus(self)
@@ -312,11 +315,24 @@ class InMemoryNetwork:
     def alive_keys(self) -> list[str]:
         return [key for _, key in self._tokens]
 
+    def _route(self, key: str) -> list[tuple[object, DataHandler]]:
+        """The subscriptions ``key`` reaches (BusError for a key that is not concrete)."""
+        route = self._routes.get(key)
+        if route is None:
+            _concrete_key(key, "publish key")
+            route = [(bus, handler) for bus, ke, handler in self._subs if ke.intersects(key)]
+            self._routes[key] = route
+        return route
+
+    def _set_subs(self, subs: list) -> None:
+        self._subs = subs
+        self._routes.clear()
+
     def _publish(self, key: str, payload: bytes) -> None:
+        route = self._route(key)
         self.published.append((key, payload))
-        for bus, ke, handler in list(self._subs):
-            if ke.intersects(key):
-                bus._deliver(handler, key, payload)
+        for bus, handler in route:
+            bus._deliver(handler, key, payload)
 
     def _token_event(self, key: str, alive: bool) -> None:
         for bus, ke, handler in list(self._live_subs):
@@ -324,7 +340,7 @@ class InMemoryNetwork:
                 bus._guard.call(handler, key, alive)
 
     def _remove_bus(self, bus: object) -> None:
-        self._subs = [s for s in self._subs if s[0] is not bus]
+        self._set_subs([s for s in self._subs if s[0] is not bus])
         self._live_subs = [s for s in self._live_subs if s[0] is not bus]
         gone = [key for owner, key in self._tokens if owner is bus]
         self._tokens = [t for t in self._tokens if t[0] is not bus]
@@ -356,15 +372,14 @@ class InMemoryBus:
 
     def publish(self, key: str, payload: bytes) -> None:
         self._check_open()
-        _concrete_key(key, "publish key")
-        self.network._publish(key, bytes(payload))
+        self.network._publish(key, bytes(payload))  # the key is checked once, when routed
 
     def subscribe(self, keyexpr: str, handler: DataHandler) -> Subscription:
         self._check_open()
         entry = (self, _key_expr(keyexpr, "subscribe key expression"), handler)
-        self.network._subs.append(entry)
-        return _MemEntity(lambda: self.network._subs.remove(entry)
-                          if entry in self.network._subs else None)
+        net = self.network
+        net._set_subs([*net._subs, entry])
+        return _MemEntity(lambda: net._set_subs([s for s in net._subs if s is not entry]))
 
     def declare_token(self, key: str) -> Token:
         self._check_open()
