@@ -89,12 +89,17 @@ class ControlCycle:
         self.overruns = 0  # ticks whose plan could not start: the one before still ran
         self._future: Future | None = None
         self._request: PlanRequest | None = None
+        self._plan_tick_s = 0.0  # the tick the plan with the runner started at
         self._to_report = 1  # ticks until the next report: the first tick reports
 
     @property
     def planning(self) -> bool:
         """A plan is with the runner and not collected yet."""
         return self._future is not None
+
+    def plan_age_s(self, now_s: float) -> float | None:
+        """How long the plan with the runner has been running (None: no plan is)."""
+        return None if self._future is None else now_s - self._plan_tick_s
 
     def tick(self, tick_s: float, index: int) -> CycleOutput:
         """Tick ``index`` at ``tick_s`` (UNIX seconds): steps 1-5 of the module docstring."""
@@ -146,6 +151,7 @@ class ControlCycle:
         if self.wrap_job is not None:
             job = self.wrap_job(job)
         self._request = request
+        self._plan_tick_s = tick_s
         self._future = self.runner.submit(job)
 
     def collect(self) -> PlanOutput | None:

@@ -86,6 +86,7 @@ from companion.daemon.autopilot_link import AutopilotLink
 from companion.daemon.config import ConfigError, DaemonConfig
 from companion.daemon.fault import FaultInjection
 from companion.daemon.inbox import Inbox
+from companion.daemon.notify import Notifier
 from companion.tracking import kalman
 from protocol import keys
 from protocol.errors import ProtocolError
@@ -104,6 +105,8 @@ _WAITING_LOG_S = 5.0
 _PLAN_WAIT_S = 1.0  # at shutdown, the longest wait for a running plan
 _INPUT_MARGIN_S = 0.005  # input work stops this long before the next tick is due
 _IDENTITY_TIMEOUT_S = 2.0  # longest wait for the answer to "is this UAV alive?"
+# A plan running this many control periods is stuck: the systemd watchdog pings stop.
+_STUCK_PLAN_PERIODS = 4
 
 
 class IdentityConflict(ProtocolError):
@@ -195,9 +198,11 @@ class CompanionService:
         unix_clock: Callable[[], float] = time.time,
         fault: FaultInjection | None = None,
         takeover: bool = False,
+        notifier: Notifier | None = None,
     ) -> None:
         self.config = config
         self.fault = fault
+        self.notifier = notifier if notifier is not None else Notifier()
         self.takeover = bool(takeover)
         self._bus_factory = bus_factory
         self._link_factory = link_factory
@@ -309,6 +314,11 @@ class CompanionService:
         gc.collect()
         gc.freeze()
         self._started = True
+        self.notifier.ready(f"UAV {cfg.uav_id} ready: fleet {cfg.policy.fleet}, "
+                            f"MAVLink {cfg.mavlink_url}")
+        if self.notifier.watchdog_enabled:
+            log.info("systemd watchdog: WATCHDOG=1 every %.1f s from ticks on time while "
+                     "the planner is not stuck", self.notifier.watchdog_interval_s)
         log.info("relay-companion UAV %d ready: fleet %r, MAVLink %s, command style %s, "
                  "token %s; input held at most %.0f MiB", cfg.uav_id, cfg.policy.fleet,
                  cfg.mavlink_url, f"{cfg.policy.autopilot} {cfg.policy.style}", core.token_key,
@@ -365,6 +375,7 @@ class CompanionService:
                 else:
                     out = self.cycle.tick(self.unix(next_tick), self._tick_index)
                     self._log_tick(out.tick)
+                    self._watchdog(next_tick, period)
                     self._tick_index += 1
                     next_tick = t0 + self._tick_index * period
                 self._input_spent_s = 0.0  # a new control period: a new input budget
@@ -374,6 +385,14 @@ class CompanionService:
                 next_counters = now + self.config.counters_period_s
             wake = min(next_tick, core.next_setpoint_s - self._unix_offset_s)  # px4 stream
             self.link.wait(min(_MAX_WAIT_S, max(0.0, wake - self._clock())))
+
+    def _watchdog(self, tick_mono: float, period: float) -> None:
+        """WATCHDOG=1 (at systemd's cadence) from a tick that ran on time, unless the
+        plan in the worker thread has run for ``_STUCK_PLAN_PERIODS`` periods: a stuck
+        planner, or a stalled loop, stops the pings and systemd restarts the process."""
+        age_s = self.cycle.plan_age_s(self.unix(tick_mono))
+        if age_s is None or age_s <= _STUCK_PLAN_PERIODS * period:
+            self.notifier.watchdog(tick_mono)
 
     def _prepare_failed(self, tick: int) -> None:
         self.counters.handler_errors += 1
@@ -458,6 +477,7 @@ class CompanionService:
         extra = dict(self.counters.__dict__)
         # Ticks that came while the previous plan was still running.
         extra["plans_overrun"] = self.cycle.overruns if self.cycle is not None else 0
+        extra["notify_errors"] = self.notifier.errors
         extra.update(self._inbox.shed())
         extra["inbox_peak_kib"] = self._inbox.peak_bytes // 1024
         link = getattr(self.link, "counters", None)
@@ -487,6 +507,7 @@ class CompanionService:
         log.info("counters: %s", text or "all zero")
 
     def shutdown(self) -> None:
+        self.notifier.stopping()
         if self._runner is not None:
             self._runner.shutdown(wait=not self.force_exit)
         if self._started:
@@ -510,5 +531,6 @@ class CompanionService:
         if self.link is not None:
             self.link.close()
             self.link = None
+        self.notifier.close()
         if self._started:
             log.info("relay-companion UAV %d stopped", self.config.uav_id)

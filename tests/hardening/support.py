@@ -87,11 +87,12 @@ def zenoh_listen() -> str:
 
 # -- processes ------------------------------------------------------------------------
 class Proc:
-    def __init__(self, args: list[str], log_path: Path, name: str) -> None:
+    def __init__(self, args: list[str], log_path: Path, name: str,
+                 env: dict[str, str] | None = None) -> None:
         self.args = args
         self.log_path = Path(log_path)
         self.name = name
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        env = dict(os.environ, PYTHONUNBUFFERED="1", **(env or {}))
         with open(self.log_path, "wb") as log_file:
             self.popen = subprocess.Popen(args, cwd=ROOT, env=env, stdout=log_file,
                                           stderr=subprocess.STDOUT)
@@ -152,13 +153,14 @@ def sitl(tmp: Path, scenario: Path, links: list[str], *extra: str, uav_id: int =
 
 
 def companion(tmp: Path, scenario: Path, port: int | str, *extra: str, uav_id: int = 1,
-              name: str = "companion", zenoh: tuple[str, ...] | None = None) -> Proc:
+              name: str = "companion", zenoh: tuple[str, ...] | None = None,
+              env: dict[str, str] | None = None) -> Proc:
     """relay-companion listening on udpin:127.0.0.1:PORT (or on the URL ``port``)."""
     url = port if isinstance(port, str) else f"udpin:127.0.0.1:{port}"
     args = [RELAY_COMPANION, "--scenario", str(scenario), "--uav-id", str(uav_id),
             "--mavlink", url]
     args += list(zenoh) if zenoh is not None else ["--zenoh-listen", zenoh_listen()]
-    return Proc(args + list(extra), tmp / f"{name}.log", name)
+    return Proc(args + list(extra), tmp / f"{name}.log", name, env=env)
 
 
 def stop_all(procs) -> None:
