@@ -9,6 +9,7 @@ import socket
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from companion.daemon.notify import Notifier
@@ -104,7 +105,7 @@ def test_relay_companion_notifies_ready_pings_the_watchdog_and_stops_when_its_pl
     before = [t for t in pings if t < hang_after_s]
     # Every 0.5 s (half of WATCHDOG_USEC) while the planner works...
     assert len(before) >= 0.8 * hang_after_s / 0.5, pings
-    gaps = [b - a for a, b in zip(before, before[1:])]
+    gaps = np.diff(before)
     assert max(gaps) < 1.0, gaps  # never a gap that would let a 1 s watchdog fire
     # ... and none once the plan has been stuck for 4 control periods (2 s).
     assert pings and max(pings) < hang_after_s + 2.0 + 1.0, pings
