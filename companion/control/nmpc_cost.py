@@ -73,7 +73,7 @@ MAX_TREE_NODES = 300_000
 # dear: by default it runs when n_fixed * sqrt(buildings) >= _PRUNE_MIN_WORK (never
 # without buildings; from 22 fixed nodes with 3,000 buildings, 70 with 300, 220 with
 # 30), a fit to where the measured times with and without it cross: the table over
-# 5-200 vehicles and 0-3,000 buildings is in sitl_sim/harness/bench_pruning.py.
+# 5-200 vehicles and 0-3,000 buildings is in sitl_sim/harness/bench/pruning.py.
 _PRUNE_MIN_WORK = 1200.0
 _PRUNE_NEIGHBOURS = 8
 # Graphs per tree + metrics call are capped so that the (K, n, n) weight batch stays

@@ -22,7 +22,7 @@ SUBCOMMANDS: tuple[str, ...] = (
     "sitl_sim.harness.evaluate",
     "sitl_sim.harness.place",
     "sitl_sim.harness.scenario_cmd",
-    "sitl_sim.harness.bench",
+    "sitl_sim.harness.bench.cmd",
     "sitl_sim.harness.run_cmd",
     "sitl_sim.harness.fast_cmd",
     "sitl_sim.harness.router_cmd",

@@ -57,7 +57,9 @@ def test_every_comms_figure_times_a_production_function_by_identity():
 
     import companion.comms.metrics
     import companion.comms.obstruction
-    from sitl_sim.harness import bench, bench_geometry, bench_network
+    from sitl_sim.harness.bench import cmd as bench
+    from sitl_sim.harness.bench import geometry as bench_geometry
+    from sitl_sim.harness.bench import network as bench_network
 
     production = {"segment_box_tests_per_s": companion.comms.obstruction.Obstruction.lengths_m,
                   "city3000_118k_segments_ms": companion.comms.obstruction.Obstruction.lengths_m,
@@ -80,7 +82,8 @@ def test_every_comms_figure_times_a_production_function_by_identity():
 def test_the_comms_benches_time_the_callable_they_are_given():
     """What a bench times is the callable handed to it: it is called, on the city."""
     from companion.comms.obstruction import Obstruction
-    from sitl_sim.harness import bench_geometry, bench_network
+    from sitl_sim.harness.bench import geometry as bench_geometry
+    from sitl_sim.harness.bench import network as bench_network
 
     calls = []
 
@@ -107,7 +110,7 @@ def test_the_planner_benches_time_the_production_build_and_plan():
     from companion.control.planners.exhaustive import ExhaustivePlanner
     from companion.control.planners.ga import GaPlanner
     from companion.control.planning import build_problem
-    from sitl_sim.harness import bench
+    from sitl_sim.harness.bench import cmd as bench
 
     timed = bench.planner_callables()
     assert timed["ga_ms"][0] is build_problem and timed["ga_ms"][1] is GaPlanner.plan
@@ -117,7 +120,7 @@ def test_the_planner_benches_time_the_production_build_and_plan():
 
 def test_the_pruning_table_times_every_mode_and_restores_the_threshold():
     import companion.control.nmpc_cost as nmpc_cost
-    from sitl_sim.harness.bench_pruning import MODES, markdown, prune_from, pruning_table
+    from sitl_sim.harness.bench.pruning import MODES, markdown, prune_from, pruning_table
 
     before = nmpc_cost._PRUNE_MIN_WORK
     with prune_from(7):
@@ -136,7 +139,7 @@ def test_the_pruning_table_times_every_mode_and_restores_the_threshold():
 def test_bench_fast_keys_against_a_second_checkout():
     """Whole-process runs of `relay-sim fast`; --against times another checkout (here
     this one again) alternately."""
-    from sitl_sim.harness.bench_fast import package_root
+    from sitl_sim.harness.bench.fast import package_root
 
     out = subprocess.run(
         [RELAY_SIM, "bench", "fast", "--json", "--repeats", "1", "--duration", "2",

@@ -5,8 +5,12 @@ import pytest
 
 from companion.control.planners.ga import GaPlanner
 from companion.control.planning import PlanInputs, build_problem
-from sitl_sim.harness.bench_planner import make_scene
-from sitl_sim.harness.faithful_ga import IndividualProblem, faithful_iteration_ms, faithful_problem
+from sitl_sim.harness.bench.faithful_ga import (
+    IndividualProblem,
+    faithful_iteration_ms,
+    faithful_problem,
+)
+from sitl_sim.harness.bench.planner import make_scene
 
 
 def _both(setting: str, prev_rad_s: float = 0.1):

@@ -3,7 +3,7 @@
 Theory of operation. One iteration is what one companion does every 0.5 s control
 period: build the planning problem (`companion.control.planning.build_problem`: the candidate
 tree, every link's in-building length, the trees and metrics of Eqs. 9-16) and run the
-planner (GA, Table 2), timed by `sitl_sim.harness.bench_planner.iteration_ms` on a
+planner (GA, Table 2), timed by `sitl_sim.harness.bench.planner.iteration_ms` on a
 frozen scene: the ground vehicles predicted at constant velocity along their streets,
 the other UAVs on their shared loiter circles.
 
@@ -15,7 +15,7 @@ the other UAVs on their shared loiter circles.
   - table-based (our planner): the candidate tree is scored once per iteration and
     the GA looks each chromosome's J_d up in that table;
   - paper-faithful: the same GA, every chromosome scored on its own, its whole network
-    at every horizon point built anew (`sitl_sim.harness.faithful_ga`). This is the
+    at every horizon point built anew (`sitl_sim.harness.bench.faithful_ga`). This is the
     paper's algorithm, so it is the one compared with Matlab's times.
 - Fig. 18: one UAV and 30 buildings, 5..50 ground vehicles.
 - beyond-scale: one UAV, 5..200 ground vehicles, in open space, with 30 buildings
@@ -60,7 +60,7 @@ def frozen_scene(scenario, n_ground: int, obstructs: bool, seed: int):
     """
     import dataclasses
 
-    from sitl_sim.harness.bench_planner import scene_from_scenario
+    from sitl_sim.harness.bench.planner import scene_from_scenario
 
     if not 1 <= n_ground <= len(scenario.ground):
         raise ValueError(f"n_ground: must be in 1..{len(scenario.ground)}, got {n_ground!r}")
@@ -77,7 +77,7 @@ def time_iterations(scene, iterations: int, seed: int, *, planner: str = "ga",
     """
     import numba
 
-    from sitl_sim.harness.bench_planner import iteration_ms
+    from sitl_sim.harness.bench.planner import iteration_ms
 
     numba.set_num_threads(1)
     rng = np.random.default_rng(seed)
@@ -97,7 +97,7 @@ def time_faithful_iterations(scene, iterations: int, seed: int) -> np.ndarray:
     after one untimed one."""
     import numba
 
-    from sitl_sim.harness.faithful_ga import faithful_iteration_ms
+    from sitl_sim.harness.bench.faithful_ga import faithful_iteration_ms
 
     numba.set_num_threads(1)
     rng = np.random.default_rng(seed)
@@ -116,7 +116,7 @@ def _load() -> str:
 def compute_time(ctx: Context) -> ExperimentReport:
     """T1: Table 4 (with / without buildings) and Fig. 18 (time vs ground vehicles)."""
     from sitl_sim.citygen import CityParams, generate_city
-    from sitl_sim.harness.bench_planner import make_scene
+    from sitl_sim.harness.bench.planner import make_scene
     from sitl_sim.harness.experiments.plotting import errorbar_panel, pyplot, save
 
     name = "compute-time"

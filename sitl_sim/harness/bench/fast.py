@@ -33,7 +33,7 @@ __all__ = ["bench_fast", "check_against", "package_root"]
 
 def package_root() -> Path:
     """The folder that holds this checkout's packages."""
-    return Path(__file__).resolve().parents[2]
+    return Path(__file__).resolve().parents[3]
 
 
 def check_against(against: Path) -> Path:

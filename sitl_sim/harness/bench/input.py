@@ -24,7 +24,7 @@ import numpy as np
 
 __all__ = ["bench_input", "SCENARIO"]
 
-SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "default.json"
+SCENARIO = Path(__file__).resolve().parents[2] / "scenarios" / "default.json"
 _T0 = 1.7e9  # UNIX stamp of the first round
 
 

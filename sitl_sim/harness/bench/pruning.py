@@ -135,7 +135,7 @@ def pruning_table(counts: Sequence[int] = COUNTS, settings: Sequence[str] = tupl
 
     import companion.control.nmpc_cost as nmpc_cost
     from sitl_sim.citygen import CityParams, generate_city
-    from sitl_sim.harness.bench_planner import iteration_ms
+    from sitl_sim.harness.bench.planner import iteration_ms
     from sitl_sim.harness.experiments.timing import frozen_scene
 
     if repeats < 1:

@@ -18,7 +18,7 @@ Each returns the median over ``repeats`` timed runs; one untimed run first compi
 warms the kernels. Numba runs on one thread (the kernels are not parallel, and the
 thread count is set to 1 for good measure). ``lengths`` is the function timed, called
 as ``lengths(obstruction, a_m, b_m)``; it defaults to the production one, and
-`sitl_sim.harness.bench.comms_callables` lists it for the test that checks so.
+`sitl_sim.harness.bench.cmd.comms_callables` lists it for the test that checks so.
 """
 
 from __future__ import annotations

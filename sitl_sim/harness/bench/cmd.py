@@ -83,11 +83,11 @@ def planner_callables() -> dict[str, tuple[Callable, Callable]]:
 
 
 def run_comms(repeats: int) -> dict:
-    from sitl_sim.harness.bench_geometry import (
+    from sitl_sim.harness.bench.geometry import (
         bench_city3000_118k_segments_ms,
         bench_segment_box_tests_per_s,
     )
-    from sitl_sim.harness.bench_network import bench_tree_us_per_graph
+    from sitl_sim.harness.bench.network import bench_tree_us_per_graph
 
     fn = comms_callables()
     return {
@@ -101,7 +101,7 @@ def run_comms(repeats: int) -> dict:
 
 
 def run_planner(repeats: int) -> dict:
-    from sitl_sim.harness.bench_planner import bench_planner
+    from sitl_sim.harness.bench.planner import bench_planner
 
     return bench_planner(repeats=repeats, callables=planner_callables())
 
@@ -109,7 +109,7 @@ def run_planner(repeats: int) -> dict:
 def run_pruning(repeats: int, progress: bool) -> dict:
     from tqdm import tqdm
 
-    from sitl_sim.harness.bench_pruning import COUNTS, SETTINGS, pruning_table
+    from sitl_sim.harness.bench.pruning import COUNTS, SETTINGS, pruning_table
 
     seeds = (0, 1, 2)
     with tqdm(total=len(SETTINGS) * len(seeds) * len(COUNTS), desc="pruning", unit="point",
@@ -120,7 +120,7 @@ def run_pruning(repeats: int, progress: bool) -> dict:
 
 
 def run_input(repeats: int) -> dict:
-    from sitl_sim.harness.bench_input import bench_input
+    from sitl_sim.harness.bench.input import bench_input
 
     return bench_input(repeats=repeats)
 
@@ -128,7 +128,7 @@ def run_input(repeats: int) -> dict:
 def run_fast_bench(args: argparse.Namespace) -> dict:
     from tqdm import tqdm
 
-    from sitl_sim.harness.bench_fast import bench_fast, check_against
+    from sitl_sim.harness.bench.fast import bench_fast, check_against
 
     if args.against is not None:
         check_against(args.against)
@@ -142,7 +142,7 @@ def run_fast_bench(args: argparse.Namespace) -> dict:
 
 def _print_human(suite: str, result: dict) -> None:
     if suite == "pruning":
-        from sitl_sim.harness.bench_pruning import markdown
+        from sitl_sim.harness.bench.pruning import markdown
 
         print("relay-sim bench pruning: ms per NMPC iteration (GA, 1 UAV; median of "
               "repeats, mean of 3 cities)")
