@@ -11,7 +11,8 @@ budget. Experiment options: --metric (J_z of Eq. 30), --horizon (a Table 3 row),
 after the traffic). --autopilot px4 flies relay-sitl's PX4 profile (OFFBOARD, streamed
 attitude and thrust setpoints) instead of its ArduPlane profile. The scenario's airspace
 is uploaded as each autopilot's geofence and verified before GUIDED / OFFBOARD, as
-relay-companion does.
+relay-companion does. --mcap FILE writes the mission as a Foxglove scene, --live streams
+it (paced: --live-pace) over Foxglove's WebSocket server (docs/FOXGLOVE.md).
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from pathlib import Path
 
 from protocol.links.cli import add_subcommand
 from protocol.params import HORIZON_PRESETS_S, METRICS
+from sitl_sim.harness.foxglove_sink import add_scene_arguments, with_scene
 from sitl_sim.harness.mission import add_common_arguments, default_out_dir
 
 __all__ = ["add_parser", "run"]
@@ -50,6 +52,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                         "run does (its summary.json's aircraft_start_s; default 0)")
     p.add_argument("--no-plots", action="store_true", help="skip map.png and metrics.png")
     p.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
+    add_scene_arguments(p, pace=True)
     return p
 
 
@@ -59,11 +62,11 @@ def run(args: argparse.Namespace) -> int:
     from sitl_sim.harness.mission import format_summary, write_outputs
 
     scenario = load_scenario(args.scenario)
-    result = run_fast(scenario, args.duration, args.seed, args.planner, metric=args.metric,
-                      horizon_s=args.horizon, speed_m_s=args.speed,
-                      max_turn_rate_rad_s=args.max_turn_rate, n_uavs=args.uavs,
-                      aircraft_start_s=args.aircraft_start, progress=not args.quiet,
-                      autopilot=args.autopilot)
+    result = with_scene(args, "fast", lambda on_period: run_fast(
+        scenario, args.duration, args.seed, args.planner, metric=args.metric,
+        horizon_s=args.horizon, speed_m_s=args.speed, max_turn_rate_rad_s=args.max_turn_rate,
+        n_uavs=args.uavs, aircraft_start_s=args.aircraft_start, progress=not args.quiet,
+        autopilot=args.autopilot, on_period=on_period), scenario)
     out = Path(args.out or default_out_dir("fast"))
     summ = write_outputs(result, out, plots=not args.no_plots)
     if not args.quiet:

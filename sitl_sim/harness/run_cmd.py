@@ -65,6 +65,7 @@ from protocol import keys
 from protocol.errors import ProtocolError
 from protocol.links.cli import add_fleet, add_subcommand
 from sitl_sim.harness.diagnostics import ReportLog
+from sitl_sim.harness.foxglove_sink import add_scene_arguments, with_scene
 from sitl_sim.harness.mission import add_common_arguments, default_out_dir, planner_seed
 
 if TYPE_CHECKING:
@@ -566,7 +567,7 @@ period, with and without the UAVs. A live progress line shows on stderr; Ctrl-C 
 every child.
 
 DIR receives summary.json, timeseries.csv, map.png, metrics.png, the tlogs (uav<N>.tlog)
-and every process's log (logs/).
+and every process's log (logs/). --mcap FILE / --live: the mission as a Foxglove scene.
 """
 
 
@@ -580,6 +581,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                         "the embedded one; repeat to spread the companions over several")
     add_fleet(p)
     p.add_argument("--no-plots", action="store_true", help="skip map.png and metrics.png")
+    add_scene_arguments(p)
     return p
 
 
@@ -589,7 +591,7 @@ def run(args: argparse.Namespace) -> int:
                        duration_s=args.duration, seed=args.seed, planner=args.planner,
                        autopilot=args.autopilot, fleet=args.fleet,
                        zenoh_routers=tuple(args.zenoh_router), plots=not args.no_plots)
-    result = run_mission(config)
+    result = with_scene(args, "run", lambda on_period: run_mission(config, on_period))
     if result is None or not result.records:
         return 1
     codes = result.extras.get("exit_codes", {})
