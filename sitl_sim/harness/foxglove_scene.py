@@ -24,7 +24,8 @@ Once per control period (`SceneBuilder.frame_messages` of a `MissionFrame`):
     /uavs/plans       SceneUpdate: each UAV's latest Plan on the bus, its predicted track
     /ground/truth     SceneUpdate: every ground vehicle where it truly is
     /ground/tracks    SceneUpdate: each companion's tracks (its Kalman filters at the
-                      period's time; one ellipse of 2 sigma per track), when known
+                      period's time; one ellipse of 2 sigma per track), when known (in
+                      fast time; in a real-time run they stay in the companions)
     /ground/fixes     SceneUpdate: the latest GPS fix of every vehicle on the bus
     /network/tree     SceneUpdate: the true minimum spanning tree of all nodes; each link
                       coloured by its weight W (green at 0, yellow at W_d / 2, orange at
@@ -109,7 +110,7 @@ class MissionFrame:
     network: NetworkEval | None = None  # all nodes [UAVs..., ground...]
     uav_heading_rad: Mapping[int, float] = field(default_factory=dict)  # ENU, from east
     plans: Mapping[int, Plan] = field(default_factory=dict)  # latest Plan per UAV
-    tracks: Mapping[int, TrackView] = field(default_factory=dict)  # per companion
+    tracks: Mapping[int, TrackView] | None = None  # per companion; None: not known
     fixes_m: Mapping[str, tuple[float, float, float]] = field(default_factory=dict)
 
 
@@ -123,7 +124,9 @@ def weight_colour(w: float, desired_weight: float) -> tuple[float, float, float]
     return (1.0, 0.85 - 0.7 * (r - 0.5), 0.0)
 
 
-def _finite(x: float) -> float | None:
+def _finite(x: float) -> float | int | None:
+    if isinstance(x, int | np.integer):
+        return int(x)
     return float(x) if x is not None and math.isfinite(x) else None
 
 
@@ -302,11 +305,10 @@ class SceneBuilder:
     def frame_messages(self, frame: MissionFrame) -> list[tuple[str, Any]]:
         out = [("/uavs", self.uavs(frame)), ("/uavs/plans", self.plans(frame)),
                ("/ground/truth", self.ground(frame))]
-        if frame.tracks:
+        if frame.tracks is not None:
             out.append(("/ground/tracks", self.tracks(frame)))
-        if frame.fixes_m:
-            out.append(("/ground/fixes", self.fixes(frame)))
-        out += [("/network/tree", self.tree(frame)), ("/metrics", self.metrics(frame)),
+        out += [("/ground/fixes", self.fixes(frame)), ("/network/tree", self.tree(frame)),
+                ("/metrics", self.metrics(frame)),
                 ("/tf", self.transforms(frame))]
         out += self.location_fixes(frame)
         return out
