@@ -116,7 +116,8 @@ async def _capture(url: str, until_s: float, connect_s: float) -> LiveCapture:
                         enc = ch.get("schemaEncoding") or ""
                         data = (base64.b64decode(ch["schema"]) if enc == "protobuf"
                                 else ch["schema"].encode())
-                        ch["_schema"] = Schema(0, data, enc, ch["schemaName"])
+                        # mcap_protobuf caches its classes by schema id: one id each.
+                        ch["_schema"] = Schema(next_sub, data, enc, ch["schemaName"])
                         channels[next_sub] = ch
                         subs.append({"id": next_sub, "channelId": ch["id"]})
                         next_sub += 1

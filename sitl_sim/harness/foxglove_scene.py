@@ -180,6 +180,17 @@ class SceneBuilder:
         self._uav_last: dict[int, np.ndarray] = {}
         self._trails: dict[int, deque] = {}
 
+    def channels(self, *, tracks: bool) -> list[tuple[str, str]]:
+        """(topic, message type) of every channel a mission writes ("json": `/metrics`);
+        ``tracks``: whether the companions' tracks are known (fast time)."""
+        out = [(t, "SceneUpdate") for t in TOPICS if t not in ("/map/city", "/metrics", "/tf")]
+        if not tracks:
+            out.remove(("/ground/tracks", "SceneUpdate"))
+        out += [("/map/city", "GeoJson"), ("/metrics", "json"), ("/tf", "FrameTransforms")]
+        out += [(f"/map/uav/{u.id}", "LocationFix") for u in self.scenario.uavs]
+        out += [(f"/map/ground/{g.id}", "LocationFix") for g in self.scenario.ground]
+        return out
+
     def uav_colour(self, uav_id: int) -> tuple[float, float, float]:
         return self._uav_colour.get(uav_id, _UAV_RGB[uav_id % len(_UAV_RGB)])
 

@@ -82,20 +82,24 @@ class _Output:
         self.sink: Any = None
         self.messages = 0
 
-    def log(self, topic: str, msg: Any, log_time_ns: int) -> None:
-        ch = self.channels.get(topic)
-        if ch is None:
-            ch = self.channels[topic] = self._channel(topic, msg)
-        ch.log(msg, log_time=log_time_ns)
-        self.messages += 1
-
-    def _channel(self, topic: str, msg: Any):
+    def declare(self, topic: str, kind: str) -> None:
+        """Create the channel of ``topic`` for messages of type ``kind`` ("json": JSON)."""
         import foxglove
         from foxglove import channels
 
-        if isinstance(msg, dict):
-            return foxglove.Channel(topic, schema=METRICS_SCHEMA, context=self.context)
-        return getattr(channels, f"{type(msg).__name__}Channel")(topic, context=self.context)
+        if topic in self.channels:
+            return
+        if kind == "json":
+            ch = foxglove.Channel(topic, schema=METRICS_SCHEMA, context=self.context)
+        else:
+            ch = getattr(channels, f"{kind}Channel")(topic, context=self.context)
+        self.channels[topic] = ch
+
+    def log(self, topic: str, msg: Any, log_time_ns: int) -> None:
+        if topic not in self.channels:
+            self.declare(topic, "json" if isinstance(msg, dict) else type(msg).__name__)
+        self.channels[topic].log(msg, log_time=log_time_ns)
+        self.messages += 1
 
 
 def _listener(on_static_subscribe: Callable[[], None]):
@@ -115,7 +119,7 @@ class SceneSink:
     def __init__(self, scenario: Scenario, city: City, *, mcap_path: Path | None = None,
                  live: tuple[str, int] | None = None, drop_when_full: bool = True,
                  start_stamp_s: float | None = None, metadata: Mapping[str, str] | None = None,
-                 queue_frames: int = _QUEUE_FRAMES) -> None:
+                 queue_frames: int = _QUEUE_FRAMES, tracks: bool = False) -> None:
         if mcap_path is None and live is None:
             raise ValueError("SceneSink: needs an MCAP path, a live endpoint, or both")
         if queue_frames < 1:
@@ -123,6 +127,7 @@ class SceneSink:
         self.builder = SceneBuilder(scenario, city)
         self.mcap_path = None if mcap_path is None else Path(mcap_path)
         self.live = live
+        self.tracks = tracks  # whether frames carry the companions' tracks (fast time)
         self.drop_when_full = drop_when_full
         self.start_stamp_s = time.time() if start_stamp_s is None else float(start_stamp_s)
         self.metadata = dict(metadata or {})
@@ -167,11 +172,18 @@ class SceneSink:
                         server_listener=_listener(self._resend.set))
                 except RuntimeError as exc:
                     why = str(exc).removeprefix("FoxgloveError: ")
-                    raise ProtocolError("--live-port", f"cannot serve on {host}:{port}: "
-                                                       f"{why}") from None
+                    flag = "--live-port" if "in use" in why or "ermission" in why else \
+                        "--live-host"
+                    raise ProtocolError(flag, f"cannot serve on {host}:{port}: {why}") from None
                 self._view.sink = self.server
                 self._outputs.append(self._view)
-                log.info("%s", live_banner(host, self.server.port))
+                # A listening port is worth a line at every verbosity: WARNING.
+                log.warning("%s", live_banner(host, self.server.port))
+            # Every channel now, before any viewer connects: a viewer that subscribes as
+            # soon as a channel is advertised would otherwise race its registration.
+            for out in self._outputs:
+                for topic, kind in self.builder.channels(tracks=self.tracks):
+                    out.declare(topic, kind)
         except BaseException:
             self._close_outputs()
             raise
@@ -468,7 +480,7 @@ def open_scene(args: argparse.Namespace, scenario: Scenario, *, mode: str,
     sink = SceneSink(scenario, load_city(scenario), mcap_path=path,
                      live=(args.live_host, args.live_port) if args.live else None,
                      drop_when_full=(mode == "run"), start_stamp_s=start_stamp_s,
-                     metadata=meta)
+                     metadata=meta, tracks=(mode == "fast"))
     return sink.open()
 
 
