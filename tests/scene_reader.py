@@ -11,6 +11,8 @@ import asyncio
 import base64
 import json
 import struct
+import subprocess
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,7 +21,8 @@ from mcap.reader import make_reader
 from mcap.records import Schema
 from mcap_protobuf.decoder import DecoderFactory
 
-__all__ = ["Scene", "read_mcap", "decode_foxglove", "LiveCapture", "capture_live"]
+__all__ = ["Scene", "read_mcap", "decode_foxglove", "LiveCapture", "capture_live",
+           "watch"]
 
 
 @dataclass
@@ -140,3 +143,22 @@ def capture_live(host: str, port: int, until_s: float, connect_s: float = 60.0
     """Subscribe to every channel the server advertises and record for ``until_s``
     (or until it closes), trying to connect for up to ``connect_s``."""
     return asyncio.run(_capture(f"ws://{host}:{port}", until_s, connect_s))
+
+
+def watch(args: list[str], port: int, until_s: float, timeout_s: float = 240.0
+          ) -> tuple[LiveCapture, int, str]:
+    """Run ``args`` (a command serving the live view on 127.0.0.1:``port``) with a client
+    capturing it the whole time (`capture_live`); (the capture, its exit code, stderr)."""
+    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    box: dict = {}
+    worker = threading.Thread(target=lambda: box.update(
+        capture=capture_live("127.0.0.1", port, until_s=until_s)))
+    worker.start()
+    try:
+        _, stderr = proc.communicate(timeout=timeout_s)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    worker.join(timeout=30)
+    return box.get("capture", LiveCapture()), proc.returncode, stderr

@@ -10,7 +10,6 @@ below (a paced mission never runs ahead of real time).
 
 import socket
 import subprocess
-import threading
 
 import numpy as np
 import pytest
@@ -18,7 +17,7 @@ import pytest
 from protocol.scenario import load_scenario
 from sitl_sim.scenarios import DEFAULT_SCENARIO
 from tests.processes import free_port
-from tests.scene_reader import capture_live
+from tests.scene_reader import watch
 from tests.system import RELAY_SIM
 
 MISSION_S = 6.0
@@ -29,22 +28,11 @@ PERIOD_S = 0.5
 def live(tmp_path_factory):
     out = tmp_path_factory.mktemp("fast-live")
     port = free_port(socket.SOCK_STREAM)
-    proc = subprocess.Popen([RELAY_SIM, "fast", "--duration", str(MISSION_S), "--live",
-                             "--live-port", str(port), "--live-pace", "1", "--out", str(out),
-                             "--no-plots", "--quiet"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    box = {}
-    worker = threading.Thread(target=lambda: box.update(
-        capture=capture_live("127.0.0.1", port, until_s=MISSION_S + 60.0)))
-    worker.start()
-    try:
-        _, stderr = proc.communicate(timeout=240)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    worker.join(timeout=30)
-    assert proc.returncode == 0, stderr
-    return box["capture"], stderr, port
+    cap, code, stderr = watch([RELAY_SIM, "fast", "--duration", str(MISSION_S), "--live",
+                               "--live-port", str(port), "--live-pace", "1", "--out", str(out),
+                               "--no-plots", "--quiet"], port, until_s=MISSION_S + 60.0)
+    assert code == 0, stderr
+    return cap, stderr, port
 
 
 def test_the_server_says_where_it_listens(live):

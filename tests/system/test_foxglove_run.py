@@ -11,14 +11,12 @@ jitter bound of test_mission_run), the scene being served by the harness.
 
 import json
 import socket
-import subprocess
-import threading
 
 import numpy as np
 import pytest
 
 from tests.processes import free_port
-from tests.scene_reader import capture_live, read_mcap
+from tests.scene_reader import read_mcap, watch
 from tests.system import RELAY_SIM, tail
 
 pytestmark = pytest.mark.system
@@ -31,22 +29,12 @@ PERIOD_S = 0.5
 def mission(tmp_path_factory):
     out = tmp_path_factory.mktemp("run-scene")
     port = free_port(socket.SOCK_STREAM)
-    proc = subprocess.Popen([RELAY_SIM, "run", "--duration", str(MISSION_S), "--live",
-                             "--live-port", str(port), "--mcap", str(out / "scene.mcap"),
-                             "--out", str(out), "--no-plots"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    box = {}
-    worker = threading.Thread(target=lambda: box.update(
-        capture=capture_live("127.0.0.1", port, until_s=MISSION_S + 120.0)))
-    worker.start()
-    try:
-        _, stderr = proc.communicate(timeout=240)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    worker.join(timeout=30)
-    assert proc.returncode == 0, tail(stderr)
-    return {"capture": box["capture"], "scene": read_mcap(out / "scene.mcap"),
+    cap, code, stderr = watch([RELAY_SIM, "run", "--duration", str(MISSION_S), "--live",
+                               "--live-port", str(port), "--mcap", str(out / "scene.mcap"),
+                               "--out", str(out), "--no-plots"], port,
+                              until_s=MISSION_S + 120.0)
+    assert code == 0, tail(stderr)
+    return {"capture": cap, "scene": read_mcap(out / "scene.mcap"),
             "summary": json.loads((out / "summary.json").read_text()), "stderr": stderr}
 
 
