@@ -178,6 +178,8 @@ class SceneBuilder:
         self._ground_last: dict[str, np.ndarray] = {}
         self._ground_yaw: dict[str, float] = {}
         self._uav_last: dict[int, np.ndarray] = {}
+        self._yaw_frame: MissionFrame | None = None
+        self._yaw: dict[int, float] = {}
         self._trails: dict[int, deque] = {}
 
     def channels(self, *, tracks: bool) -> list[tuple[str, str]]:
@@ -330,6 +332,14 @@ class SceneBuilder:
                                       type=m.SceneEntityDeletionType.All)
         return m.SceneUpdate(deletions=[clear], entities=entities)
 
+    def _headings(self, frame: MissionFrame) -> dict[int, float]:
+        """Every UAV's heading this period (the arrow of /uavs and the rotation of /tf)."""
+        if self._yaw_frame is not frame:
+            self._yaw_frame = frame
+            self._yaw = {uid: self._uav_yaw(frame, k, uid)
+                         for k, uid in enumerate(frame.uav_ids)}
+        return self._yaw
+
     def _uav_yaw(self, frame: MissionFrame, k: int, uid: int) -> float:
         """The UAV's heading: given, else along its plan, else along its last motion."""
         if uid in frame.uav_heading_rad and math.isfinite(frame.uav_heading_rad[uid]):
@@ -350,9 +360,10 @@ class SceneBuilder:
         m = _m()
         ts = m.Timestamp.from_epoch_secs(frame.stamp_s)
         entities = []
+        headings = self._headings(frame)
         for k, uid in enumerate(frame.uav_ids):
             pos = frame.uav_pos_m[k]
-            yaw = self._uav_yaw(frame, k, uid)
+            yaw = headings[uid]
             rgb = self.uav_colour(uid)
             trail = self._trails.setdefault(uid, deque(maxlen=TRAIL_PERIODS))
             trail.append(np.array(pos, dtype=float))
@@ -490,8 +501,8 @@ class SceneBuilder:
         tfs = [m.FrameTransform(timestamp=ts, parent_frame_id=FRAME, child_frame_id=f"uav{uid}",
                                 translation=m.Vector3(x=float(p[0]), y=float(p[1]),
                                                       z=float(p[2])),
-                                rotation=_yaw(self._uav_yaw(frame, k, uid)))
-               for k, (uid, p) in enumerate(zip(frame.uav_ids, frame.uav_pos_m, strict=True))]
+                                rotation=_yaw(self._headings(frame)[uid]))
+               for uid, p in zip(frame.uav_ids, frame.uav_pos_m, strict=True)]
         return m.FrameTransforms(transforms=tfs)
 
     def location_fixes(self, frame: MissionFrame) -> list[tuple[str, Any]]:

@@ -129,6 +129,9 @@ class SceneSink:
         self.live = live
         self.tracks = tracks  # whether frames carry the companions' tracks (fast time)
         self.drop_when_full = drop_when_full
+        # The static scene's stamp: given (fast time's epoch), or the first period's, the
+        # file then starting with the mission (a live viewer gets it at once, stamped now).
+        self._static_in_file = start_stamp_s is not None
         self.start_stamp_s = time.time() if start_stamp_s is None else float(start_stamp_s)
         self.metadata = dict(metadata or {})
         self._queue: queue.Queue = queue.Queue(maxsize=queue_frames)
@@ -270,12 +273,17 @@ class SceneSink:
         self._static = self.builder.static_messages(self.start_stamp_s)
         stamp = int(self.start_stamp_s * 1e9)
         for out in self._outputs:
-            for topic, msg in self._static:
-                out.log(topic, msg, stamp)
+            if out is self._view or self._static_in_file:
+                for topic, msg in self._static:
+                    out.log(topic, msg, stamp)
 
     def _write_frame(self, frame: MissionFrame) -> None:
-        msgs = self.builder.frame_messages(frame)
         stamp = int(frame.stamp_s * 1e9)
+        if not self._static_in_file and self._file is not None:
+            self._static_in_file = True
+            for topic, msg in self._static:
+                self._file.log(topic, msg, stamp)
+        msgs = self.builder.frame_messages(frame)
         self._last_stamp_s = frame.stamp_s
         for out in self._outputs:
             for topic, msg in msgs:

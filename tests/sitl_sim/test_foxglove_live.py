@@ -14,7 +14,9 @@ import subprocess
 import numpy as np
 import pytest
 
+from protocol.buildings import load_city
 from protocol.scenario import load_scenario
+from sitl_sim.harness.foxglove_sink import SceneSink, live_banner
 from sitl_sim.scenarios import DEFAULT_SCENARIO
 from tests.processes import free_port
 from tests.scene_reader import watch
@@ -98,3 +100,21 @@ def test_bad_paths_and_ports_are_one_line_errors(tmp_path):
     err = _one_line_error(["--live", "--live-host", "no-such-host.invalid",
                               "--live-port", "0"], tmp_path)
     assert "--live-host" in err and "no-such-host.invalid" in err
+
+
+def test_the_banner_says_who_can_reach_the_server():
+    assert "loopback only" in live_banner("127.0.0.1", 8765)
+    assert "loopback only" in live_banner("::1", 8765)
+    assert "loopback only" in live_banner("localhost", 8765)
+    assert "reachable from other machines" in live_banner("0.0.0.0", 8765)
+
+
+def test_a_full_queue_drops_its_oldest_frame_in_real_time(tmp_path):
+    # Bounded memory, and the harness never waits: with nobody taking frames, a queue of
+    # two keeps the two newest and counts the rest as dropped.
+    sc = load_scenario(DEFAULT_SCENARIO)
+    sink = SceneSink(sc, load_city(sc), mcap_path=tmp_path / "s.mcap", queue_frames=2)
+    for k in range(5):
+        sink.submit(k)
+    assert (sink.frames_submitted, sink.frames_dropped) == (5, 3)
+    assert [sink._queue.get_nowait() for _ in range(2)] == [3, 4]

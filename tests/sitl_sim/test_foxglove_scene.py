@@ -171,10 +171,10 @@ def test_metrics_tree_and_vehicles_per_period(mission):
     scene, rows = mission["scene"], mission["rows"]
     sc = load_scenario(DEFAULT_SCENARIO)
     n_nodes = len(sc.uavs) + len(sc.ground)
-    for (_, m), row, (_, tree), (_, uavs), (_, truth), (_, tracks) in zip(
+    for (_, m), row, (_, tree), (_, uavs), (_, truth), (_, tracks), (_, tfs) in zip(
             scene.messages["/metrics"], rows, scene.messages["/network/tree"],
             scene.messages["/uavs"], scene.messages["/ground/truth"],
-            scene.messages["/ground/tracks"], strict=True):
+            scene.messages["/ground/tracks"], scene.messages["/tf"], strict=True):
         assert m["t_s"] == row["t_s"]
         for side in ("with_uavs", "ground_only"):
             for name in ("gmc", "wcc", "mgmc", "beta", "weak_links"):
@@ -189,6 +189,12 @@ def test_metrics_tree_and_vehicles_per_period(mission):
         assert points == 2 * (n_nodes - 1)
         assert len(entity.texts) == n_nodes - 1
         assert [e.id for e in uavs.entities] == [f"uav/{u.id}" for u in sc.uavs]
+        # /tf and the arrow agree: each UAV's frame is where and how its arrow points.
+        for e, tf in zip(uavs.entities, tfs.transforms, strict=True):
+            pose = e.arrows[0].pose
+            assert tf.child_frame_id == "uav" + e.id.split("/")[1]
+            assert (tf.translation.x, tf.rotation.z, tf.rotation.w) == pytest.approx(
+                (pose.position.x, pose.orientation.z, pose.orientation.w))
         assert [e.id for e in truth.entities] == [f"ground/{g.id}" for g in sc.ground]
         assert [e.id for e in tracks.entities] == [f"tracks/uav{u.id}" for u in sc.uavs]
     # Once the companions have fixes, each holds a track of every vehicle.

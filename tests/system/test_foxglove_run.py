@@ -50,6 +50,8 @@ def test_the_file_holds_every_recorded_period(mission):
     stamps = np.array([t for t, _ in scene.messages["/metrics"]]) * 1e-9
     assert stamps[0] == pytest.approx(s["epoch0_unix_s"], abs=1e-6)
     assert np.allclose(np.diff(stamps), PERIOD_S)
+    # The file starts with the mission: the city is logged at its first period.
+    assert scene.messages["/city/buildings"][0][0] == scene.messages["/metrics"][0][0]
     # The recorder saw the companions' plans: every UAV's from early on.
     assert [e.id for e in scene.latest("/uavs/plans").entities] == ["plan/1", "plan/2", "plan/3"]
     assert scene.metadata["relay-mission"]["mode"] == "run"
