@@ -153,13 +153,17 @@ class SceneSink:
         """Open the file and start the server (a bad path or port is a `ProtocolError`),
         then the worker, which logs the static scene first."""
         import foxglove
+        from foxglove.mcap import MCAPWriteOptions
 
         try:
             if self.mcap_path is not None:
                 self._file = _Output("mcap")
                 try:
-                    self._file.sink = foxglove.open_mcap(self.mcap_path, allow_overwrite=True,
-                                                         context=self._file.context)
+                    # zstd on the writing thread: no compression threads of its own to
+                    # compete with the companions for the cores.
+                    self._file.sink = foxglove.open_mcap(
+                        self.mcap_path, allow_overwrite=True, context=self._file.context,
+                        writer_options=MCAPWriteOptions(compression_threads=0))
                 except OSError as exc:
                     raise ProtocolError("--mcap", f"cannot write {self.mcap_path}: "
                                                   f"{exc.strerror or exc}") from None
