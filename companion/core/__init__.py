@@ -18,14 +18,23 @@ from companion.core.plan_cycle import (
     PlanOutput,
     PlanRequest,
     StepOutput,
+    known_outcome,
     solve,
     warm_up_request,
 )
 from companion.core.policy import ConfigError, CorePolicy
+from companion.core.recording import (
+    RecordingCore,
+    outcome_json,
+    policy_from_json,
+    policy_json,
+    rng_state_json,
+)
 
 __all__ = [
     "CompanionCore", "ControlCycle", "CycleOutput", "InlineRunner", "CorePolicy",
     "ConfigError", "Counters", "SequenceGuard", "LinkState", "LinkSupervisor", "TickCommand",
     "command_at", "predict_own_state", "circle_track", "extend_track", "PlanOutcome",
-    "PlanOutput", "PlanRequest", "StepOutput", "solve", "warm_up_request",
+    "PlanOutput", "PlanRequest", "StepOutput", "solve", "warm_up_request", "known_outcome",
+    "RecordingCore", "outcome_json", "policy_json", "policy_from_json", "rng_state_json",
 ]

@@ -26,19 +26,26 @@ thread keeps commanding; a plan that finishes after its tick has passed is disca
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from companion.comms.network import Obstructing
 from companion.control.planners import Planner, PlanResult
-from companion.control.planning import PlanInputs, UavTrack, horizon_times_s, plan_step
+from companion.control.planners.base import Budget, make_result
+from companion.control.planning import (
+    PlanInputs,
+    UavTrack,
+    build_problem,
+    horizon_times_s,
+    plan_step,
+)
 from protocol.messages import Plan
 from protocol.scenario import Scenario
 
 __all__ = ["Clock", "PlanRequest", "scenario_inputs", "PlanOutcome", "PlanOutput",
-           "StepOutput", "solve", "warm_up_request", "plan_message"]
+           "StepOutput", "solve", "known_outcome", "warm_up_request", "plan_message"]
 
 Clock = Callable[[], float]
 
@@ -104,6 +111,20 @@ def solve(request: PlanRequest, rng: np.random.Generator, *, budget_s: float | N
     problem, result = plan_step(request.planner, request.inputs, rng, budget_s=budget_s,
                                 clock=clock)
     return PlanOutcome(result, int(problem.beta))
+
+
+def known_outcome(request: PlanRequest, planner: str, commands_rad_s: Sequence[float], *,
+                  stop_reason: str, evaluations: int, safety: str, wall_time_s: float
+                  ) -> PlanOutcome:
+    """The outcome of ``request`` whose answer is already known (a flight record's): the
+    command sequence scored on the request's problem, as the planner's own answer is
+    (`make_result`), with the recorded stop reason, count, safety state and time."""
+    problem = build_problem(request.inputs)
+    levels = np.array([problem.grid.level_of(u) for u in commands_rad_s], dtype=np.int64)
+    result = make_result(planner, problem, levels, evaluations, Budget(None, lambda: 0.0),
+                         stop_reason)
+    return PlanOutcome(replace(result, safety=safety, wall_time_s=float(wall_time_s)),
+                       int(problem.beta))
 
 
 @dataclass(frozen=True, eq=False)

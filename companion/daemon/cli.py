@@ -5,6 +5,7 @@
                     [--zenoh-config FILE] [--planner ga|exhaustive|random|loiter|none]
                     [--autopilot ardupilot|px4] [--command-style bank|attitude|body_rate]
                     [--no-fence-upload] [--seed S] [--signing-key FILE]
+                    [--record FILE.mcap] [--record-max-mb MB]
                     [--takeover] [-v] [--log-level LEVEL]
 
 `main` maps the command line onto a `DaemonConfig` (TOML file first, flags on top),
@@ -25,12 +26,13 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 from pathlib import Path
 
 from companion.autopilot.setup import AUTOPILOTS, STYLES
 from companion.control.planners import PLANNERS
-from companion.daemon.config import LOG_LEVELS, build_config, load_toml
+from companion.daemon.config import LOG_LEVELS, ConfigError, build_config, load_toml
 from protocol.errors import ProtocolError
 from protocol.links import cli as console
 from protocol.links.mavlink import check_mavlink_url
@@ -115,6 +117,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=console.int_in(0), metavar="S",
                    help="planner random seed (default: the UAV id)")
     console.add_signing_key(p, "with the autopilot")
+    p.add_argument("--record", type=Path, metavar="FILE.mcap",
+                   help="flight record: every input the core took (Zenoh samples, MAVLink "
+                        "frames, liveliness, the ticks) with its time and every output, in "
+                        "an MCAP file that `relay-sim replay` re-runs; {uav_id} in the name "
+                        "is replaced, an existing file is never overwritten (-1, -2, ...)")
+    p.add_argument("--record-max-mb", type=float, metavar="MB",
+                   help="the flight record stops growing at this size (default 1024)")
     p.add_argument("--takeover", action="store_true",
                    help="start even if this UAV's liveliness token is already alive in the "
                         "fleet (a deliberate restart while the old process is still "
@@ -142,6 +151,8 @@ def config_from_args(args: argparse.Namespace):
         "fence_upload": False if args.no_fence_upload else None,
         "seed": args.seed,
         "signing_key": args.signing_key,
+        "record": args.record,
+        "record_max_mb": args.record_max_mb,
         "log_level": "DEBUG" if args.verbose else args.log_level,
     }
     return build_config(file_values, cli, file_name=str(args.config) if args.config else None)
@@ -155,6 +166,11 @@ def _checked_config(args: argparse.Namespace):
     zenoh_config(config.zenoh_config, config.zenoh_connect, config.zenoh_listen)
     if config.signing_key is not None:
         load_key(config.signing_key)  # a bad key file fails now, in one line
+    if config.record is not None:
+        folder = config.record.parent
+        if not folder.is_dir() or not os.access(folder, os.W_OK):
+            raise ConfigError("--record", f"{config.record}: {folder} is not a writable "
+                                          "folder")
     return config
 
 

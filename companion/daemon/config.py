@@ -86,6 +86,10 @@ class DaemonConfig:
     # Logging.
     counters_period_s: float = 10.0  # counters are logged this often and at shutdown
     log_level: str = "INFO"
+    # The flight record (companion.daemon.flight_recorder): an MCAP file of every input
+    # the core took and every output, None: none. ``{uav_id}`` in the name is the id.
+    record: Path | None = None
+    record_max_mb: float = 1024.0  # the record stops growing at this size (MiB)
 
     def __post_init__(self) -> None:
         if not isinstance(self.scenario, Path):
@@ -98,7 +102,7 @@ class DaemonConfig:
                 raise ConfigError("mavlink", "empty URL")
         _endpoints("zenoh_connect", self.zenoh_connect)
         _endpoints("zenoh_listen", self.zenoh_listen)
-        for name in ("zenoh_config", "signing_key"):
+        for name in ("zenoh_config", "signing_key", "record"):
             value = getattr(self, name)
             if value is not None and not isinstance(value, Path):
                 raise ConfigError(name, f"expected a path, got {fmt_value(value)}")
@@ -107,6 +111,8 @@ class DaemonConfig:
             if not 0.0 < value < 1.0:
                 raise ConfigError(name, f"must be in (0, 1), got {value:g}")
         check_positive("counters_period_s", self.counters_period_s)
+        if check_number("record_max_mb", self.record_max_mb) < 2.0:
+            raise ConfigError("record_max_mb", f"must be >= 2, got {self.record_max_mb:g}")
         check_integer("input_max_per_period", self.input_max_per_period, 1, 10**6)
         if self.log_level not in LOG_LEVELS:
             raise ConfigError("log_level", f"must be one of {list(LOG_LEVELS)}, got "
@@ -147,12 +153,14 @@ FLAGS: dict[str, str] = {
     "fence_upload": "--no-fence-upload",
     "seed": "--seed",
     "log_level": "--log-level",
+    "record": "--record",
+    "record_max_mb": "--record-max-mb",
 }
 
 _POLICY_FIELDS = {f.name for f in dataclasses.fields(CorePolicy)}
 _DAEMON_FIELDS = {f.name for f in dataclasses.fields(DaemonConfig)} - {"policy"}
 _FIELDS = _POLICY_FIELDS | _DAEMON_FIELDS  # the flat keys
-_PATH_FIELDS = ("scenario", "zenoh_config", "signing_key")
+_PATH_FIELDS = ("scenario", "zenoh_config", "signing_key", "record")
 _TUPLE_FIELDS = ("zenoh_connect", "zenoh_listen")
 
 

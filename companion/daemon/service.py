@@ -78,6 +78,7 @@ from companion.core import (
     ControlCycle,
     InlineRunner,
     LinkState,
+    RecordingCore,
     TickCommand,
     solve,
     warm_up_request,
@@ -88,6 +89,7 @@ from companion.daemon.fault import FaultInjection
 from companion.daemon.inbox import Inbox
 from companion.tracking import kalman
 from protocol import keys
+from protocol import recording as rec
 from protocol.errors import ProtocolError
 from protocol.links.bus import Bus, ZenohBus
 from protocol.links.logs import LogLimiter
@@ -210,6 +212,7 @@ class CompanionService:
         self.core: CompanionCore | None = None
         self.bus: Bus | None = None
         self.link = None
+        self.recorder = None  # the flight record (--record), companion.daemon.flight_recorder
         self._token = None
         self._inbox = Inbox(clock=clock)
         self._log = LogLimiter(log, config.policy.invalid_log_interval_s, clock=clock)
@@ -277,10 +280,15 @@ class CompanionService:
         city = load_city(scenario)
         obstruction = Obstruction(city) if city.n_buildings else None
         planner = make_planner(cfg.policy.planner)
-        self.core = CompanionCore(scenario, cfg.policy,
-                                  rng=np.random.default_rng(cfg.policy.rng_seed),
-                                  obstruction=obstruction, planner=planner,
-                                  start_s=self.unix(self._clock()))
+        start_s = self.unix(self._clock())
+        core_args = dict(rng=np.random.default_rng(cfg.policy.rng_seed),
+                         obstruction=obstruction, planner=planner, start_s=start_s)
+        if cfg.record is None:
+            self.core = CompanionCore(scenario, cfg.policy, **core_args)
+        else:  # every input of the core, and what it sends and publishes, to the record
+            self.recorder = self._open_record(scenario, start_s)
+            self.core = RecordingCore(scenario, cfg.policy, sink=self.recorder.put,
+                                      **core_args)
         t1 = time.perf_counter()
         # Compile or load the numba kernels now, with a throw-away generator. The kernels
         # run before the planner first looks at its budget, so one control period bounds
@@ -296,7 +304,7 @@ class CompanionService:
             self._runner = ThreadRunner()
         core = self.core
         self.cycle = ControlCycle(
-            core, self._runner, send=self.link.send, publish=self._publish,
+            core, self._runner, send=self._send, publish=self._publish,
             report=self._publish_report, now=lambda: self.unix(self._clock()),
             planner_clock=self._clock,
             wrap_job=None if self.fault is None else
@@ -440,16 +448,40 @@ class CompanionService:
                 self.counters.handler_errors += 1
                 self._log.exception("telemetry", "error while handling %s", msg.get_type())
 
+    def _open_record(self, scenario, start_s: float):
+        from companion.daemon.flight_recorder import FlightRecorder, meta_fields, record_path
+
+        cfg = self.config
+        path = record_path(cfg.record, cfg.uav_id)
+        notes = {} if self.fault is None else {"fault": str(self.fault)}
+        recorder = FlightRecorder(path, meta_fields(cfg, scenario, start_s, notes),
+                                  max_bytes=int(cfg.record_max_mb * 2**20))
+        log.info("flight record: %s (at most %.0f MiB)", path, cfg.record_max_mb)
+        return recorder
+
+    def _send(self, msg) -> None:
+        ok = self.link.send(msg)
+        if self.recorder is not None:  # the frame as the link packed it
+            buf = msg.get_msgbuf()
+            self.recorder.put(rec.MAVLINK_OUT, self.unix(self._clock()), {
+                "msg": msg.get_type(), "frame": None if buf is None else bytes(buf),
+                "ok": bool(ok)})
+
     def _send_all(self, messages) -> None:
         for msg in messages:
-            self.link.send(msg)
+            self._send(msg)
 
     def _publish(self, key: str, payload: bytes) -> None:
+        ok = True
         try:
             self.bus.publish(key, payload)
         except Exception as exc:  # a transport error must not stop the control loop
+            ok = False
             self.counters.publish_errors += 1
             self._log.warn("publish", "publish on %s failed: %s", key, exc)
+        if self.recorder is not None:
+            self.recorder.put(rec.ZENOH_OUT, self.unix(self._clock()),
+                              {"key": key, "payload": payload, "ok": ok})
 
     def counter_values(self) -> dict[str, int]:
         """The core's counters, this shell's, the inbox's shed samples, the inbox peak (a
@@ -463,6 +495,8 @@ class CompanionService:
         link = getattr(self.link, "counters", None)
         if link is not None:
             extra.update({f"mavlink_{k}": v for k, v in link.__dict__.items()})
+        if self.recorder is not None:
+            extra.update(self.recorder.counters)  # record_dropped, record_capped
         return self.core.counter_values(extra)
 
     def _publish_report(self, tick: int, values: dict[str, int] | None = None, *,
@@ -510,5 +544,8 @@ class CompanionService:
         if self.link is not None:
             self.link.close()
             self.link = None
+        if self.recorder is not None:  # last: the final report is in the record
+            self.recorder.close()
+            self.recorder = None
         if self._started:
             log.info("relay-companion UAV %d stopped", self.config.uav_id)

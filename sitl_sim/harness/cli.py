@@ -25,6 +25,7 @@ SUBCOMMANDS: tuple[str, ...] = (
     "sitl_sim.harness.bench",
     "sitl_sim.harness.run_cmd",
     "sitl_sim.harness.fast_cmd",
+    "sitl_sim.harness.replay_cmd",
     "sitl_sim.harness.router_cmd",
     "sitl_sim.harness.experiment_cmd",
     "sitl_sim.harness.safety_report",
