@@ -39,18 +39,25 @@ class FlightRecord:
         return ProtocolError(str(self.path), message)
 
     def _open(self):
-        from mcap.exceptions import McapError
-        from mcap.reader import make_reader
+        """(stream, reader): the indexed reader, or a linear one for a file without a
+        readable summary (cut short)."""
+        from mcap.reader import NonSeekingReader, SeekingReader
 
         try:
             stream = open(self.path, "rb")  # noqa: SIM115 - closed by the callers
         except OSError as exc:
             raise self._fail(f"cannot read: {exc.strerror}") from None
         try:
-            return stream, make_reader(stream)
-        except (McapError, ValueError, EOFError) as exc:
+            reader = SeekingReader(stream)
+        except Exception:  # the mcap reader's errors, struct.error on a short file
             stream.close()
-            raise self._fail(f"not an MCAP file ({exc})") from None
+            raise self._fail("not an MCAP file") from None
+        try:
+            reader.get_summary()
+            return stream, reader
+        except Exception:  # no footer: the record was cut short; read it front to back
+            stream.seek(0)
+            return stream, NonSeekingReader(stream)
 
     def _read_meta(self) -> dict:
         for topic, message in self._iter(None, limit=1):
@@ -65,8 +72,6 @@ class FlightRecord:
         raise self._fail(f"not a flight record: it does not begin with a {rec.META} message")
 
     def _iter(self, topics, limit: int | None = None) -> Iterator[tuple[str, dict]]:
-        from mcap.exceptions import McapError
-
         stream, reader = self._open()
         n = 0
         try:
@@ -82,9 +87,11 @@ class FlightRecord:
                 n += 1
                 if limit is not None and n >= limit:
                     return
-        except (McapError, EOFError, ValueError) as exc:
+        except ProtocolError:
+            raise
+        except Exception as exc:  # the mcap reader's errors at a cut
             if n == 0:
-                raise self._fail(f"unreadable MCAP file ({exc})") from None
+                raise self._fail(f"no message can be read (cut short?{f': {exc}' if str(exc) else ''})") from None
             self.truncated = True  # a record cut short: what came before it stands
         finally:
             stream.close()
@@ -101,9 +108,7 @@ class FlightRecord:
         """Messages per topic (from the file's statistics; counted if it has none)."""
         stream, reader = self._open()
         try:
-            summary = reader.get_summary()
-        except Exception:
-            summary = None
+            summary = reader.get_summary() if hasattr(reader, "_summary") else None
         finally:
             stream.close()
         if summary is not None and summary.statistics is not None:

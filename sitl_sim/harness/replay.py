@@ -133,7 +133,8 @@ class ReplayResult:
                     or any(p.status == "differs" for p in self.plans)
                     or self.frame_mismatches or self.frames_unmatched
                     or self.publication_mismatches or self.counter_mismatches
-                    or self.errors)
+                    or self.errors
+                    or any(r["after"] == "unexplained" for r in self.rng_resynced))
 
 
 class _HeldRunner:
@@ -204,7 +205,7 @@ class Replay:
         self._plan_by_for: dict[float, PlanCheck] = {}
         self._ticks: dict[float, TickCheck] = {}
         self._pending_tick: dict | None = None
-        self._last_pinned = False
+        self._after: str | None = None  # what the previous plan was, if not reproduced
         self._rec_frames: deque = deque()  # recorded frames not yet matched
         self._rep_frames: deque = deque()  # replayed frames not yet matched
         self._rec_pubs: deque = deque()
@@ -225,6 +226,8 @@ class Replay:
             n += 1
             if progress is not None and n % 500 == 0:
                 progress(500)
+        if self.record.truncated:  # the record ends inside a tick: that tick is not known
+            self._pending_tick = None
         self._flush_tick(None)
         self._finish()
         if progress is not None:
@@ -318,12 +321,12 @@ class Replay:
         recorded = prepare["rng_state"]
         if rng_state_json(self.core.rng) == recorded:
             return
-        self.result.rng_resynced.append({
-            "plan_for_s": prepare["plan_for_s"], "after_followed_plan": self._last_pinned})
+        self.result.rng_resynced.append({"plan_for_s": prepare["plan_for_s"],
+                                         "after": self._after or "unexplained"})
         self.core.rng.bit_generator.state = json.loads(recorded)
 
     def _accept(self, msg: dict, t: float) -> None:
-        from companion.core import outcome_json, solve
+        from companion.core import PlanOutcome, outcome_json, solve
 
         runner = self.runner
         if runner.job is None or self._request is None:
@@ -353,11 +356,18 @@ class Replay:
         elif (recorded["commands_rad_s"] == check.replayed["commands_rad_s"]
               and recorded["cost"] == check.replayed["cost"]):
             check.status = "identical"
+            # The same answer; its bookkeeping (a deadline counted, the time) the record's.
+            use = PlanOutcome(replace(own.result, stop_reason=recorded["stop_reason"],
+                                      evaluations=int(recorded["evaluations"]),
+                                      wall_time_s=float(recorded["wall_time_s"])), own.beta)
         else:
             check.status = "cut" if check.cut else "differs"
             check.reason = self._why(check)
             use = self._known(request, recorded)
-        self._last_pinned = use is not own
+        # The generator is behind or ahead of the record's after a plan cut short (or one
+        # followed from the record): the next plan's check sets it back.
+        self._after = "cut" if check.cut else ("followed" if check.status != "identical"
+                                                else None)
         if self.alternative is not None and not isinstance(own, BaseException) and \
                 request.planner.name == self.policy.planner:  # not the hold planner
             alt = solve(replace(request, planner=self.alternative), self._alt_rng,
@@ -479,6 +489,8 @@ class Replay:
     def _finish(self) -> None:
         r = self.result
         r.truncated = self.record.truncated
+        if r.truncated:  # what the replay sent after the record's last message is not known
+            self._rep_frames.clear()
         r.frames_unmatched = len(self._rec_frames) + len(self._rep_frames)
         for t in r.ticks:
             if t.status == "open":

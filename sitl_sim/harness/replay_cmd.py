@@ -196,9 +196,13 @@ def format_summary(record, result, written) -> str:
                  f"differ, {f['unmatched']} unmatched; plans and states: "
                  f"{s['publications']['compared']} compared, "
                  f"{len(s['publications']['mismatched'])} differ")
+    resynced = s["rng"]["resynced"]
+    after = {k: sum(r["after"] == k for r in resynced) for k in ("cut", "followed",
+                                                                 "unexplained")}
     lines.append(f"  planner generator: {s['rng']['checked']} states checked, "
-                 f"{len(s['rng']['resynced'])} set back to the record's (after a plan "
-                 "followed from the record)" if s["rng"]["resynced"] else
+                 f"{len(resynced)} set back to the record's ({after['cut']} after a plan "
+                 f"cut by its deadline, {after['followed']} after a plan followed from the "
+                 f"record, {after['unexplained']} unexplained)" if resynced else
                  f"  planner generator: {s['rng']['checked']} states checked, all equal")
     if s["counters"]["checked"]:
         bad = s["counters"]["mismatched"]
@@ -225,6 +229,10 @@ def format_summary(record, result, written) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    # The core logs the recorded flight's events again as it replays them: only with -v.
+    core_log = logging.getLogger("companion")
+    if not core_log.isEnabledFor(logging.DEBUG):
+        core_log.setLevel(logging.WARNING)
     record, result = replay_file(args.record, args.planner, progress=not args.quiet)
     out = args.out or args.record.parent / f"{args.record.stem}-replay"
     written = write_outputs(record, result, Path(out))

@@ -95,6 +95,7 @@ class RunConfig:
     fleet: str = keys.DEFAULT_FLEET
     zenoh_routers: tuple[str, ...] = ()  # external routers; empty: an embedded one
     companion_args: tuple[str, ...] = ()  # extra flags for every relay-companion
+    record: bool = True  # relay-companion --record DIR/companion-<N>.mcap (flight records)
     token_wait_s: float = 60.0  # longest wait for the companions' tokens
     startup_timeout_s: float = 90.0  # from start until the first truth epoch
     grace_s: float = 5.0  # SIGINT -> SIGTERM
@@ -170,7 +171,7 @@ class LiveMission:
         from protocol.links.bus import BusError, ZenohBus
         from protocol.scenario import load_scenario
         from sitl_sim.harness.live import AircraftListener, TruthFollower
-        from sitl_sim.harness.processes import ProcessGroup
+        from sitl_sim.harness.processes import ChildSpec, ProcessGroup, console_script
         from sitl_sim.harness.recorder import MissionRecorder
         from sitl_sim.harness.router import (
             EmbeddedRouter,
@@ -220,9 +221,6 @@ class LiveMission:
         self.truth = TruthFollower(self.bus, [g.id for g in sc.ground], cfg.fleet)
         self.aircraft = AircraftListener([u.id for u in sc.uavs], sc.origin)
         self.processes = ProcessGroup(out / "logs", grace_s=cfg.grace_s)
-
-        from sitl_sim.harness.processes import ChildSpec, console_script
-
         scenario_arg = str(Path(cfg.scenario_path).resolve())
         companion = console_script("relay-companion")
         for i, u in enumerate(sc.uavs):
@@ -233,7 +231,8 @@ class LiveMission:
                 "--mavlink", f"udpin:127.0.0.1:{port}", "--fleet", cfg.fleet,
                 "--zenoh-config", str(client_cfgs[i % len(client_cfgs)]),
                 "--planner", cfg.planner, "--seed", str(planner_seed(cfg.seed, u.id)),
-                "--autopilot", cfg.autopilot, *cfg.companion_args)))
+                "--autopilot", cfg.autopilot, *cfg.companion_args,
+                *(("--record", str(out / f"companion-{u.id}.mcap")) if cfg.record else ()))))
         self._wait_for_tokens()
 
         self.processes.start(ChildSpec("ground", (
@@ -565,8 +564,9 @@ MAVLink link, and scores the true network (GMC, WCC, mGMC, beta, weak links) eve
 period, with and without the UAVs. A live progress line shows on stderr; Ctrl-C stops
 every child.
 
-DIR receives summary.json, timeseries.csv, map.png, metrics.png, the tlogs (uav<N>.tlog)
-and every process's log (logs/).
+DIR receives summary.json, timeseries.csv, map.png, metrics.png, the tlogs (uav<N>.tlog),
+every process's log (logs/) and each companion's flight record (companion-<N>.mcap, for
+`relay-sim replay`; --no-record: none).
 """
 
 
@@ -580,6 +580,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                         "the embedded one; repeat to spread the companions over several")
     add_fleet(p)
     p.add_argument("--no-plots", action="store_true", help="skip map.png and metrics.png")
+    p.add_argument("--no-record", action="store_true", help="no flight records")
     return p
 
 
@@ -588,7 +589,8 @@ def run(args: argparse.Namespace) -> int:
     config = RunConfig(scenario_path=Path(args.scenario), out_dir=Path(out),
                        duration_s=args.duration, seed=args.seed, planner=args.planner,
                        autopilot=args.autopilot, fleet=args.fleet,
-                       zenoh_routers=tuple(args.zenoh_router), plots=not args.no_plots)
+                       zenoh_routers=tuple(args.zenoh_router), plots=not args.no_plots,
+                       record=not args.no_record)
     result = run_mission(config)
     if result is None or not result.records:
         return 1
