@@ -91,7 +91,8 @@ class FlightRecord:
             raise
         except Exception as exc:  # the mcap reader's errors at a cut
             if n == 0:
-                raise self._fail(f"no message can be read (cut short?{f': {exc}' if str(exc) else ''})") from None
+                why = f": {exc}" if str(exc) else ""
+                raise self._fail(f"no message can be read (cut short?{why})") from None
             self.truncated = True  # a record cut short: what came before it stands
         finally:
             stream.close()
