@@ -128,6 +128,10 @@ def meta_fields(config: DaemonConfig, scenario: Scenario, start_s: float,
             "notes": dict(notes or {})}
 
 
+class _Capped(Exception):
+    """The file has reached its cap (not an error)."""
+
+
 class FlightRecorder:
     """One MCAP flight record, written on its own thread (module docstring)."""
 
@@ -232,33 +236,35 @@ class FlightRecorder:
                 break
         if not self._failed:
             self._guard(self._writer.finish)
-        self._file.close()
+        self._guard(self._file.close)
 
     def _write(self, seq: int, topic: str, t_s: float, fields: dict) -> None:
         if self._failed:
             self.write_dropped += 1
-            return
-        if self.capped:
+        elif self.capped:
             self.capped += 1
-            return
+        elif self._guard(lambda: self._add(seq, topic, t_s, fields)):
+            self.written += 1
+        elif not self.capped:
+            self.write_dropped += 1
+
+    def _add(self, seq: int, topic: str, t_s: float, fields: dict) -> None:
         data = rec.encode_record(seq, t_s, fields)
         if self._file.tell() + len(data) + _SUMMARY_RESERVE > self.max_bytes:
             self.capped += 1
             log.warning("flight record %s reached its cap of %.0f MiB: nothing more is "
                         "recorded (counted record_capped)", self.path, self.max_bytes / _MIB)
-            return
+            raise _Capped
         ns = int(round(float(t_s) * 1e9))
-        if self._guard(lambda: self._writer.add_message(
-                self._channels[topic], log_time=ns, data=data, publish_time=ns,
-                sequence=seq & 0xFFFFFFFF)):
-            self.written += 1
-        else:
-            self.write_dropped += 1
+        self._writer.add_message(self._channels[topic], log_time=ns, data=data,
+                                 publish_time=ns, sequence=seq & 0xFFFFFFFF)
 
     def _guard(self, fn) -> bool:
         try:
             fn()
             return True
+        except _Capped:
+            return False
         except Exception as exc:  # a full disk, a closed file: never the control loop's
             if not self._failed:
                 log.error("flight record %s: write failed, recording stops: %s",
