@@ -117,16 +117,24 @@ def test_the_harness_never_imports_the_daemon():
     assert _offences(_modules("sitl_sim/harness"), ("companion.daemon",)) == []
 
 
+def _is_super(node: ast.AST) -> bool:
+    return isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and \
+        node.func.id == "super"
+
+
 def _calls(path: Path, names: set[str]) -> list[str]:
+    """Calls of methods ``names`` in ``path``; an override's ``super().name(...)`` (its
+    delegation to the core's own method) is not one."""
     tree = ast.parse(path.read_text(encoding="utf-8"), str(path))
     return [f"{path.relative_to(ROOT)}:{n.lineno} calls {n.func.attr}"
             for n in ast.walk(tree) if isinstance(n, ast.Call)
-            and isinstance(n.func, ast.Attribute) and n.func.attr in names]
+            and isinstance(n.func, ast.Attribute) and n.func.attr in names
+            and not _is_super(n.func.value)]
 
 
 def test_the_tick_sequence_exists_once():
     """begin_tick -> prepare_plan -> accept_plan is written in ControlCycle only; the
-    daemon and fast time both drive it."""
+    daemon, fast time and the replay all drive it."""
     cycle = ROOT / "companion" / "core" / "control_cycle.py"
     steps = {"begin_tick", "prepare_plan", "accept_plan"}
     assert {c.rsplit(" ", 1)[1] for c in _calls(cycle, steps)} == steps
@@ -135,7 +143,8 @@ def test_the_tick_sequence_exists_once():
     elsewhere = [c for pkg in ("companion", "sitl_sim") for p in _modules(pkg) if p != cycle
                  for c in _calls(p, steps) if not (p == facade and "begin_tick" in c)]
     assert elsewhere == []
-    for shell in ("companion/daemon/service.py", "sitl_sim/harness/fast_time.py"):
+    for shell in ("companion/daemon/service.py", "sitl_sim/harness/fast_time.py",
+                  "sitl_sim/harness/replay.py"):
         assert _calls(ROOT / shell, {"tick"}), f"{shell} does not drive the ControlCycle"
         assert "companion.core.ControlCycle" in _imports(ROOT / shell)
 

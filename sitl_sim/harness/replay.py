@@ -77,6 +77,7 @@ class PlanCheck:
     status: str = "open"  # identical | cut | differs
     reason: str = ""
     alternative: dict | None = None  # the alternative planner's outcome
+    replayed_times_s: np.ndarray | None = None  # the horizon of the replay's own plan
 
     @property
     def cut(self) -> bool:
@@ -343,6 +344,8 @@ class Replay:
         except Exception as exc:
             own = exc
         check.replayed = outcome_json(own)
+        if not isinstance(own, BaseException):
+            check.replayed_times_s = own.result.times_s
         use = own
         if "error" in recorded or isinstance(own, BaseException):
             if "error" in recorded and isinstance(own, BaseException):
@@ -415,13 +418,12 @@ class Replay:
                 f"; its plan: {plan.status} {plan.reason}" if plan is not None else "")
             return
         check.status = "identical"
-        if plan is not None and plan.status != "identical" and plan.replayed is not None \
-                and "error" not in plan.replayed:
+        if plan is not None and plan.status != "identical" and \
+                plan.replayed_times_s is not None:
             from companion.core import command_at
 
-            r = plan.replayed
-            times = _horizon_times(self.scenario, plan.plan_for_s)
-            full = command_at(times, np.asarray(r["commands_rad_s"]), check.tick_s)
+            full = command_at(plan.replayed_times_s,
+                              np.asarray(plan.replayed["commands_rad_s"]), check.tick_s)
             check.full_u = full
             if full != check.recorded_u:
                 check.status = plan.status
@@ -512,9 +514,4 @@ def _perf_counter() -> float:
 
     return time.perf_counter()
 
-
-def _horizon_times(scenario, plan_for_s: float) -> np.ndarray:
-    from companion.control.planning import horizon_times_s
-
-    return horizon_times_s(scenario.planner, plan_for_s)
 
