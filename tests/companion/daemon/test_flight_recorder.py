@@ -88,7 +88,7 @@ def test_every_channel_reads_back_with_the_mcap_reader_and_matches_its_schema(tm
         assert sequence == msg["seq"]
     assert [m[1]["seq"] for m in messages] == list(range(len(EVENTS) + 1))
     # Bytes come back exactly: JSON text as text, anything else as base64.
-    for (topic, fields), (_, msg, _) in zip(EVENTS, messages[1:], strict=True):
+    for (_topic, fields), (_, msg, _) in zip(EVENTS, messages[1:], strict=True):
         for name in ("payload", "frame"):
             if name in fields:
                 assert rec.record_bytes(msg, name) == fields[name]
