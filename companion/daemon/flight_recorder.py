@@ -15,9 +15,10 @@ on every event keeps the thread from contending for the interpreter at every inp
 Bounded. The file stops growing at ``max_bytes`` (``record_max_mb``, 1024 MiB by
 default): the events after that are counted ``record_capped`` and logged once, and
 the file is still closed properly (its summary and index written) at shutdown. At the
-default rates a companion of the three-UAV sample mission writes about 9 MB an hour
-(docs/COMPANION.md, "Flight recorder"), so the cap holds about a hundred hours. A
-write error (a full disk) is logged once; the events after it are ``record_dropped``.
+default rates a companion of the sample mission (three UAVs, twelve ground vehicles)
+takes in about 110 events a second and writes about 31 MB an hour (docs/COMPANION.md,
+"Flight recorder"), so the cap holds about 34 hours. A write error (a full disk) is
+logged once; the events after it are ``record_dropped``.
 The file is never overwritten: a name that exists gets ``-1``, ``-2``, ... before its
 suffix, and ``{uav_id}`` in the name is replaced by the UAV id (one TOML for a fleet).
 
@@ -138,7 +139,7 @@ class FlightRecorder:
     def __init__(self, path: str | Path, meta: dict, *, max_bytes: int = int(DEFAULT_MAX_MB
                  * _MIB), queue_items: int = 16384, queue_bytes: int = 16 * _MIB,
                  chunk_bytes: int = 256 * 1024, drain_period_s: float = 0.05) -> None:
-        from mcap.writer import CompressionType, Writer
+        from mcap.writer import CompressionType, IndexType, Writer
 
         if max_bytes < 2 * _SUMMARY_RESERVE:
             raise ConfigError("record_max_mb", f"must be at least "
@@ -152,8 +153,11 @@ class FlightRecorder:
             self._file = open(self.path, "xb")  # noqa: SIM115 - closed by the writer thread
         except OSError as exc:
             raise ConfigError("--record", f"cannot create {self.path}: {exc.strerror}") from None
+        # No per-message index: readers find every message through the chunk index, and
+        # the message index would be a sixth of the file (16 bytes a message, uncompressed).
         self._writer = Writer(self._file, chunk_size=int(chunk_bytes),
-                              compression=CompressionType.ZSTD)
+                              compression=CompressionType.ZSTD,
+                              index_types=IndexType.ALL & ~IndexType.MESSAGE)
         self._writer.start(profile="", library=f"relay-uav {meta['software']['relay-uav']}")
         self._channels: dict[str, int] = {}
         for topic, channel in rec.CHANNELS.items():
