@@ -21,7 +21,7 @@ from sitl_sim.harness.cli import main as relay_sim
 from sitl_sim.harness.flight_record import FlightRecord
 from sitl_sim.harness.replay_cmd import replay_file
 from tests.companion.daemon.fakes import FakeClock
-from tests.companion.daemon.test_service import Harness
+from tests.companion.daemon.test_service import Harness, SlowRunner
 
 
 class JumpyClock(FakeClock):
@@ -115,6 +115,21 @@ def test_every_recorded_message_matches_its_channel_schema(steady):
         validator[topic].validate(msg)
         n += 1
     assert n > 500
+
+
+@pytest.mark.parametrize("delay_s", [0.2, 0.7])
+def test_plans_collected_between_ticks_or_too_late_are_replayed_exactly(tmp_path, delay_s):
+    # As with the daemon's planner thread: each plan is collected delay_s after its tick
+    # (0.2 s: between two ticks, while inputs keep coming; 0.7 s: after the next tick,
+    # discarded late, that tick an overrun).
+    h, path = _recorded(tmp_path, runner=lambda clock: SlowRunner(clock, delay_s),
+                        duration_s=8.0)
+    c = h.service.core.counters
+    assert (c.plans_late > 3) == (delay_s > 0.5) and c.plans_made + c.plans_late > 5
+    _, result = replay_file(path)
+    assert result.exact and {t.status for t in result.ticks} == {"identical"}
+    assert len(result.plans) == c.plans_made + c.plans_late
+    assert not result.counter_mismatches and result.counters_checked
 
 
 def test_plans_cut_by_their_deadline_are_named_and_the_rest_reproduced(tmp_path):
