@@ -51,6 +51,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from protocol import recording as rec
+from protocol.errors import ProtocolError
 from protocol.messages import CompanionReport, Oversized, decode_as
 from sitl_sim.harness.flight_record import FlightRecord
 
@@ -223,7 +224,12 @@ class Replay:
             if seq != self._seq + 1:
                 self.result.gaps += max(0, seq - self._seq - 1)
             self._seq = seq
-            self._handle(topic, msg)
+            try:
+                self._handle(topic, msg)
+            except (KeyError, TypeError, ValueError) as exc:  # not what the schema says
+                raise ProtocolError(str(self.record.path), f"message {seq} on {topic}: "
+                                    f"missing or bad field ({type(exc).__name__}: {exc})"
+                                    ) from None
             n += 1
             if progress is not None and n % 500 == 0:
                 progress(500)
@@ -247,32 +253,44 @@ class Replay:
             self._flush_tick(msg if prepared else None)
             if prepared:
                 return
-        core = self.core
+        call = self._call(topic, msg, t)  # the record's fields read first: a bad one is
+        if call is None:  # the file's fault, not the core's
+            return
         try:
-            if topic == rec.ZENOH_IN:
-                payload = rec.record_bytes(msg, "payload")
-                if payload is None:
-                    payload = Oversized(int(msg["oversized_bytes"]), int(msg["limit_bytes"]))
-                handler = {"fix": core.on_fix, "plan": core.on_peer_plan,
-                           "state": core.on_peer_state}[msg["kind"]]
-                handler(msg["key"], payload, t)
-            elif topic == rec.LIVELINESS_IN:
-                core.on_peer_liveliness(msg["key"], bool(msg["alive"]), t)
-            elif topic == rec.MAVLINK_IN:
-                self._telemetry(msg, t)
-            elif topic == rec.POLL:
-                for out in core.poll(t):
-                    self._sent_msg(out)
-            elif topic == rec.TICK:
-                self._pending_tick = msg
-            elif topic == rec.ACCEPT:
-                self._accept(msg, t)
-            elif topic == rec.MISSED:
-                core.note_missed_ticks(int(msg["ticks"]))
-            elif topic == rec.PREPARE:
-                self.result.notes.append(f"a plan prepared at {t:.3f} outside a tick")
+            call()
         except Exception as exc:  # the daemon counts and goes on; so does the replay
             self.result.errors.append(f"{topic} at {t:.3f}: {type(exc).__name__}: {exc}")
+
+    def _call(self, topic: str, msg: dict, t: float):
+        """The core call of one input message, its fields read (KeyError if one is not
+        there), or None for a message that only sets something up."""
+        core = self.core
+        if topic == rec.ZENOH_IN:
+            payload = rec.record_bytes(msg, "payload")
+            if payload is None:
+                payload = Oversized(int(msg["oversized_bytes"]), int(msg["limit_bytes"]))
+            handler = {"fix": core.on_fix, "plan": core.on_peer_plan,
+                       "state": core.on_peer_state}[msg["kind"]]
+            key = str(msg["key"])
+            return lambda: handler(key, payload, t)
+        if topic == rec.LIVELINESS_IN:
+            key, alive = str(msg["key"]), bool(msg["alive"])
+            return lambda: core.on_peer_liveliness(key, alive, t)
+        if topic == rec.MAVLINK_IN:
+            return lambda: self._telemetry(msg, t)
+        if topic == rec.POLL:
+            return lambda: [self._sent_msg(out) for out in core.poll(t)]
+        if topic == rec.TICK:
+            self._pending_tick = msg
+        elif topic == rec.ACCEPT:
+            msg["plan_for_s"], msg["outcome"]  # noqa: B018 - present, or KeyError
+            return lambda: self._accept(msg, t)
+        elif topic == rec.MISSED:
+            n = int(msg["ticks"])
+            return lambda: core.note_missed_ticks(n)
+        elif topic == rec.PREPARE:
+            self.result.notes.append(f"a plan prepared at {t:.3f} outside a tick")
+        return None
 
     def _telemetry(self, msg: dict, t: float) -> None:
         frame = rec.record_bytes(msg, "frame")

@@ -234,6 +234,7 @@ def test_the_exhaustive_planner_compared_period_by_period(steady, tmp_path, caps
     (b"hello, not a record", "not an MCAP file"),
     (None, "does not begin with a /relay/meta message"),
     ("version", "flight record version 99"),
+    ("field", "on /relay/in/zenoh: missing or bad field (KeyError: 'key')"),
 ])
 def test_a_bad_file_is_one_line_and_exit_2(tmp_path, capsys, content, message, steady):
     path = tmp_path / "bad.mcap"
@@ -246,6 +247,9 @@ def test_a_bad_file_is_one_line_and_exit_2(tmp_path, capsys, content, message, s
             w.finish()
     elif content == "version":
         _rewrite(steady[1], path, lambda t, m: {**m, "version": 99} if t == rec.META else m)
+    elif content == "field":
+        _rewrite(steady[1], path, lambda t, m: {k: v for k, v in m.items() if k != "key"}
+                 if t == rec.ZENOH_IN else m)
     else:
         path.write_bytes(content)
     code = relay_sim(["replay", str(path), "--quiet"])
