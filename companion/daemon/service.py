@@ -46,6 +46,11 @@ Theory of operation (the uvicorn shape). `CompanionService(config).run()` is
   token is withdrawn, peers see the delete) and the link. A second signal skips the
   wait. Exit code 0; 130 after a forced exit.
 
+Flight record (``--record``): the core is then a `companion.core.RecordingCore`, which
+hands every input to the `companion.daemon.flight_recorder.FlightRecorder` as it takes
+it; the service adds every frame it sends and every payload it publishes. The recorder
+only appends to a bounded queue on this thread; its own thread writes the file.
+
 Fault injection (a test hook, never for flight): `companion.daemon.fault.FaultInjection`
 makes the planner hang on purpose; relay-companion's hidden ``--fault`` flag sets it.
 
