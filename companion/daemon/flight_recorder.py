@@ -8,9 +8,10 @@ never encodes, never touches the file. When the deque holds ``queue_items`` even
 record's ``seq`` numbers then show the gap. The writer thread wakes every
 ``drain_period_s`` (50 ms), takes what has accumulated, encodes each event as JSON
 (`protocol.recording`) and adds it to the MCAP file (the ``mcap`` package's writer,
-zstd-compressed chunks of ``chunk_bytes``), and flushes the file about once a second,
-so that a crash loses at most the chunk being filled. Waking on a period rather than
-on every event keeps the thread from contending for the interpreter at every input.
+zstd-compressed chunks of ``chunk_bytes``), and flushes the file about once a second: a
+crash loses the chunk being filled (the last 8 s or so at the default rates). Waking on
+a period rather than on every event keeps the thread from contending for the
+interpreter at every input.
 
 Bounded. The file stops growing at ``max_bytes`` (``record_max_mb``, 1024 MiB by
 default): the events after that are counted ``record_capped`` and logged once, and
