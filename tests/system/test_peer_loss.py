@@ -22,8 +22,8 @@ import pytest
 from protocol.mavlink_commands import PlaneMode
 from protocol.px4_offboard import OFFBOARD_CUSTOM_MODE
 from protocol.scenario import load_scenario
+from sitl_sim.harness.live_mission import LiveMission, RunConfig
 from sitl_sim.harness.router import LEASE_S
-from sitl_sim.harness.run_cmd import LiveMission, RunConfig
 from sitl_sim.scenarios import DEFAULT_SCENARIO
 
 pytestmark = pytest.mark.system

@@ -8,8 +8,8 @@ import json
 
 import pytest
 
+from sitl_sim.harness.live_mission import LiveMission, RunConfig
 from sitl_sim.harness.router import EmbeddedRouter
-from sitl_sim.harness.run_cmd import LiveMission, RunConfig
 from sitl_sim.scenarios import DEFAULT_SCENARIO
 
 pytestmark = pytest.mark.system
