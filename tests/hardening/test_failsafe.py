@@ -1,9 +1,10 @@
 """Failsafes with real processes, on both relay-sitl profiles: the autopilot's answer to a
 lost companion, to a lost ground station, and the companion's to a lost autopilot.
 
-* A companion killed with SIGKILL, 20 times out of 20. ArduPlane profile: the aircraft
-  stays in GUIDED (custom mode 15) and stops holding the last roll GUIDED_TIMEOUT after
-  the last command (1 s in the scenario, real time), then loiters about its guided point
+* A companion killed with SIGKILL, 20 times out of 20 (the slow variant, whose figures
+  SAFETY.md shows; 5 of 5 in the default run). ArduPlane profile: the aircraft stays in
+  GUIDED (custom mode 15) and stops holding the last roll GUIDED_TIMEOUT after the last
+  command (1 s in the scenario, real time), then loiters about its guided point
   (ArduPlane sends nothing when that happens; relay-sitl's log says it); the next
   companion finds it in GUIDED and first moves the guided point to where the aircraft
   is (MAV_CMD_DO_REPOSITION). PX4 profile: the aircraft leaves OFFBOARD COM_OF_LOSS_T
@@ -15,10 +16,11 @@ lost companion, to a lost ground station, and the companion's to a lost autopilo
 * A hung planner (the companion's hidden ``--fault`` test hook hangs its planner for
   2.25 s every 3.75 s): the companion keeps its heartbeats and stops commanding once its
   last plan's fallback is spent; the autopilot answers as above within its timeout +
-  0.2 s, 20 times out of 20, and after each hang the companion commands again: on
-  ArduPlane after a DO_REPOSITION to here (its commands lapsed longer than the
-  GUIDED_TIMEOUT it read from the autopilot), on PX4 by taking OFFBOARD back. A module
-  fixture starts this run first; it runs while the other tests of this module do.
+  0.2 s, 20 times out of 20 (slow; the default run checks the first 5 hangs), and after
+  each hang the companion commands again: on ArduPlane after a DO_REPOSITION to here
+  (its commands lapsed longer than the GUIDED_TIMEOUT it read from the autopilot), on
+  PX4 by taking OFFBOARD back. A module fixture starts this run first; it runs while
+  the other tests of this module do.
 * The ground station's heartbeat lost (system 255; the companion's heartbeats and
   commands go on and never count): ArduPlane with FS_GCS_ENABL 1 takes FS_LONG_ACTN
   FS_LONG_TIMEOUT after the last one (RTL; 0 continues in GUIDED), and with the
@@ -67,7 +69,8 @@ from tests.hardening.support import (
 pytestmark = [pytest.mark.system, pytest.mark.timeout(900)]
 
 M = mavlink2
-REPS = 20
+REPS = 20  # the slow variants; SAFETY.md's figures
+CI_REPS = 5  # the default run
 GUIDED_TIMEOUT_S = 1.0  # the scenario's sitl.guided_timeout_s: ArduPlane's GUIDED_TIMEOUT
 COM_OF_LOSS_T_S = 1.0  # PX4's default
 MARGIN_S = 0.2
@@ -135,21 +138,22 @@ def hang_run(request, tmp_path_factory):
     relay.close()
 
 
-def _delays(figures, prefix: str, g: np.ndarray) -> None:
-    figures(f"{prefix}.repetitions", REPS)
+def _delays(figures, prefix: str, reps: int, g: np.ndarray) -> None:
+    figures(f"{prefix}.repetitions", reps)
     figures(f"{prefix}.handed_back", int(g.size))
     figures(f"{prefix}.delay_min_s", float(g.min()))
     figures(f"{prefix}.delay_median_s", float(np.median(g)))
     figures(f"{prefix}.delay_max_s", float(g.max()))
 
 
-def test_killed_companion_hands_back_to_the_autopilot_20_of_20(tmp_path, hang_run, figures):
-    profile = hang_run[0]  # the hung-planner run goes on meanwhile
+def _killed(tmp_path, profile: str, reps: int, figures=None) -> None:
+    """``reps`` companions in turn, each SIGKILLed: the autopilot takes over every time
+    within its timeout + 0.2 s (figures recorded if ``figures`` is given)."""
     p = PROFILES[profile]
     guided = p["guided"]
     scenario = write_scenario(tmp_path, sitl={"guided_timeout_s": GUIDED_TIMEOUT_S})
     rng = np.random.default_rng(20)
-    ports = [free_port() for _ in range(REPS)]
+    ports = [free_port() for _ in range(reps)]
     relay = Relay(ports[0])
     ap = sitl(tmp_path, scenario, [relay.link], *p["sitl"])
     comps = {k: companion(tmp_path, scenario, ports[k], *p["companion"], name=f"companion-{k}")
@@ -159,7 +163,7 @@ def test_killed_companion_hands_back_to_the_autopilot_20_of_20(tmp_path, hang_ru
     try:
         assert relay.wait_for(lambda: relay.sitl_addr, 30, [ap]), ap.tail()
         _fast_heartbeats(relay)
-        for k in range(REPS):
+        for k in range(reps):
             comp = comps[k]
             assert comp.wait_log(READY, 120), comp.tail()
             relay.switch(ports[k])
@@ -179,7 +183,7 @@ def test_killed_companion_hands_back_to_the_autopilot_20_of_20(tmp_path, hang_ru
             comp.kill()
             t_kill = time.time()
             kills.append(t_kill)
-            if k + 2 < REPS:
+            if k + 2 < reps:
                 comps[k + 2] = companion(tmp_path, scenario, ports[k + 2], *p["companion"],
                                          name=f"companion-{k + 2}")
             done = relay.wait_for(
@@ -197,7 +201,7 @@ def test_killed_companion_hands_back_to_the_autopilot_20_of_20(tmp_path, hang_ru
     print(f"\n[{profile}] SIGKILL -> the autopilot takes over after the last command: "
           f"n={g.size}, min {g.min():.3f} s, median {np.median(g):.3f} s, max {g.max():.3f} s"
           f" (timeout {p['timeout_s']} s)")
-    assert g.size == REPS
+    assert g.size == reps
     # Never early (the commands held it: a physics step and a loop pass of slack), never
     # later than the timeout + 0.2 s.
     assert np.all(g >= p["timeout_s"] - 0.1), g
@@ -207,8 +211,18 @@ def test_killed_companion_hands_back_to_the_autopilot_20_of_20(tmp_path, hang_ru
         assert set(after_first) == {GUIDED}  # the GUIDED timeout is no mode change
     else:
         assert set(after_first) <= {OFFBOARD_CUSTOM_MODE, AUTO_RTL}
-    _delays(figures, f"failsafe.{profile}.killed", g)
-    figures(f"failsafe.{profile}.killed.timeout_s", p["timeout_s"])
+    if figures is not None:
+        _delays(figures, f"failsafe.{profile}.killed", reps, g)
+        figures(f"failsafe.{profile}.killed.timeout_s", p["timeout_s"])
+
+
+def test_killed_companion_hands_back_to_the_autopilot_5_of_5(tmp_path, hang_run):
+    _killed(tmp_path, hang_run[0], CI_REPS)  # the hung-planner run goes on meanwhile
+
+
+@pytest.mark.slow
+def test_killed_companion_hands_back_to_the_autopilot_20_of_20(tmp_path, hang_run, figures):
+    _killed(tmp_path, hang_run[0], REPS, figures)  # the hung-planner run goes on meanwhile
 
 
 def _gcs_case(tmp_path, profile, params, expect_mode, fs_timeout_s):
@@ -389,16 +403,18 @@ def test_lost_autopilot_heartbeat_stops_commanding_and_it_resumes(tmp_path, prof
         relay.close()
 
 
-def test_hung_planner_hands_back_within_the_timeout_20_of_20(hang_run, figures):
+def _hung(hang_run, reps: int, figures=None) -> None:
+    """The first ``reps`` hangs of the module's run: each handed back within the timeout
+    + 0.2 s, the heartbeats going on, commanding again after it."""
     profile, relay, comp, ap = hang_run
     p = PROFILES[profile]
     assert comp.wait_log(READY, 120), comp.tail()
     deadline = time.time() + 240
-    while len(_handbacks(profile, relay, ap)) < REPS + 1 and time.time() < deadline:
+    while len(_handbacks(profile, relay, ap)) < reps + 1 and time.time() < deadline:
         assert comp.alive() and ap.alive(), comp.tail() + ap.tail()
         time.sleep(0.5)
-    handbacks = _handbacks(profile, relay, ap)[:REPS]
-    assert len(handbacks) == REPS, f"{len(handbacks)} hangs seen\n{comp.tail()}"
+    handbacks = _handbacks(profile, relay, ap)[:reps]
+    assert len(handbacks) == reps, f"{len(handbacks)} hangs seen\n{comp.tail()}"
     g = np.array([t - last for t, last in handbacks])
     print(f"\n[{profile}] hung planner -> the autopilot takes over after the last command: "
           f"n={g.size}, min {g.min():.3f} s, median {np.median(g):.3f} s, max {g.max():.3f} s")
@@ -423,8 +439,18 @@ def test_hung_planner_hands_back_within_the_timeout_20_of_20(hang_run, figures):
     if profile == "ardupilot":
         assert all(m == GUIDED for _, m in relay.modes(since_s=handbacks[0][0] - 5.0))
         assert "autopilot parameter GUIDED_TIMEOUT = 1" in comp.log()
-    _delays(figures, f"failsafe.{profile}.hung", g)
-    figures(f"failsafe.{profile}.hung.heartbeat_gap_max_s", float(np.diff(beats).max()))
     log = comp.log()
-    assert log.count("fault injection: the planner hangs") >= REPS
+    assert log.count("fault injection: the planner hangs") >= reps
     assert "turn commands withheld" in log and "TEST HOOK ACTIVE" in log
+    if figures is not None:
+        _delays(figures, f"failsafe.{profile}.hung", reps, g)
+        figures(f"failsafe.{profile}.hung.heartbeat_gap_max_s", float(np.diff(beats).max()))
+
+
+def test_hung_planner_hands_back_within_the_timeout_5_of_5(hang_run):
+    _hung(hang_run, CI_REPS)
+
+
+@pytest.mark.slow
+def test_hung_planner_hands_back_within_the_timeout_20_of_20(hang_run, figures):
+    _hung(hang_run, REPS, figures)
