@@ -14,8 +14,10 @@ midnight UTC, so readers must carry the date over, and it holds what a real log 
 * a line of noise before the first sentence, as a port opened mid-sentence gives.
 
 `nmea_log(start_unix_s)` makes the same log starting at another time (the tests replay
-it starting now); `epoch_lines` cuts it into epochs; `logged_positions` gives the (UNIX
-time, lat, lon, height, HDOP) of every epoch with a valid GGA.
+it starting now), `nmea_log(start_unix_s, rate_hz)` the same 40 epochs of a receiver
+reporting at another rate (the track sampled as often, the features at the same epochs);
+`epoch_lines` cuts it into epochs; `logged_positions` gives the (UNIX time, lat, lon,
+height, HDOP) of every epoch with a valid GGA.
 """
 
 from __future__ import annotations
@@ -48,16 +50,16 @@ GEOID_M = 47.0
 _SEED = 18
 
 
-def _track() -> list[tuple[float, float, float]]:
-    """(lat, lon, height) of g1's fixes at 1 Hz, relative time 0, 1, 2, ... s."""
+def _track(rate_hz: float = 1.0) -> list[tuple[float, float, float]]:
+    """(lat, lon, height) of g1's fixes at ``rate_hz``, relative time k / rate_hz."""
     scenario = load_scenario(SCENARIO)
-    traffic_params = dataclasses.replace(scenario.traffic, gps_rate_hz=1.0, gps_noise_m=0.5,
+    traffic_params = dataclasses.replace(scenario.traffic, gps_rate_hz=rate_hz, gps_noise_m=0.5,
                                          gps_dropout_prob=0.0, gps_outlier_prob=0.0)
     traffic = Traffic.from_scenario(scenario, np.random.default_rng(_SEED),
                                     traffic=traffic_params)
     sink = MemorySink()
     publisher = GroundPublisher(traffic, sink, scenario.origin)
-    publisher.publish_until(EPOCHS - 1)
+    publisher.publish_until((EPOCHS - 1) / rate_hz)
     key = GroundPublisher.keys_for([VEHICLE])[0]
     fixes = [json.loads(p) for k, p in sink.items if k == key]
     return [(f["lat_deg"], f["lon_deg"], f["alt_m"]) for f in fixes[:EPOCHS]]
@@ -75,15 +77,16 @@ def _speed_course(a, b) -> tuple[float, float]:
     return math.hypot(east, north), math.degrees(math.atan2(east, north)) % 360.0
 
 
-def nmea_log(start_unix_s: float = START_UNIX_S) -> str:
-    track = _track()
+def nmea_log(start_unix_s: float = START_UNIX_S, rate_hz: float = 1.0) -> str:
+    """The log's text: EPOCHS epochs at ``rate_hz`` from ``start_unix_s``."""
+    track = _track(rate_hz)
     out = ["4.35,M,47.0,M,,*5E\r\n"]  # the tail of a sentence: the port opened mid-line
     for k, (lat, lon, height) in enumerate(track):
-        t = start_unix_s + k
+        t = start_unix_s + k / rate_hz
         hdop = 1.0 + 0.2 * math.sin(k / 7.0)
         sats = 9 + k % 3
         speed, course = _speed_course(track[max(k - 1, 0)], track[min(k + 1, len(track) - 1)])
-        speed /= 2.0 if 0 < k < len(track) - 1 else 1.0
+        speed *= rate_hz / (2.0 if 0 < k < len(track) - 1 else 1.0)  # m per epoch to m/s
         if k in OUTAGE:
             hhmmss, ddmmyy = nmea.utc_fields(t)
             out.append(nmea.sentence(f"GPRMC,{hhmmss},V,,,,,,,{ddmmyy},,,N"))

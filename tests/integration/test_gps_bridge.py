@@ -2,9 +2,12 @@
 NMEA log file, and a pty standing in for a serial receiver that is unplugged.
 
 The log is tests/data/ground_g1.nmea (`tests.data.ground_nmea`), made to start now so
-that the receiver's stamps are current. The test's Zenoh router records what the bridge
-publishes; the companion is the real `CompanionService` of `relay-companion`, built from
-its own command line and run in this process so that its tracker can be read.
+that the receiver's stamps are current. The replays at the recorded pace (the file, and
+gpsd) take the same 40 epochs from a 5 Hz receiver: every feature of the log (the void
+epochs of the tunnel, the bad checksums, the noise) in 8 s rather than 40. The test's
+Zenoh router records what the bridge publishes; the companion is the real
+`CompanionService` of `relay-companion`, built from its own command line and run in this
+process so that its tracker can be read.
 """
 
 from __future__ import annotations
@@ -41,6 +44,7 @@ pytestmark = pytest.mark.system
 BRIDGE = "sitl_sim.ground.gps_bridge_cli"
 GPS_KEY = keys.ground_gps("default", "g1")
 UERE_M = 4.0
+REPLAY_RATE_HZ = 5.0  # the paced replays: 40 epochs in 8 s
 
 
 @pytest.fixture
@@ -82,7 +86,7 @@ def check_against_log(fixes: list[GroundFix], text: str) -> None:
 
 def test_nmea_file_replay(tmp_path, router):
     endpoint, rec = router
-    text = nmea_log(time.time() + 1.0)
+    text = nmea_log(time.time() + 1.0, REPLAY_RATE_HZ)
     log_file = tmp_path / "g1.nmea"
     log_file.write_text(text, newline="")
     out = tmp_path / "bridge.log"
@@ -154,10 +158,13 @@ def test_nmea_serial_device_unplugged_and_back(tmp_path, router):
 
 # -- gpsd -----------------------------------------------------------------------------
 def _gpsfake(log_path: Path, port: int, out: Path) -> subprocess.Popen:
-    # -1: once through the log; -c: seconds between sentences (3 per epoch: 1 Hz).
+    # -1: once through the log; -n: gpsd reads the receiver without waiting for a client
+    # (gpsd -n, as receivers are usually run), so it has found the sentences' rhythm when
+    # the bridge connects; -c: seconds between sentences (3 per epoch, at the log's rate).
     with open(out, "ab") as f:
-        return subprocess.Popen(["gpsfake", "-1", "-q", "-P", str(port), "-c", "0.333",
-                                 str(log_path)], stdout=f, stderr=subprocess.STDOUT)
+        return subprocess.Popen(["gpsfake", "-1", "-n", "-q", "-P", str(port), "-c",
+                                 f"{1.0 / (3 * REPLAY_RATE_HZ):.4f}", str(log_path)],
+                                stdout=f, stderr=subprocess.STDOUT)
 
 
 def _require_gpsfake() -> None:
@@ -222,7 +229,7 @@ def test_gpsd_bridge_feeds_a_live_companion(tmp_path, router):
     gpsd_log = tmp_path / "gpsfake.log"
     out = tmp_path / "bridge.log"
     with CompanionTracks(endpoint) as companion:
-        text = nmea_log(time.time() + 3.0)  # the receiver's clock is the host's
+        text = nmea_log(time.time() + 3.0, REPLAY_RATE_HZ)  # the receiver's clock: the host's
         epochs = epoch_lines(text)
         halves = (tmp_path / "first.nmea", tmp_path / "second.nmea")
         halves[0].write_text("".join(epochs[:OUTAGE.start]), newline="")
