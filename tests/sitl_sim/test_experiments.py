@@ -20,7 +20,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy import stats as sps
 
-from sitl_sim.harness.experiments import EXPERIMENTS, Context, Settings, run_experiments
+from sitl_sim.harness.experiments import EXPERIMENTS, Context, Settings, run_experiments, static
 from sitl_sim.harness.experiments.common import directional_verdict
 from sitl_sim.harness.experiments.missions import MissionSpec, fly_mission, uniform_horizon_s
 from sitl_sim.harness.experiments.report import (
@@ -45,6 +45,7 @@ from sitl_sim.harness.experiments.stats import (
 )
 
 finite = st.floats(-1e6, 1e6, allow_nan=False, allow_infinity=False)
+SAMPLE_SEARCH_CI = 20  # seeds S1 searches for its sample scene in the reduced run
 
 
 # -- statistics ------------------------------------------------------------------------
@@ -313,8 +314,21 @@ def reduced_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("experiments")
     docs = tmp_path_factory.mktemp("docs") / "RESULTS.md"
     ctx = Context(Settings(out_dir=out, seed=0, reduced=True, jobs=1, progress=False))
-    reports = run_experiments(["all"], ctx, results_md=docs)
+    with pytest.MonkeyPatch.context() as mp:
+        # S1 builds the city of every seed it searches for its sample scene (SAMPLE_SEARCH,
+        # 200: most of this fixture's time). It takes the first candidate without a tie,
+        # so a shorter search that finds one takes the scene the full search takes.
+        mp.setattr(static, "SAMPLE_SEARCH", SAMPLE_SEARCH_CI)
+        reports = run_experiments(["all"], ctx, results_md=docs)
     return out, docs, {r.name: r for r in reports}
+
+
+def test_the_shorter_search_found_a_sample_scene_without_a_tie(reduced_run):
+    # Not the fallbacks (every candidate ties; no seed with beta = 6), which the full
+    # search could have avoided: S1 is the experiment it would be with SAMPLE_SEARCH.
+    setup = reduced_run[2]["static-sample"].setup[0]
+    assert "is the first seed from 0 whose ground-only tree has beta = 6 and whose three " \
+           "optimised placements tie in no metric" in setup, setup
 
 
 @pytest.mark.parametrize("name", list(EXPERIMENTS))
