@@ -1,13 +1,14 @@
 """Overload and lifecycle with real processes.
 
 * Both cores busy (two ``python -c "while 1: pass"`` spinners, started by the test)
-  while the test publishes three ground vehicles' fixes at 2 Hz over Zenoh:
-  for 30 s the command cadence holds (p99 of |period - 0.5 s| within 50 ms, no missed
-  tick, every tick commands a fresh plan) while the anytime planner degrades. The
-  scenario sets the GA's generation count so high that only the deadline stops it
-  (the paper's 15 generations take a few ms here and would never feel the load), so
-  the CPU the planner gets shows in its evaluation count: lower under load than in the
-  unloaded seconds before, every plan stopped by "deadline".
+  while the test publishes three ground vehicles' fixes at 2 Hz over Zenoh: for 30 s
+  (slow, SAFETY.md's figures; 10 s in the default run) the command cadence holds (p99
+  of |period - 0.5 s| within 50 ms, no missed tick, every tick commands a fresh plan)
+  while the anytime planner degrades. The scenario sets the GA's generation count so
+  high that only the deadline stops it (the paper's 15 generations take a few ms here
+  and would never feel the load), so the CPU the planner gets shows in its evaluation
+  count: lower under load than in the unloaded seconds before, every plan stopped by
+  "deadline".
 * 10 (CI) or 100 (slow) start/stop cycles of relay-companion against one relay-sitl:
   start, wait for its first command, SIGINT; it must exit 0 within 2 s every time.
 """
@@ -40,13 +41,15 @@ from tests.hardening.test_failsafe import READY, _fast_heartbeats
 
 pytestmark = pytest.mark.system
 
-LOADED_S = 30.0
+LOADED_S = 30.0  # the slow variant; SAFETY.md's figures
+CI_LOADED_S = 10.0  # the default run
 BASELINE_S = 6.0
 _TICK = r"tick \d+: u=\S+ rad/s \((\w+)\).* plan (\d+) ms \((\w+), (\d+) evaluations\)"
 
 
-@pytest.mark.timeout(240)
-def test_cadence_holds_and_the_planner_degrades_with_both_cores_busy(tmp_path, figures):
+def _busy_cores(tmp_path, loaded_s: float, figures=None) -> None:
+    """Both cores spun for ``loaded_s`` after a baseline: cadence held, planner degraded
+    (figures recorded if ``figures`` is given)."""
     scenario = write_scenario(tmp_path, planner={"generations": 1_000_000})
     port = free_port()
     relay = Relay(port)
@@ -68,7 +71,7 @@ def test_cadence_holds_and_the_planner_degrades_with_both_cores_busy(tmp_path, f
                     for _ in range(2)]
         time.sleep(1.0)  # let the scheduler settle
         t_a = time.time()
-        time.sleep(LOADED_S)
+        time.sleep(loaded_s)
         t_b = time.time()
         for s in spinners:
             s.kill()
@@ -106,6 +109,8 @@ def test_cadence_holds_and_the_planner_degrades_with_both_cores_busy(tmp_path, f
     assert all(int(m.group(1)) == 3 for t, m in log_lines(comp.log(), r"tracks (\d+),")
                if t_a <= t < t_b)  # it planned for the three ground vehicles throughout
     assert np.median([e for *_, e in loaded]) < 0.8 * np.median(base)
+    if figures is None:
+        return
     for name, value in (("loaded_s", t_b - t_a), ("commands", int(cmds.size)),
                         ("p99_jitter_ms", 1e3 * p99), ("max_gap_s", float(gaps.max())),
                         ("missed_ticks", counters.get("missed_ticks", 0)),
@@ -115,6 +120,17 @@ def test_cadence_holds_and_the_planner_degrades_with_both_cores_busy(tmp_path, f
                         ("loaded_plans", len(loaded)),
                         ("loaded_plans_by_deadline", sum(w == "deadline" for _, w, _ in loaded))):
         figures(f"overload.busy_cores.{name}", value)
+
+
+@pytest.mark.timeout(240)
+def test_cadence_holds_and_the_planner_degrades_with_both_cores_busy_for_10_s(tmp_path):
+    _busy_cores(tmp_path, CI_LOADED_S)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(240)
+def test_cadence_holds_and_the_planner_degrades_with_both_cores_busy(tmp_path, figures):
+    _busy_cores(tmp_path, LOADED_S, figures)
 
 
 def _cycles(tmp_path, n: int, figures, prefix: str) -> None:
