@@ -144,7 +144,7 @@ def test_a_client_without_heartbeat_is_obeyed_then_the_plane_loiters_at_its_guid
     heartbeat are obeyed in GUIDED (turn rate within 5 %); when they stop the aircraft
     stays in GUIDED (custom_mode 15) and, from GUIDED_TIMEOUT after the last command,
     heads for and circles the point where GUIDED was entered, not where it is."""
-    speedup = 4.0
+    speedup = 8.0
     s = Sitl(tmp_path, extra_args=("--speedup", str(speedup)))
     try:
         c = s.client
