@@ -11,8 +11,8 @@ spot one relay would take in open space, so each way round a building is a basin
   good up to their last digits: a relay grazing a wall a few centimetres apart), and
   ends above it on average.
 
-The default run draws 8 scenes for one UAV and 2 for each of 2, 3, 4 UAVs; the slow
-variant the other 52 and 24 (60 and 26 in all). ``python -m sitl_sim.harness.placement_compare``
+The default run draws 4 scenes for one UAV and 2 for each of 2, 3, 4 UAVs; the slow
+variant the other 56 and 24 (60 and 26 in all). ``python -m sitl_sim.harness.placement_compare``
 prints the cases.
 """
 
@@ -45,7 +45,7 @@ def _several(seeds):
 
 @pytest.mark.timeout(1200)
 def test_one_uav_is_within_1_percent_of_the_dense_optimum():
-    _one_uav(range(4))
+    _one_uav(range(2))
 
 
 @pytest.mark.timeout(1200)
@@ -56,7 +56,7 @@ def test_two_to_four_uavs_never_lose_to_the_paper_swarm_at_equal_wall_time():
 @pytest.mark.slow
 @pytest.mark.timeout(3600)
 def test_one_uav_is_within_1_percent_of_the_dense_optimum_full():
-    _one_uav(range(4, 30))
+    _one_uav(range(2, 30))
 
 
 @pytest.mark.slow
