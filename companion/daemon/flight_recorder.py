@@ -31,11 +31,9 @@ time. `sitl_sim.harness.replay` re-runs the core from it.
 
 from __future__ import annotations
 
-import base64
 import dataclasses
 import logging
 import os
-import sys
 import threading
 import time
 from collections import deque
@@ -43,8 +41,10 @@ from pathlib import Path
 
 from companion.core.recording import policy_json
 from companion.daemon.config import ConfigError, DaemonConfig
-from protocol import recording as rec
-from protocol.scenario import CityJsonSpec, GeoJsonSpec, MeshSpec, Scenario, scenario_to_json
+from protocol.errors import ProtocolError
+from protocol.links import record_file
+from protocol.links.record_file import MIB, RecordFile, scenario_document
+from protocol.scenario import Scenario
 
 __all__ = ["FlightRecorder", "record_path", "scenario_document", "meta_fields",
            "DEFAULT_MAX_MB"]
@@ -52,45 +52,15 @@ __all__ = ["FlightRecorder", "record_path", "scenario_document", "meta_fields",
 log = logging.getLogger(__name__)
 
 DEFAULT_MAX_MB = 1024.0
-_MIB = 1024 * 1024
-_SUMMARY_RESERVE = 1 * _MIB  # room kept below the cap for the summary and the open chunk
 _ENTRY_BYTES = 96  # what one queued event costs beyond its payload bytes
 
 
 def record_path(template: str | Path, uav_id: int) -> Path:
-    """The file to record into: ``{uav_id}`` replaced, and never an existing file."""
-    path = Path(str(template).replace("{uav_id}", str(int(uav_id))))
-    if not path.exists():
-        return path
-    for n in range(1, 10_000):
-        other = path.with_name(f"{path.stem}-{n}{path.suffix}")
-        if not other.exists():
-            return other
-    raise ConfigError("--record", f"{path}: no free name beside it")
-
-
-def scenario_document(scenario: Scenario) -> tuple[dict, dict[str, str]]:
-    """The scenario as JSON with every building file embedded: (scenario, files), the
-    file-based specs renamed ``files/<i>-<name>`` and ``files`` mapping those names to
-    the files' bytes (base64)."""
-    doc = scenario_to_json(scenario)
-    files: dict[str, str] = {}
-    for i, (spec, entry) in enumerate(zip(scenario.buildings, doc["buildings"], strict=True)):
-        kind = {MeshSpec: "mesh", GeoJsonSpec: "geojson", CityJsonSpec: "cityjson"}.get(
-            type(spec))
-        if kind is None:
-            continue
-        source = Path(spec.path)
-        if not source.is_absolute():
-            source = scenario.base_dir / source
-        name = f"files/{i}-{source.name}"
-        try:
-            files[name] = base64.b64encode(source.read_bytes()).decode("ascii")
-        except OSError as exc:
-            raise ConfigError("--record", f"cannot read {source} for the record: "
-                                          f"{exc.strerror}") from None
-        entry[kind] = name
-    return doc, files
+    """The file to record into (`protocol.links.record_file.record_path`)."""
+    try:
+        return record_file.record_path(template, uav_id)
+    except ProtocolError as exc:
+        raise ConfigError(exc.path, exc.message) from None
 
 
 def _daemon_json(config: DaemonConfig) -> dict:
@@ -107,77 +77,40 @@ def _daemon_json(config: DaemonConfig) -> dict:
     return out
 
 
-def _software() -> dict:
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        mine = version("relay-uav")
-    except PackageNotFoundError:
-        mine = "unknown"
-    return {"relay-uav": mine, "python": sys.version.split()[0]}
-
-
 def meta_fields(config: DaemonConfig, scenario: Scenario, start_s: float,
                 notes: dict | None = None) -> dict:
     """The fields of the record's ``/relay/meta`` message."""
-    doc, files = scenario_document(scenario)
     policy = config.policy
-    return {"format": rec.FORMAT, "version": rec.VERSION, "uav_id": policy.uav_id,
-            "start_s": float(start_s), "period_s": float(scenario.planner.control_period_s),
-            "planner": policy.planner, "rng_seed": policy.rng_seed,
-            "policy": policy_json(policy), "daemon": _daemon_json(config),
-            "scenario": doc, "files": files, "software": _software(),
-            "notes": dict(notes or {})}
-
-
-class _Capped(Exception):
-    """The file has reached its cap (not an error)."""
+    try:
+        return record_file.record_meta(
+            uav_id=policy.uav_id, start_s=start_s, scenario=scenario,
+            planner=policy.planner, rng_seed=policy.rng_seed, policy=policy_json(policy),
+            daemon=_daemon_json(config), notes=notes)
+    except ProtocolError as exc:
+        raise ConfigError(exc.path, exc.message) from None
 
 
 class FlightRecorder:
     """One MCAP flight record, written on its own thread (module docstring)."""
 
     def __init__(self, path: str | Path, meta: dict, *, max_bytes: int = int(DEFAULT_MAX_MB
-                 * _MIB), queue_items: int = 16384, queue_bytes: int = 16 * _MIB,
+                 * MIB), queue_items: int = 16384, queue_bytes: int = 16 * MIB,
                  chunk_bytes: int = 256 * 1024, drain_period_s: float = 0.05) -> None:
-        from mcap.writer import CompressionType, IndexType, Writer
-
-        if max_bytes < 2 * _SUMMARY_RESERVE:
-            raise ConfigError("record_max_mb", f"must be at least "
-                              f"{2 * _SUMMARY_RESERVE / _MIB:g} MiB, got {max_bytes / _MIB:g}")
         self.path = Path(path)
         self.max_bytes = int(max_bytes)
         self.queue_items = int(queue_items)
         self.queue_bytes = int(queue_bytes)
         self.drain_period_s = float(drain_period_s)
-        try:
-            self._file = open(self.path, "xb")  # noqa: SIM115 - closed by the writer thread
-        except OSError as exc:
-            raise ConfigError("--record", f"cannot create {self.path}: {exc.strerror}") from None
-        # No per-message index: readers find every message through the chunk index, and
-        # the message index would be a sixth of the file (16 bytes a message, uncompressed).
-        self._writer = Writer(self._file, chunk_size=int(chunk_bytes),
-                              compression=CompressionType.ZSTD,
-                              index_types=IndexType.ALL & ~IndexType.MESSAGE)
-        self._writer.start(profile="", library=f"relay-uav {meta['software']['relay-uav']}")
-        self._channels: dict[str, int] = {}
-        for topic, channel in rec.CHANNELS.items():
-            schema_id = self._writer.register_schema(channel.schema_name, "jsonschema",
-                                                     rec.schema_json(topic))
-            self._channels[topic] = self._writer.register_channel(topic, "json", schema_id)
-        self._writer.add_metadata(rec.FORMAT, {
-            "version": str(rec.VERSION), "uav_id": str(meta["uav_id"]),
-            "planner": str(meta["planner"]), "rng_seed": str(meta["rng_seed"])})
+        try:  # opens the file and writes the meta message (seq 0)
+            self._record = RecordFile(self.path, meta, max_bytes=max_bytes,
+                                      chunk_bytes=chunk_bytes)
+        except ProtocolError as exc:
+            raise ConfigError(exc.path, exc.message) from None
         self._queue: deque = deque()
         self._seq = 1  # only the main thread numbers events
         self._put_bytes = 0  # payload bytes queued so far (main thread)
         self._taken_bytes = 0  # payload bytes taken by the writer (writer thread)
         self.dropped = 0  # queue full (main thread)
-        self.write_dropped = 0  # not written after a write error (writer thread)
-        self.capped = 0  # not written: the file reached max_bytes (writer thread)
-        self.written = 0
-        self._failed = False
-        self._write(0, rec.META, meta["start_s"], meta)
         self._closing = threading.Event()
         self._thread = threading.Thread(target=self._run, name="flight-recorder", daemon=True)
         self._thread.start()
@@ -201,8 +134,12 @@ class FlightRecorder:
     @property
     def counters(self) -> dict[str, int]:
         """``record_dropped`` (queue full or write error) and ``record_capped``."""
-        return {"record_dropped": self.dropped + self.write_dropped,
-                "record_capped": self.capped}
+        r = self._record
+        return {"record_dropped": self.dropped + r.write_dropped, "record_capped": r.capped}
+
+    @property
+    def written(self) -> int:
+        return self._record.written
 
     def close(self, timeout_s: float = 5.0) -> None:
         """Write what is queued, then the file's summary, and close it."""
@@ -225,6 +162,7 @@ class FlightRecorder:
 
     # -- the writer thread ----------------------------------------------------------------
     def _run(self) -> None:
+        record = self._record
         next_flush = time.monotonic() + 1.0
         while True:
             closing = self._closing.wait(self.drain_period_s)
@@ -232,47 +170,11 @@ class FlightRecorder:
             while queue:
                 seq, topic, t_s, fields, size = queue.popleft()
                 self._taken_bytes += size
-                self._write(seq, topic, t_s, fields)
+                record.write(seq, topic, t_s, fields)
             now = time.monotonic()
-            if now >= next_flush and not self._failed:
+            if now >= next_flush:
                 next_flush = now + 1.0
-                self._guard(self._file.flush)
+                record.flush()
             if closing:
                 break
-        if not self._failed:
-            self._guard(self._writer.finish)
-        self._guard(self._file.close)
-
-    def _write(self, seq: int, topic: str, t_s: float, fields: dict) -> None:
-        if self._failed:
-            self.write_dropped += 1
-        elif self.capped:
-            self.capped += 1
-        elif self._guard(lambda: self._add(seq, topic, t_s, fields)):
-            self.written += 1
-        elif not self.capped:
-            self.write_dropped += 1
-
-    def _add(self, seq: int, topic: str, t_s: float, fields: dict) -> None:
-        data = rec.encode_record(seq, t_s, fields)
-        if self._file.tell() + len(data) + _SUMMARY_RESERVE > self.max_bytes:
-            self.capped += 1
-            log.warning("flight record %s reached its cap of %.0f MiB: nothing more is "
-                        "recorded (counted record_capped)", self.path, self.max_bytes / _MIB)
-            raise _Capped
-        ns = int(round(float(t_s) * 1e9))
-        self._writer.add_message(self._channels[topic], log_time=ns, data=data,
-                                 publish_time=ns, sequence=seq & 0xFFFFFFFF)
-
-    def _guard(self, fn) -> bool:
-        try:
-            fn()
-            return True
-        except _Capped:
-            return False
-        except Exception as exc:  # a full disk, a closed file: never the control loop's
-            if not self._failed:
-                log.error("flight record %s: write failed, recording stops: %s",
-                          self.path, exc)
-            self._failed = True
-            return False
+        record.finish()

@@ -128,7 +128,7 @@ def test_the_cap_stops_the_file_which_still_closes_and_reads_back(tmp_path, capl
                               drain_period_s=0.01)
     rng = np.random.default_rng(0)
     n = 0
-    with caplog.at_level(logging.WARNING, "companion.daemon.flight_recorder"):
+    with caplog.at_level(logging.WARNING, "protocol.links.record_file"):
         for _ in range(400):  # 8 MB of incompressible frames
             recorder.put(rec.MAVLINK_IN, 1.7e9 + n, {"msg": "X", "frame": rng.bytes(20_000)})
             n += 1
@@ -147,9 +147,9 @@ def test_a_write_error_is_logged_once_and_counted_and_put_goes_on(tmp_path, capl
     path = tmp_path / "r.mcap"
     recorder = FlightRecorder(path, _meta(tmp_path), chunk_bytes=4096, drain_period_s=0.01)
     full = os.open("/dev/full", os.O_WRONLY)  # the disk is full from now on (ENOSPC)
-    os.dup2(full, recorder._file.fileno())
+    os.dup2(full, recorder._record._file.fileno())  # the file protocol.links.record_file writes
     os.close(full)
-    with caplog.at_level(logging.ERROR, "companion.daemon.flight_recorder"):
+    with caplog.at_level(logging.ERROR, "protocol.links.record_file"):
         for i in range(200):
             recorder.put(rec.ZENOH_OUT, 1.7e9 + i, {"key": "k", "payload": b"y" * 200,
                                                     "ok": True})
