@@ -6,9 +6,9 @@ appends ``(seq, topic, t_s, fields)`` to a bounded deque and returns: it never w
 never encodes, never touches the file. When the deque holds ``queue_items`` events or
 ``queue_bytes`` of payload, the event is dropped and counted (``record_dropped``); the
 record's ``seq`` numbers then show the gap. The writer thread wakes every
-``drain_period_s`` (50 ms), takes what has accumulated, encodes each event as JSON
-(`protocol.recording`) and adds it to the MCAP file (the ``mcap`` package's writer,
-zstd-compressed chunks of ``chunk_bytes``), and flushes the file about once a second: a
+``drain_period_s`` (50 ms), takes what has accumulated and hands each event to the
+record's file (`protocol.links.record_file.RecordFile`: JSON per `protocol.recording`,
+zstd-compressed MCAP chunks of ``chunk_bytes``), and flushes it about once a second: a
 crash loses the chunk being filled (the last 8 s or so at the default rates). Waking on
 a period rather than on every event keeps the thread from contending for the
 interpreter at every input.

@@ -12,7 +12,9 @@ after the traffic). --autopilot px4 flies relay-sitl's PX4 profile (OFFBOARD, st
 attitude and thrust setpoints) instead of its ArduPlane profile. The scenario's airspace
 is uploaded as each autopilot's geofence and verified before GUIDED / OFFBOARD, as
 relay-companion does. --mcap FILE writes the mission as a Foxglove scene, --live streams
-it (paced: --live-pace) over Foxglove's WebSocket server (docs/FOXGLOVE.md).
+it (paced: --live-pace) over Foxglove's WebSocket server (docs/FOXGLOVE.md). --record:
+each companion keeps a flight record in DIR (companion-<N>.mcap), which `relay-sim
+replay` re-runs exactly.
 """
 
 from __future__ import annotations
@@ -52,6 +54,9 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                         "run does (its summary.json's aircraft_start_s; default 0)")
     p.add_argument("--no-plots", action="store_true", help="skip map.png and metrics.png")
     p.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
+    p.add_argument("--record", action="store_true",
+                   help="a flight record per companion in DIR (companion-<N>.mcap), for "
+                        "relay-sim replay")
     add_scene_arguments(p, pace=True)
     return p
 
@@ -62,12 +67,13 @@ def run(args: argparse.Namespace) -> int:
     from sitl_sim.harness.mission import format_summary, write_outputs
 
     scenario = load_scenario(args.scenario)
+    out = Path(args.out or default_out_dir("fast"))
     result = with_scene(args, "fast", lambda on_period: run_fast(
         scenario, args.duration, args.seed, args.planner, metric=args.metric,
         horizon_s=args.horizon, speed_m_s=args.speed, max_turn_rate_rad_s=args.max_turn_rate,
         n_uavs=args.uavs, aircraft_start_s=args.aircraft_start, progress=not args.quiet,
-        autopilot=args.autopilot, on_period=on_period), scenario)
-    out = Path(args.out or default_out_dir("fast"))
+        autopilot=args.autopilot, on_period=on_period,
+        record_dir=out if args.record else None), scenario)
     summ = write_outputs(result, out, plots=not args.no_plots)
     if not args.quiet:
         print(format_summary(summ, out), file=sys.stderr)

@@ -15,6 +15,7 @@ import logging
 import math
 import time
 from collections.abc import Callable, Mapping
+from pathlib import Path
 
 import numpy as np
 
@@ -123,6 +124,7 @@ def run_fast(
     on_period: Callable | None = None,
     progress: bool = False,
     autopilot: str = "ardupilot",
+    record_dir: Path | None = None,
 ):
     """A whole mission in fast time; returns its `MissionResult` (writes nothing).
 
@@ -132,7 +134,8 @@ def run_fast(
     starts, holding the UAVs at their start positions until then: a real-time run
     starts them once relay-ground publishes, and `replay_aircraft_starts` of its
     summary replays that start. ``autopilot`` picks the stand-in's profile and the
-    companions' autopilot type ("ardupilot" or "px4").
+    companions' autopilot type ("ardupilot" or "px4"). ``record_dir``: each companion
+    keeps a flight record there (``companion-<N>.mcap``, for `relay-sim replay`).
     """
     from sitl_sim.harness.mission import AUTOPILOT_CHOICES, PLANNER_CHOICES, MissionResult
 
@@ -148,7 +151,8 @@ def run_fast(
                          max_turn_rate_rad_s=max_turn_rate_rad_s, n_uavs=n_uavs)
     wall0 = time.perf_counter()
     world = FastWorld(sc, seed=seed, planner=planner, city=city, obstruction=obstruction,
-                      aircraft_start_s=aircraft_start_s, autopilot=autopilot)
+                      aircraft_start_s=aircraft_start_s, autopilot=autopilot,
+                      record_dir=record_dir)
     n_periods = max(1, int(math.floor(duration_s / world.period_s + 1e-9)))
     bar = None
     if progress:

@@ -72,9 +72,11 @@ import math
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
+from protocol import recording as rec
 from protocol.airspace import Airspace
 from protocol.errors import ProtocolError
 from protocol.mavlink_commands import companion_heartbeat, mavlink2
@@ -100,6 +102,35 @@ _UNREAD_STREAMS = ("SYS_STATUS", "GPS_RAW_INT", "HOME_POSITION", "EXTENDED_SYS_S
 _EPS_S = 1e-9
 _MONITOR_RATE_HZ = 10.0  # the telemetry rate the companions ask for
 _EXCHANGE_MAX = 10_000  # messages of one exchange at one instant (a runaway guard)
+
+
+class _FastRecord:
+    """One companion's flight record in fast time: the events written in order, inline
+    (`protocol.links.record_file.RecordFile`; no control loop to protect here)."""
+
+    def __init__(self, file) -> None:
+        self.file = file
+        self._seq = 1
+
+    def put(self, topic: str, t_s: float, fields: dict) -> None:
+        self.file.write(self._seq, topic, t_s, fields)
+        self._seq += 1
+
+    def close(self) -> None:
+        self.file.finish()
+
+
+def _open_record(directory: Path, scenario: Scenario, policy, epoch_s: float) -> _FastRecord:
+    """``DIR/companion-<id>.mcap``: the record `relay-sim replay` reads, as a daemon's."""
+    from companion.core.recording import policy_json
+    from protocol.links.record_file import RecordFile, record_meta, record_path
+
+    directory.mkdir(parents=True, exist_ok=True)
+    meta = record_meta(uav_id=policy.uav_id, start_s=epoch_s, scenario=scenario,
+                       planner=policy.planner, rng_seed=policy.rng_seed,
+                       policy=policy_json(policy), daemon={"mode": "fast"})
+    return _FastRecord(RecordFile(record_path(directory / f"companion-{policy.uav_id}.mcap",
+                                              policy.uav_id), meta))
 
 
 class _BusSink:
@@ -139,6 +170,7 @@ class _Uav:
     inbox: list = field(default_factory=list)  # (kind, key, payload) not yet read
     outgoing: list = field(default_factory=list)  # MAVLink to the autopilot this instant
     cycle_wall_s: list[float] = field(default_factory=list)  # wall time of every tick
+    record: object = None  # its _FastRecord (relay-sim fast --record)
 
 
 class FastWorld:
@@ -148,9 +180,10 @@ class FastWorld:
                  city=None, obstruction=None, fleet_name: str | None = None,
                  aircraft_start_s: float | Mapping[int, float] = 0.0,
                  score_airspace: Airspace | None = None,
-                 autopilot: str = "ardupilot", faults: FaultPlan | None = None) -> None:
+                 autopilot: str = "ardupilot", faults: FaultPlan | None = None,
+                 record_dir: Path | None = None) -> None:
         from companion.comms.obstruction import Obstruction
-        from companion.core import CompanionCore, ControlCycle, CorePolicy
+        from companion.core import CompanionCore, ControlCycle, CorePolicy, RecordingCore
         from protocol import keys
         from protocol.buildings import load_city
         from protocol.links.bus import InMemoryNetwork
@@ -213,17 +246,23 @@ class FastWorld:
                                                               profile=autopilot))
             policy = CorePolicy(uav_id=u.id, fleet=self.fleet_name, planner=planner,
                                 seed=planner_seed(self.seed, u.id), autopilot=autopilot)
-            core = CompanionCore(scenario, policy, rng=np.random.default_rng(policy.seed),
-                                 obstruction=self.obstruction, start_s=self.epoch_s)
+            record = None if record_dir is None else _open_record(
+                Path(record_dir), scenario, policy, self.epoch_s)
+            kwargs = dict(rng=np.random.default_rng(policy.seed), obstruction=self.obstruction,
+                          start_s=self.epoch_s)
+            core = CompanionCore(scenario, policy, **kwargs) if record is None else \
+                RecordingCore(scenario, policy, sink=record.put, **kwargs)
             ap_mav = mavlink2.MAVLink(None, srcSystem=u.id, srcComponent=ap.component_id)
             co_mav = mavlink2.MAVLink(None, srcSystem=u.id,
                                       srcComponent=policy.source_component)
             uav = _Uav(u.id, ap, core, ap_mav, co_mav, starts[u.id], reports=ReportLog(u.id),
-                       bus=self.network.bus(), loss_rng=self.faults.loss_rng(u.id))
-            uav.cycle = ControlCycle(core, send=uav.outgoing.append, publish=uav.bus.publish,
-                                     report=self._reporter(uav))
+                       bus=self.network.bus(), loss_rng=self.faults.loss_rng(u.id),
+                       record=record)
+            uav.cycle = ControlCycle(core, send=uav.outgoing.append,
+                                     publish=self._publisher(uav), report=self._reporter(uav))
             self._wire_companion(uav)
             self.uavs.append(uav)
+        self._all_uavs = list(self.uavs)  # a lost UAV's record is closed too
         self._gcs_mav = mavlink2.MAVLink(None, srcSystem=_GCS_SYSTEM, srcComponent=_GCS_COMPONENT)
         self._order = 0  # production order of pending telemetry
         for uav in self.uavs:  # as each service does once it has subscribed
@@ -250,10 +289,23 @@ class FastWorld:
             subs["alive"], lambda k, alive, core=uav.core:
             core.on_peer_liveliness(k, alive, self.epoch_s + self.t_s), history=True)
 
+    def _publisher(self, uav: _Uav):
+        """The companion's publish: on its bus, and into its flight record if it keeps
+        one (as the service records what it publishes)."""
+        if uav.record is None:
+            return uav.bus.publish
+
+        def publish(key: str, payload: bytes) -> None:
+            uav.bus.publish(key, payload)
+            uav.record.put(rec.ZENOH_OUT, self.epoch_s + self.t_s,
+                           {"key": key, "payload": payload, "ok": True})
+        return publish
+
     def _reporter(self, uav: _Uav):
+        publish = self._publisher(uav)
+
         def report(tick: int) -> None:
-            uav.bus.publish(uav.core.diag_key,
-                            encode(uav.core.report(self.epoch_s + self.t_s, tick)))
+            publish(uav.core.diag_key, encode(uav.core.report(self.epoch_s + self.t_s, tick)))
         return report
 
     def _on_truth(self, key: str, payload: bytes) -> None:
@@ -342,11 +394,21 @@ class FastWorld:
         for t_s, _, msg in items:
             uav.core.on_telemetry(_wire(uav.ap_mav, msg), self.epoch_s + t_s)
 
-    def _to_autopilot(self, uav: _Uav, msg, t_s: float) -> bool:
-        """One message to the autopilot; True if its replies want the companion to poll."""
+    def _to_autopilot(self, uav: _Uav, msg, t_s: float, *, recorded: bool = True) -> bool:
+        """One message to the autopilot; True if its replies want the companion to poll.
+        ``recorded``: into the companion's flight record (not its heartbeat, which the
+        daemon's link sends on its own)."""
+        if recorded and uav.record is not None:
+            # Packed as sent; a datagram nobody hears is packed aside, so that recording
+            # changes no sequence number the autopilot sees.
+            mav = uav.co_mav if uav.booted else mavlink2.MAVLink(
+                None, srcSystem=uav.co_mav.srcSystem, srcComponent=uav.co_mav.srcComponent)
+            uav.record.put(rec.MAVLINK_OUT, self.epoch_s + t_s, {
+                "msg": msg.get_type(), "frame": bytes(msg.pack(mav)), "ok": uav.booted})
         if not uav.booted:
             return False  # nobody listens yet: the datagram is lost, as over UDP
-        wire = _wire(uav.co_mav, msg)
+        wire = _wire(uav.co_mav, msg) if uav.record is None or not recorded else \
+            uav.co_mav.decode(bytearray(msg.get_msgbuf()))
         replies = uav.autopilot.handle(wire)
         kind = wire.get_type()
         if kind == "SET_ATTITUDE_TARGET":
@@ -383,7 +445,7 @@ class FastWorld:
                                    self.truth_m)
         if t + _EPS_S >= self._next_heartbeat_s:
             for uav in self.uavs:
-                self._to_autopilot(uav, companion_heartbeat(), t)
+                self._to_autopilot(uav, companion_heartbeat(), t, recorded=False)
             self._next_heartbeat_s += self.heartbeat_period_s
         for uav in self.uavs:  # the service's loop: poll, then the tick (ControlCycle)
             wall0 = time.perf_counter()
@@ -401,11 +463,15 @@ class FastWorld:
         return rec
 
     def finish(self) -> None:
-        """End the mission: every companion's last report, as at its shutdown."""
+        """End the mission: every companion's last report, as at its shutdown, and its
+        flight record closed."""
         now = self.epoch_s + self.t_s
         for uav in self.uavs:
-            uav.bus.publish(uav.core.diag_key, encode(
+            self._publisher(uav)(uav.core.diag_key, encode(
                 uav.core.report(now, max(0, self.k - 1), final=True)))
+        for uav in self._all_uavs:
+            if uav.record is not None:
+                uav.record.close()
 
     @property
     def records(self) -> list:
