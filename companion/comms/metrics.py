@@ -151,7 +151,7 @@ def matrix_metrics(
     return MetricValues(j_gmc, j_wcc, own_beta, j_mgmc, use_beta)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _top_entries_sum(edge_w, beta, buf):
     """Sum of the beta largest entries of the multiset {each edge twice} (Eq. 16)."""
     m = edge_w.shape[0]
@@ -178,7 +178,7 @@ def _top_entries_sum(edge_w, beta, buf):
     return total
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _tree_metrics_batch(w, w_d, beta_in, parent, order, edge_w, j_gmc, j_wcc, beta, j_mgmc):
     k_graphs, n = w.shape[0], w.shape[1]
     key = np.empty(n, dtype=np.float64)

@@ -142,14 +142,23 @@ def evaluate_network(
     *,
     beta: int | None = None,
     radios: NodeRadios | None = None,
+    inside_m: np.ndarray | None = None,
 ) -> NetworkEval:
     """W_t, the minimum spanning tree and Eqs. 9-16 for one set of positions.
 
     ``beta`` None scores J_mGMC at this network's own beta; pass the beta of the
-    current network to hold it fixed (PAPER-NOTES).
+    current network to hold it fixed (PAPER-NOTES). ``inside_m`` (n, n): the l_b of
+    these positions when already known (`inside_lengths_m`; a sub-block of a larger
+    network's, whose segments have the same ends and orientation).
     """
     pos = _check_positions(pos_m)
-    lb = inside_lengths_m(pos, obstruction)
+    if inside_m is None:
+        lb = inside_lengths_m(pos, obstruction)
+    else:
+        lb = np.asarray(inside_m, dtype=np.float64)
+        if lb.shape != (len(pos), len(pos)):
+            raise ValueError(f"inside_m: expected shape ({len(pos)}, {len(pos)}), got "
+                             f"{lb.shape}")
     w = weight_matrix(pos, is_uav, lb, radio, radios)
     tm = tree_metrics(w if radios is None else undirected_weights(w), desired_weight, beta)
     log.debug("network of %s nodes: gmc=%s wcc=%s beta=%s", len(pos), tm.gmc[0], tm.wcc[0],

@@ -47,7 +47,7 @@ __all__ = ["Obstruction"]
 KIND_BOX, KIND_PRISM, KIND_MESH = 0, 1, 2
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _norm3(dx, dy, dz):
     """|d| without underflow or overflow of the squares."""
     m = max(abs(dx), abs(dy), abs(dz))
@@ -62,7 +62,7 @@ def _norm3(dx, dy, dz):
 # ---------------------------------------------------------------------------------------
 # The batch kernel
 # ---------------------------------------------------------------------------------------
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _lengths_kernel(
     a, b,
     kind, item, bb,

@@ -22,7 +22,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _slab_axis(lo, hi, p, d, inv, t0, t1):
     """Clip (t0, t1) to the open slab lo < p + t d < hi; d != 0.
 
@@ -40,7 +40,7 @@ def _slab_axis(lo, hi, p, d, inv, t0, t1):
     return max(t0, ta), min(t1, tb)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _slab_open(ax, ay, az, dx, dy, dz, ix, iy, iz, xmin, ymin, zmin, xmax, ymax, zmax):
     """(t0, t1): the segment's parameters inside the open box, within [0, 1]."""
     t0 = 0.0
@@ -60,7 +60,7 @@ def _slab_open(ax, ay, az, dx, dy, dz, ix, iy, iz, xmin, ymin, zmin, xmax, ymax,
     return t0, t1
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _sort_inplace(x, n):
     """Ascending sort of x[:n]: insertion sort when short, numpy otherwise."""
     if n > 24:
@@ -75,7 +75,7 @@ def _sort_inplace(x, n):
         x[j + 1] = v
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _sort_pairs_inplace(t, s, n):
     """Sort hits (t, sign) by t."""
     if n > 24:
@@ -95,7 +95,7 @@ def _sort_pairs_inplace(t, s, n):
         s[j + 1] = w
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _union_length(iv, n):
     """Total length of the union of intervals iv[:n] (rows lo, hi); sorts iv[:n] by lo."""
     if n == 0:
@@ -127,7 +127,7 @@ def _union_length(iv, n):
     return total + (cur_hi - cur_lo)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _intersect_lists(a, na, b, nb, out, n_out):
     """Append the intersection of two sorted, disjoint interval lists to out[n_out:]."""
     i = 0
@@ -146,7 +146,7 @@ def _intersect_lists(a, na, b, nb, out, n_out):
     return n_out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _copy_list(a, na, out, n_out):
     for i in range(na):
         out[n_out, 0] = a[i, 0]

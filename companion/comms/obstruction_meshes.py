@@ -33,7 +33,7 @@ from companion.comms.obstruction_intervals import (
 )
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _tie_sign(px, py, qx, qy, rule):
     """Sign of the edge function P x Q when it is exactly 0, under the perturbation
     origin -> rule * (eps, eps^2): (P - d) x (Q - d) = P x Q + (Q - P) x d."""
@@ -44,7 +44,7 @@ def _tie_sign(px, py, qx, qy, rule):
     return 0
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _edge_sign(e, px, py, qx, qy, rule):
     if e > 0.0:
         return 1
@@ -53,7 +53,7 @@ def _edge_sign(e, px, py, qx, qy, rule):
     return _tie_sign(px, py, qx, qy, rule)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _mesh_pass(tri, f0, f1, okx, oky, okz, kx, ky, kz, sx, sy, dk, rule, lo, hi, hit_t,
                hit_s, out):
     """Inside intervals of one mesh for one perturbation, clipped to [lo, hi].
@@ -129,7 +129,7 @@ def _mesh_pass(tri, f0, f1, okx, oky, okz, kx, ky, kz, sx, sy, dk, rule, lo, hi,
     return n, zero, True
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _winding_number(tri, f0, f1, px, py, pz):
     """Generalised winding number of the mesh at p: sum of solid angles / 4 pi.
 
@@ -157,7 +157,7 @@ def _winding_number(tri, f0, f1, px, py, pz):
     return total / (4.0 * math.pi)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _mesh_by_winding(tri, f0, f1, ax, ay, az, dx, dy, dz, lo, hi, brk, iv, n_iv):
     """Fallback: split [lo, hi] at every plane crossing of a triangle, classify midpoints."""
     nb = 0
@@ -196,7 +196,7 @@ def _mesh_by_winding(tri, f0, f1, ax, ay, az, dx, dy, dz, lo, hi, brk, iv, n_iv)
     return n_iv
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _mesh_intervals(tri, f0, f1, ax, ay, az, dx, dy, dz, lo, hi, hit_t, hit_s,
                     buf_a, buf_b, brk, iv, n_iv):
     """Append the inside intervals of one closed mesh (clipped to [lo, hi]) to iv."""

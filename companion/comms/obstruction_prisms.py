@@ -24,7 +24,7 @@ from numba import njit
 from companion.comms.obstruction_intervals import _copy_list, _intersect_lists, _sort_inplace
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _ring_crossings(vx, vy, ring_start, r0, r1, x0, y0, ex, ey, s_xy, rule, cross):
     """Parameters of the line's crossings with the rings r0..r1-1 (unsorted).
 
@@ -63,7 +63,7 @@ def _ring_crossings(vx, vy, ring_start, r0, r1, x0, y0, ex, ey, s_xy, rule, cros
     return n, on_line
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _prism_pass(vx, vy, ring_start, r0, r1, x0, y0, ex, ey, s_xy, rule, lo, hi, vertical,
                 cross, out):
     """Inside intervals of one perturbation, clipped to [lo, hi], into out; (n, on_line)."""
@@ -96,7 +96,7 @@ def _prism_pass(vx, vy, ring_start, r0, r1, x0, y0, ex, ey, s_xy, rule, lo, hi, 
     return n, on_line
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _prism_intervals(vx, vy, ring_start, r0, r1, ax, ay, dx, dy, lo, hi,
                      cross, buf_a, buf_b, iv, n_iv):
     """Append the inside intervals of one prism (already clipped to its box) to iv."""

@@ -41,7 +41,7 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def prim_into(w, parent, order, key, in_tree):
     """Dense Prim on the (n, n) matrix ``w`` into caller-owned buffers.
 
@@ -76,7 +76,7 @@ def prim_into(w, parent, order, key, in_tree):
                 parent[v] = best
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _prim_batch(w, parent, order, edge_w):
     k_graphs, n = w.shape[0], w.shape[1]
     key = np.empty(n, dtype=np.float64)
@@ -91,7 +91,7 @@ def _prim_batch(w, parent, order, edge_w):
 _OK, _NOT_FINITE, _ASYMMETRIC, _NEGATIVE = 0, 1, 2, 3
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _all_valid(w, allow_negative):
     """True when every entry is finite (and >= 0 unless allowed) and each matrix symmetric."""
     k_graphs, n = w.shape[0], w.shape[1]
@@ -109,7 +109,7 @@ def _all_valid(w, allow_negative):
     return ok
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _scan(w, allow_negative):
     """First bad entry of a (K, n, n) batch: (status, k, i, j); status 0 if none."""
     k_graphs, n = w.shape[0], w.shape[1]

@@ -107,7 +107,7 @@ class UniformGrid:
         return np.array(ids, dtype=np.int64)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _cell_floor(v: float, n: int) -> int:
     """floor(v) clamped to [-1, n]; v is in cells and may be huge or negative."""
     if v < -1.0:
@@ -117,7 +117,7 @@ def _cell_floor(v: float, n: int) -> int:
     return int(math.floor(v))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def segment_cell_ranges(
     x0: float, y0: float, x1: float, y1: float,
     gx0: float, gy0: float, cell: float, nx: int, ny: int, out: np.ndarray,

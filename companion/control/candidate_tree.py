@@ -56,13 +56,13 @@ def tree_bound(max_level: int, n_steps: int) -> int:
     return sum(widest**d for d in range(n_steps + 1))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _np_minimum(a, b):
     """np.minimum of two floats (NaN wins, as numpy's)."""
     return a if (a < b or a != a) else b
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _tree_kernel(own_state, previous_level, max_level, step_rad_s, steps_s, n_sub, h_s,
                  speed_m_s, tau_s, wind_x, wind_y, check, has_keep, keep_x, keep_y, zone_x,
                  zone_y, zone_start, zone_box, margin_m, peer_xy, peer_active, sub_start,

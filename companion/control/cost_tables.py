@@ -53,7 +53,7 @@ SAFETY_STATES = ("unconstrained", "ok", "substituted", "conflict")
 _TRACK_SPACING_S = 1.0
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _leaf_index_kernel(seq, previous_level, move_weights, leaf_of_code):
     """Each sequence's leaf: the table entry of the base-3 code of its moves a (Eq. 29),
     -1 if a move exceeds one grid step (the table holds -1 where one leaves the grid)."""

@@ -78,7 +78,7 @@ def substep_counts(steps_s: np.ndarray, substep_s: float) -> np.ndarray:
 _NO_WIND = (0.0, 0.0)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _advance_kernel(state, u, dt_s, n_sub, speed_m_s, tau_s, wind_x, wind_y, out, path):
     """Hold command u[k] for dt_s on start state[k]; write the end state to out[k] and,
     when ``path`` has K rows, the (x, y) ground position after each sub-step to
@@ -175,7 +175,7 @@ def advance_path(
     return np.atleast_2d(out), path
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _sequence_kernel(state, u, steps_s, n_sub, speed_m_s, tau_s, wind_x, wind_y, out):
     """The ground positions after every sub-step of one sequence, rows of out."""
     cur = state.reshape(1, 4).copy()

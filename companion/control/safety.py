@@ -103,7 +103,7 @@ class EdgeChecks:
     separation_slack_m: np.ndarray
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _signed_distance(px, py, xs, ys, lo, hi):
     """s(q) of the ring xs[lo:hi], ys[lo:hi]: + inside (even-odd), - outside."""
     best2 = np.inf
@@ -128,7 +128,7 @@ def _signed_distance(px, py, xs, ys, lo, hi):
     return best if inside else -best
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _edge_kernel(path, h_s, has_keep, keep_x, keep_y, zone_x, zone_y, zone_start, zone_box,
                  margin_m, peer_xy, peer_active, required_m, area_min, violation, slack):
     k_edges, n_sub = path.shape[0], path.shape[1]

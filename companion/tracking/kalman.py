@@ -31,7 +31,7 @@ from numba import njit
 __all__ = ["predict", "gated_update", "reference_predict", "reference_update", "warm_up"]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _mul(A, B, out, transpose_b):
     """out = A B (or A B' with ``transpose_b``), by plain loops: tiny matrices."""
     n, m = out.shape
@@ -44,7 +44,7 @@ def _mul(A, B, out, transpose_b):
             out[i, j] = acc
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _predict(x, P, F, Q, x_out, P_out):
     n = x.shape[0]
     for i in range(n):
@@ -58,7 +58,7 @@ def _predict(x, P, F, Q, x_out, P_out):
     P_out += Q
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _gated_update(x, P, z, R, H, gate, x_out, P_out):
     """Writes the posterior into x_out, P_out if NIS <= gate; returns (NIS, written)."""
     n = x.shape[0]

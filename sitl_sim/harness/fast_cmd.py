@@ -14,13 +14,16 @@ is uploaded as each autopilot's geofence and verified before GUIDED / OFFBOARD, 
 relay-companion does. --mcap FILE writes the mission as a Foxglove scene, --live streams
 it (paced: --live-pace) over Foxglove's WebSocket server (docs/FOXGLOVE.md). --record:
 each companion keeps a flight record in DIR (companion-<N>.mcap), which `relay-sim
-replay` re-runs exactly.
+replay` re-runs exactly. --plan-threads N solves each period's plans on N threads
+(default: the machine's cores, at most 2); the records do not depend on it
+(`sitl_sim.harness.plan_pool`).
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 from pathlib import Path
 
@@ -57,8 +60,22 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--record", action="store_true",
                    help="a flight record per companion in DIR (companion-<N>.mcap), for "
                         "relay-sim replay")
+    p.add_argument("--plan-threads", type=int, default=None, metavar="N",
+                   help="solve each period's plans on N threads (default: the machine's "
+                        "cores, at most 2); the results do not depend on it")
     add_scene_arguments(p, pace=True)
     return p
+
+
+def plan_threads(value: int | None) -> int:
+    """--plan-threads: N >= 1, or the machine's cores (at most 2) when unset."""
+    from protocol.errors import ProtocolError
+
+    if value is None:
+        return max(1, min(2, os.cpu_count() or 1))
+    if value < 1:
+        raise ProtocolError("--plan-threads", f"must be an integer >= 1, got {value}")
+    return value
 
 
 def run(args: argparse.Namespace) -> int:
@@ -66,6 +83,7 @@ def run(args: argparse.Namespace) -> int:
     from sitl_sim.harness.fast_mission import run_fast
     from sitl_sim.harness.mission import format_summary, write_outputs
 
+    threads = plan_threads(args.plan_threads)
     scenario = load_scenario(args.scenario)
     out = Path(args.out or default_out_dir("fast"))
     result = with_scene(args, "fast", lambda on_period: run_fast(
@@ -73,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
         horizon_s=args.horizon, speed_m_s=args.speed, max_turn_rate_rad_s=args.max_turn_rate,
         n_uavs=args.uavs, aircraft_start_s=args.aircraft_start, progress=not args.quiet,
         autopilot=args.autopilot, on_period=on_period,
-        record_dir=out if args.record else None), scenario)
+        record_dir=out if args.record else None, plan_threads=threads), scenario)
     summ = write_outputs(result, out, plots=not args.no_plots)
     if not args.quiet:
         print(format_summary(summ, out), file=sys.stderr)

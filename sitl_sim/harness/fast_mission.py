@@ -125,6 +125,7 @@ def run_fast(
     progress: bool = False,
     autopilot: str = "ardupilot",
     record_dir: Path | None = None,
+    plan_threads: int = 1,
 ):
     """A whole mission in fast time; returns its `MissionResult` (writes nothing).
 
@@ -136,6 +137,8 @@ def run_fast(
     summary replays that start. ``autopilot`` picks the stand-in's profile and the
     companions' autopilot type ("ardupilot" or "px4"). ``record_dir``: each companion
     keeps a flight record there (``companion-<N>.mcap``, for `relay-sim replay`).
+    ``plan_threads`` > 1 solves each period's plans on that many threads, with the same
+    records (`sitl_sim.harness.plan_pool`).
     """
     from sitl_sim.harness.mission import AUTOPILOT_CHOICES, PLANNER_CHOICES, MissionResult
 
@@ -152,7 +155,7 @@ def run_fast(
     wall0 = time.perf_counter()
     world = FastWorld(sc, seed=seed, planner=planner, city=city, obstruction=obstruction,
                       aircraft_start_s=aircraft_start_s, autopilot=autopilot,
-                      record_dir=record_dir)
+                      record_dir=record_dir, plan_threads=plan_threads)
     n_periods = max(1, int(math.floor(duration_s / world.period_s + 1e-9)))
     bar = None
     if progress:

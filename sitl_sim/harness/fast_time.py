@@ -181,7 +181,7 @@ class FastWorld:
                  aircraft_start_s: float | Mapping[int, float] = 0.0,
                  score_airspace: Airspace | None = None,
                  autopilot: str = "ardupilot", faults: FaultPlan | None = None,
-                 record_dir: Path | None = None) -> None:
+                 record_dir: Path | None = None, plan_threads: int = 1) -> None:
         from companion.comms.obstruction import Obstruction
         from companion.core import CompanionCore, ControlCycle, CorePolicy, RecordingCore
         from protocol import keys
@@ -240,6 +240,13 @@ class FastWorld:
         scored = score_airspace or scenario.airspace or Airspace()
         self.airspace_monitor = AirspaceMonitor(scored, tuple(u.id for u in scenario.uavs))
         self._monitor_every = max(1, int(round(self.rate_hz / _MONITOR_RATE_HZ)))
+        # plan_threads > 1: the period's plans on a pool (sitl_sim.harness.plan_pool);
+        # the records are the same with one thread or several.
+        self.plan_runner = None
+        if plan_threads != 1:
+            from sitl_sim.harness.plan_pool import PooledRunner
+
+            self.plan_runner = PooledRunner(plan_threads)
         self.uavs: list[_Uav] = []
         for u in scenario.uavs:
             ap = make_autopilot(AutopilotConfig.from_scenario(scenario, u.id,
@@ -258,7 +265,7 @@ class FastWorld:
             uav = _Uav(u.id, ap, core, ap_mav, co_mav, starts[u.id], reports=ReportLog(u.id),
                        bus=self.network.bus(), loss_rng=self.faults.loss_rng(u.id),
                        record=record)
-            uav.cycle = ControlCycle(core, send=uav.outgoing.append,
+            uav.cycle = ControlCycle(core, self.plan_runner, send=uav.outgoing.append,
                                      publish=self._publisher(uav), report=self._reporter(uav))
             self._wire_companion(uav)
             self.uavs.append(uav)
@@ -455,6 +462,11 @@ class FastWorld:
             uav.cycle_wall_s.append(time.perf_counter() - wall0)
             self._exchange(uav, uav.outgoing, t)
             uav.outgoing[:] = []
+        if self.plan_runner is not None:  # the pool's plans, collected in UAV order
+            planning = [u for u in self.uavs if u.cycle.planning]
+            for uav, wall_s in zip(planning, self.plan_runner.settle(), strict=True):
+                uav.cycle_wall_s[-1] += wall_s
+                uav.cycle.collect()
         for uav in self.uavs:  # the plans and states published, read before the next tick
             self._drain(uav, now)
         self._fly(t, t + self.period_s)
@@ -466,6 +478,8 @@ class FastWorld:
         """End the mission: every companion's last report, as at its shutdown, and its
         flight record closed."""
         now = self.epoch_s + self.t_s
+        if self.plan_runner is not None:
+            self.plan_runner.shutdown()
         for uav in self.uavs:
             self._publisher(uav)(uav.core.diag_key, encode(
                 uav.core.report(now, max(0, self.k - 1), final=True)))

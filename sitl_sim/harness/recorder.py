@@ -107,8 +107,10 @@ class MissionRecorder:
         pos = np.concatenate([uav, ground])
         full = evaluate_network(pos, self._is_uav, self.radio, self.obstruction,
                                 self.desired_weight)
+        # The ground vehicles' links are the same segments in both networks.
         alone = evaluate_network(ground, self._is_uav[self.n_uavs:], self.radio,
-                                 self.obstruction, self.desired_weight)
+                                 self.obstruction, self.desired_weight,
+                                 inside_m=full.inside_m[self.n_uavs:, self.n_uavs:])
         return full, alone
 
     def record(self, t_s: float, uav_pos_m: np.ndarray, ground_pos_m: np.ndarray

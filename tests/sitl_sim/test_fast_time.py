@@ -70,6 +70,23 @@ def test_same_seed_same_mission(scenario, city, obstruction, ga_mission):
     assert other.records[-1].ground_pos_m.tolist() != ga_mission.records[-1].ground_pos_m.tolist()
 
 
+def test_plans_on_two_threads_give_the_same_mission(scenario, city, obstruction, ga_run):
+    # Each period's plans are independent and are collected in UAV order
+    # (sitl_sim.harness.plan_pool): the records, the commands and every companion's
+    # final counters do not change.
+    ga_mission, world = ga_run
+    worlds = []
+    pooled = run_fast(scenario, 8.0, seed=3, planner="ga", city=city, obstruction=obstruction,
+                      plan_threads=2, on_period=lambda w, rec: worlds.append(w))
+    assert _series(pooled) == _series(ga_mission)
+    for uid in ga_mission.uav_ids:
+        np.testing.assert_array_equal(pooled.command_arrivals_s[uid],
+                                      ga_mission.command_arrivals_s[uid])
+    assert [u.reports.counters for u in worlds[-1].uavs] == \
+        [u.reports.counters for u in world.uavs]
+    assert all(len(u.cycle_wall_s) == len(pooled.records) for u in worlds[-1].uavs)
+
+
 def test_ground_truth_is_relay_grounds_traffic(scenario, obstruction, ga_mission):
     # An independent replay of the traffic, stepped at the publisher's epochs.
     traffic = Traffic.from_scenario(scenario, np.random.default_rng(3))
@@ -233,3 +250,6 @@ def test_cli(tmp_path):
                          capture_output=True, text=True, timeout=240)
     assert bad.returncode == 2 and "--uavs" in bad.stderr
     assert bad.stderr.count("\n") == 1
+    bad = subprocess.run([RELAY_SIM, "fast", "--plan-threads", "0", "--out", str(tmp_path / "c")],
+                         capture_output=True, text=True, timeout=240)
+    assert bad.returncode == 2 and "--plan-threads" in bad.stderr

@@ -139,7 +139,7 @@ def mutate(
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _breed(pop, fc, mu, x, y, c, hit, a, previous_level):
     """The next generation from the draws: `mutate` (`crossover` (pop[`roulette`]))."""
     m, n = pop.shape
@@ -163,7 +163,7 @@ def _breed(pop, fc, mu, x, y, c, hit, a, previous_level):
     return children
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _pairwise_block(a, lo, n):
     """numpy's pairwise sum of a[lo:lo + n] for n <= 128: eight partial sums."""
     if n < 8:
@@ -191,7 +191,7 @@ def _pairwise_block(a, lo, n):
     return res
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _pairwise_sum(a, lo, n):
     """sum(a[lo:lo + n]) as numpy's add.reduce computes it (pairwise summation: blocks
     of up to 128 summed by `_pairwise_block`, longer runs split in two at a multiple of
@@ -229,7 +229,7 @@ def _pairwise_sum(a, lo, n):
     return vals[0]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _power(q, b):
     """q ** b as numpy's ``array ** b`` takes it: the exponents it special-cases
     (1, 2, 0.5) by the operation it uses for them, the others by pow."""
@@ -242,7 +242,7 @@ def _power(q, b):
     return q**b
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _wheel_kernel(j, b):
     """`wheel` of the penalised costs j (all finite, >= 0)."""
     m = j.shape[0]
@@ -272,7 +272,7 @@ def _wheel_kernel(j, b):
     return fc
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _children(pop, cost, b, mu, x, y, c, hit, a, previous_level, elite, use_elite):
     """The next generation from the draws: the wheel of ``cost``, `_breed`, the elite."""
     children = _breed(pop, _wheel_kernel(cost, b), mu, x, y, c, hit, a, previous_level)
@@ -283,7 +283,7 @@ def _children(pop, cost, b, mu, x, y, c, hit, a, previous_level, elite, use_elit
     return children
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _generation(pop, cost, b, mu, x, y, c, hit, a, previous_level, elite, use_elite,
                 move_weights, leaf_of_code, penalised_leaf, infeasible_cost):
     """`_children`, their penalised costs (`PlanningProblem.penalised_cost`'s lookup)
