@@ -14,8 +14,10 @@ those exist, and keeps the other experiments' as they are.
 
 Runs: run i of an experiment uses seed S + i (scene, traffic and planner streams all
 follow from it), so every figure can be rerun alone. --runs overrides the default
-sizes, which follow the paper (30 static scenes, 10 dynamic scenarios); --reduced
-(alias --quick) is the CI size: two runs, 5 s missions, small swarms. --jobs runs
+sizes: 30 static scenes as in the paper, and 30 scenarios for the dynamic and beyond
+missions, where the paper flies ten, for power (each verdict states its n and, where
+the 95 % CI of a difference still includes 0, how many scenarios would settle it).
+--reduced (alias --quick) is the CI size: two runs, 5 s missions, small swarms. --jobs runs
 that many worker processes (default 2, the machine's cores); results do not depend
 on it. Missions shared by several experiments run once per invocation.
 
@@ -70,7 +72,8 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                        __doc__)
     p.add_argument("name", metavar="NAME", help=f"one of: {', '.join(NAMES)}")
     p.add_argument("--runs", type=int, default=None, metavar="R",
-                   help="runs (scenes / scenarios) per setting (default: the paper's)")
+                   help="runs (scenes / scenarios) per setting (default: each "
+                        "experiment's, 30 scenarios for the missions)")
     p.add_argument("--out", type=Path, default=Path("results"), metavar="DIR",
                    help="output folder (default ./results)")
     p.add_argument("--seed", type=int, default=0, metavar="S",

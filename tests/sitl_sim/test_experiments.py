@@ -28,6 +28,7 @@ from sitl_sim.harness.experiments.report import (
     Claim,
     ExperimentReport,
     Table,
+    holds_cell,
     markdown_table,
     render_report,
     splice_results_md,
@@ -37,6 +38,7 @@ from sitl_sim.harness.experiments.report import (
 from sitl_sim.harness.experiments.runner import run_seeds
 from sitl_sim.harness.experiments.static import PlaceTask, desired_weight_for, run_place
 from sitl_sim.harness.experiments.stats import (
+    Power,
     fraction_lowest,
     is_monotone,
     paired_difference,
@@ -148,7 +150,7 @@ def test_csv_round_trip(tmp_path):
 
 def test_claim_verdicts_are_checked():
     with pytest.raises(ValueError, match="holds"):
-        Claim("X", "c", "p", "o", "maybe", "crit")
+        Claim("X", "c", "p", "o", "maybe", "crit", power=Power(3))
 
 
 def test_render_report_links_relative(tmp_path):
@@ -158,18 +160,20 @@ def test_render_report_links_relative(tmp_path):
     fig.write_bytes(b"")
     r = ExperimentReport("exp", "title", "Fig. 1", "relay-sim experiment exp", out,
                          setup=["one"], tables=[Table("cap", ("h",), (("v",),))],
-                         claims=[Claim("E-1", "c", "p", "o", "yes", "crit")], figures=[fig])
+                         claims=[Claim("E-1", "c", "p", "o", "yes", "crit",
+                                       power=Power(30, "scenes"))], figures=[fig])
     assert "](f.png)" in render_report(r, out)
     assert "](exp/f.png)" in render_report(r, tmp_path)
-    assert "| E-1 | c | p | o | **yes** | crit |  |" in render_report(r, out)
+    assert "| E-1 | c | p | o | **yes** (n = 30 scenes) | crit |  |" in render_report(r, out)
 
 
 def _report(name: str, out, ours: str, holds: str = "yes") -> ExperimentReport:
     return ExperimentReport(name, f"title {name}", "Fig. 1", f"relay-sim experiment {name}",
                             out / name, setup=[f"set-up of {name}: {ours}"],
                             claims=[Claim(f"{name}-1", "c | with a pipe", "p", ours, holds,
-                                          "crit"),
-                                    Claim(f"{name}-2", "c2", "p", ours, "no", "crit")])
+                                          "crit", power=Power(2)),
+                                    Claim(f"{name}-2", "c2", "p", ours, "no", "crit",
+                                          power=Power(2))])
 
 
 def test_splicing_replaces_one_experiment_and_keeps_the_others(tmp_path):
@@ -182,9 +186,9 @@ def test_splicing_replaces_one_experiment_and_keeps_the_others(tmp_path):
     after = path.read_text()
     assert "set-up of beta: new" in after and "set-up of beta: old" not in after
     assert after.count("set-up of alpha: old") == 1 and after.count("set-up of gamma: old") == 1
-    assert "| beta-1 | beta | c \\| with a pipe | new | **vacuous** |" in after
-    assert "| beta-2 | beta | c2 | new | **no** |" in after
-    assert "| alpha-1 | alpha | c \\| with a pipe | old | **yes** |" in after
+    assert "| beta-1 | beta | c \\| with a pipe | new | **vacuous** (n = 2 scenarios) |" in after
+    assert "| beta-2 | beta | c2 | new | **no** (n = 2 scenarios) |" in after
+    assert "| alpha-1 | alpha | c \\| with a pipe | old | **yes** (n = 2 scenarios) |" in after
     # The summary keeps its order; the sections keep theirs.
     ids = re.findall(r"^\| (\w+-\d) \|", after, flags=re.M)
     assert ids[:6] == ["alpha-1", "alpha-2", "beta-1", "beta-2", "gamma-1", "gamma-2"]
@@ -347,7 +351,8 @@ def test_experiment_outputs(reduced_run, name):
     report = reports[name]
     assert report.claims and all(c.holds in HOLDS_VALUES for c in report.claims)
     for c in report.claims:
-        assert f"| {c.id} |" in text
+        assert f"| {c.id} |" in text and f"| {holds_cell(c)} |" in text
+        assert isinstance(c.power, Power) and c.power.n >= 1
     for fig in report.figures:
         assert f"]({fig.name})" in text
 
@@ -363,6 +368,18 @@ def test_results_md_gathers_everything(reduced_run):
         assert len(links) >= 2 * len(EXPERIMENTS)
         for link in links:
             assert (path.parent / link).is_file(), link
+        assert "Power. Beside each verdict" in text and "would settle it" in text
+        for name, r in reports.items():
+            for c in r.claims:  # the summary row and the section's row, each with its power
+                assert text.count(f" | {holds_cell(c)} |") >= 2, (name, c.id)
+    # The directional claims of the missions rest on their paired differences, the
+    # counts and timings on their n alone (reduced: 2 scenarios).
+    powers = {c.id: c.power for r in reports.values() for c in r.claims}
+    for cid in ("D1-a", "D1-b", "D2-b", "D2-c", "D3-a", "D4-a", "D4-b", "D5", "X-search-1",
+                "X-beta-1", "X-robust-1", "T1-a"):
+        assert powers[cid].tested and powers[cid].n == 2, (cid, powers[cid])
+    for cid in ("S1-a", "S2-a", "D2-a", "D3-b", "T1-b", "T1-c", "X-search-time", "X-air-1"):
+        assert not powers[cid].tested, (cid, powers[cid])
     ids = [c.id for r in reports.values() for c in r.claims]
     assert len(ids) == len(set(ids))
     assert {"S1-a", "S2-a", "D1-a", "D2-a", "D3-a", "D4-a", "D5", "T1-a"} <= set(ids)

@@ -11,7 +11,7 @@ Modules, one concept each:
     beyond.py     beyond-search (exhaustive, longer horizons) and beyond-robustness
     airspace.py   beyond-airspace: the cost of safety (separation, keep-in, no-fly)
     common.py     sizes, verdicts and CSVs the dynamic experiments share
-    stats.py      mean, std, 95 % t intervals, paired differences
+    stats.py      mean, std, 95 % t intervals, paired differences, power
     report.py     CSV and markdown writers, claims, claim.md and RESULTS.md
     plotting.py   figures in the paper's form
 """

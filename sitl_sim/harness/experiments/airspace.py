@@ -16,7 +16,9 @@ defaults (min_beta 2; keep-in 250 m beyond the city, one no-fly zone, 50 m / 15 
 Per scene it reports the closed-loop mGMC and weak links with and without the
 constraints (paired over the same seeds: the cost of safety), the smallest separation
 over all missions, the separation losses and the time outside the area, and the
-planners' conflicts (plans for which no sequence was safe).
+planners' conflicts (plans for which no sequence was safe). Each scene flies
+`common.DYNAMIC_SCENARIOS` = 30 seeds, as the dynamic experiments do; the claims count
+every mission of every scene.
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ from sitl_sim.harness.experiments.common import dynamic_sizes, write_runs_csv
 from sitl_sim.harness.experiments.missions import MissionOutcome, MissionSpec, fly_mission
 from sitl_sim.harness.experiments.report import Claim, ExperimentReport, Table, write_csv
 from sitl_sim.harness.experiments.runner import Context
-from sitl_sim.harness.experiments.stats import paired_difference, summarize
+from sitl_sim.harness.experiments.stats import Power, paired_difference, summarize
 
 __all__ = ["AIRSPACE_SCENES", "WIND_ENU_M_S", "airspace_specs", "beyond_airspace"]
 
@@ -162,14 +164,16 @@ def beyond_airspace(ctx: Context) -> ExperimentReport:
               f"{len(on_all)} missions: {s_on['losses']} separation-loss samples, "
               f"{s_on['outside_s']:.1f} s outside the keep-in, {s_on['no_fly_s']:.1f} s in "
               f"no-fly zones; smallest separation {s_on['min_sep_m']:.1f} m",
-              "yes" if held else "no", "all three are zero in every mission", ""),
+              "yes" if held else "no", "all three are zero in every mission", "",
+              power=Power(len(on_all), "missions")),
         Claim("X-air-2", "(beyond the paper) without them, the same missions break the "
               "airspace", "–",
               f"{len(off_all)} missions: {s_off['losses']} separation-loss samples, "
               f"{s_off['outside_s']:.1f} s outside the keep-in, {s_off['no_fly_s']:.1f} s in "
               f"no-fly zones; smallest separation {s_off['min_sep_m']:.1f} m",
               "yes" if (s_off["losses"] or s_off["outside_s"] or s_off["no_fly_s"]) else "no",
-              "at least one of the three is non-zero over the missions", ""),
+              "at least one of the three is non-zero over the missions", "",
+              power=Power(len(off_all), "missions")),
     ]
     return ExperimentReport(
         name=name, title="the cost of safety: separation, keep-in and no-fly zones",

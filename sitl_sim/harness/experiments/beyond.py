@@ -1,9 +1,11 @@
 """Past the paper: better search and longer horizons (beyond-search), and faults
 (beyond-robustness), in the dynamic setting of Sec. 5.2.
 
-Theory of operation. Both experiments fly the common mission of `dynamic` (3 UAVs, 12
-ground vehicles, 30 buildings, 120 s, 10 scenarios) and compare each variant with the
-paper's GA-NMPC on the same scenarios (paired differences of the mission-mean J_mGMC).
+Theory of operation. The three experiments fly the common mission of `dynamic` (3 UAVs,
+12 ground vehicles, 30 buildings, 120 s, `common.DYNAMIC_SCENARIOS` = 30 scenarios: the
+paper's ten would leave most of these differences open, see common) and compare each
+variant with the paper's GA-NMPC on the same scenarios (paired differences of the
+mission-mean J_mGMC); a directional claim's power is `stats.paired_power`.
 
 beyond-search. The planning problem scores its whole candidate tree when it is built
 (`companion.control.nmpc_cost.PlanningProblem`: every feasible prefix, at most 3^k at depth k),
@@ -55,7 +57,12 @@ from sitl_sim.harness.experiments.missions import (
 )
 from sitl_sim.harness.experiments.report import Claim, ExperimentReport, Table
 from sitl_sim.harness.experiments.runner import Context
-from sitl_sim.harness.experiments.stats import paired_difference, summarize
+from sitl_sim.harness.experiments.stats import (
+    Power,
+    paired_difference,
+    paired_power,
+    summarize,
+)
 from sitl_sim.harness.experiments.timing import CONTROL_PERIOD_S
 
 __all__ = ["SEARCH_VARIANTS", "TIMED_ONLY_STEPS", "FAULTS", "MIN_BETAS", "beyond_search",
@@ -160,7 +167,7 @@ def beyond_search(ctx: Context) -> ExperimentReport:
             verdict if fits else "no",
             "paired difference of mission means < 0 (yes: CI below 0; partly: mean only) "
             "and the 95th percentile of its steps below 500 ms",
-            "" if fits else "over the 0.5 s period on this machine"))
+            "" if fits else "over the 0.5 s period on this machine", power=paired_power(d)))
     rows.append((f"exhaustive, N = {timed_n}", "not flown", "–", "–", "–",
                  f"{np.mean(timed_only):.3g}"))
     claims.append(Claim(
@@ -171,7 +178,8 @@ def beyond_search(ctx: Context) -> ExperimentReport:
         else "no", "every timed iteration below 500 ms",
         "one of three UAVs planning; the companion daemon plans within 0.6 T_s = 300 ms "
         "(planning_fraction), which it " + ("also meets" if np.max(timed_only) < 300.0
-                                            else "exceeds")))
+                                            else "exceeds"),
+        power=Power(len(timed_only), "iterations")))
     table = Table("Closed-loop mean J_mGMC (mean ± std [95 % CI] over scenarios) and "
                   "iteration times",
                   ("planner", "mean J_mGMC", "minus GA N = 5 (paired)", "relative",
@@ -262,7 +270,8 @@ def beyond_robustness(ctx: Context) -> ExperimentReport:
                 f"{m[label].mean():.4g} vs nominal {nominal.mean():.4g} and 2 UAVs "
                 f"{two.mean():.4g} ({degr:+.1f} % vs nominal)", "yes" if ok else "no",
                 "nominal mean <= lost-UAV mean <= 2-UAV mean",
-                "" if ok else "the survivors' re-planning differs from a 2-UAV start"))
+                "" if ok else "the survivors' re-planning differs from a 2-UAV start",
+                power=Power(len(seeds))))
             continue
         ok = vs_ground.below_zero()
         claims.append(Claim(
@@ -272,7 +281,7 @@ def beyond_robustness(ctx: Context) -> ExperimentReport:
             f"{vs_ground.fmt('.3g')}", "yes" if ok else ("partly" if vs_ground.mean < 0
                                                          else "no"),
             "paired difference to the ground-only network's mean J_mGMC has its CI below 0; "
-            "the degradation vs nominal is reported", ""))
+            "the degradation vs nominal is reported", "", power=paired_power(vs_ground)))
     table = Table("Mean J_mGMC under faults (mean ± std [95 % CI] over scenarios)",
                   ("condition", "mean J_mGMC", "minus nominal (paired)", "relative"),
                   tuple(rows))
@@ -344,7 +353,7 @@ def beyond_beta(ctx: Context) -> ExperimentReport:
             f"lower in {int(np.sum(m[label] < paper))}/{len(seeds)} scenarios",
             directional_verdict(d, positive=False),
             "paired difference of mission means < 0 (yes: CI below 0; partly: mean only)",
-            ""))
+            "", power=paired_power(d)))
         vs_loiter = paired_difference(m[label], m["loiter"])
         claims.append(Claim(
             f"X-beta-{len(claims) + 1}", f"(beyond the paper) {label} beats loitering", "–",
@@ -352,7 +361,7 @@ def beyond_beta(ctx: Context) -> ExperimentReport:
             f"{int(np.sum(m[label] < m['loiter']))}/{len(seeds)} scenarios",
             directional_verdict(vs_loiter, positive=False),
             "paired difference of mission means < 0 (yes: CI below 0; partly: mean only)",
-            ""))
+            "", power=paired_power(vs_loiter)))
     table = Table("Closed-loop mean J_mGMC and weak links (mean ± std [95 % CI] over "
                   "scenarios)",
                   ("planner", "mean J_mGMC", "mean weak links", "minus paper (paired)",

@@ -1,14 +1,23 @@
 """Helpers the dynamic experiments share: sizes, verdicts, per-run rows and curve CSVs.
 
-Theory of operation. A dynamic experiment flies `MissionSpec`s over R scenarios (10 by
-default, Sec. 5.2; seeds S..S+R-1) for `DYNAMIC_DURATION_S` each (the paper's time
-plots run about 100-120 s), reads each mission's mean true J_mGMC (Eq. 16) and compares
-settings on the same scenarios with paired differences (`stats.paired_difference`).
+Theory of operation. A dynamic experiment flies `MissionSpec`s over R scenarios (seeds
+S..S+R-1; 30 by default) for `DYNAMIC_DURATION_S` each (the paper's time plots run
+about 100-120 s), reads each mission's mean true J_mGMC (Eq. 16) and compares settings
+on the same scenarios with paired differences (`stats.paired_difference`).
+
+The paper flies ten scenarios (Sec. 5.2, Fig. 12). We fly 30 for power: the 95 % CI's
+half-width is t_{0.975, R-1} * s / sqrt(R), 0.72 s at R = 10 and 0.37 s at R = 30 (s the
+std of the paired differences), so 30 scenarios halve the interval and settle
+differences that ten leave open.
+
 A directional claim ("A is lower than B") gets the verdict of `directional_verdict`:
 
     yes     the mean difference has the claimed sign and its 95 % CI excludes 0
     partly  the sign is right but the CI includes 0 (not significant over R scenarios)
     no      the sign is wrong
+
+and its power from `stats.paired_power`: R, whether the CI excludes 0 and, where it does
+not, how many scenarios would settle it.
 """
 
 from __future__ import annotations
@@ -37,7 +46,7 @@ __all__ = [
     "stack",
 ]
 
-DYNAMIC_SCENARIOS = 10  # Sec. 5.2 ("ten scenarios", Fig. 12)
+DYNAMIC_SCENARIOS = 30  # the paper flies ten (Sec. 5.2, Fig. 12); 30 for power (module doc)
 DYNAMIC_DURATION_S = 120.0  # ours: the span of the paper's time plots
 REDUCED_SCENARIOS = 2
 REDUCED_DURATION_S = 5.0

@@ -10,7 +10,8 @@ stand-ins flying the commands. The figure of merit is the paper's: the true J_mG
 (Eq. 16, "the sum of beta connections", beta recomputed every period) averaged over the
 mission, then over the scenarios (Figs. 12-16); Fig. 17 adds the weak-link count.
 Settings are compared on the same scenarios (paired), and each claim's verdict follows
-`common.directional_verdict`.
+`common.directional_verdict`, its power `stats.paired_power`. The paper flies ten
+scenarios; we fly `common.DYNAMIC_SCENARIOS` = 30 for power (see common).
 """
 
 from __future__ import annotations
@@ -32,9 +33,11 @@ from sitl_sim.harness.experiments.missions import MissionSpec, fly_mission
 from sitl_sim.harness.experiments.report import Claim, ExperimentReport, Table
 from sitl_sim.harness.experiments.runner import Context
 from sitl_sim.harness.experiments.stats import (
+    Power,
     fraction_lowest,
     is_monotone,
     paired_difference,
+    paired_power,
     summarize,
 )
 
@@ -115,12 +118,14 @@ def horizon(ctx: Context) -> ExperimentReport:
               "the lowest mean J_mGMC is at 15 or 20 s and the 5 s horizon is significantly "
               "worse than the better of 15 and 20 s (paired CI > 0); partly: one of the two",
               "" if helps == "yes" else
-              "the horizons differ little against the spread between scenarios"),
+              "the horizons differ little against the spread between scenarios",
+              power=paired_power(d5)),
         Claim("D1-b", "a 25 s horizon hurts again", "Fig. 12: 25 s above 20 s",
               f"25 s minus 20 s: {d25.fmt('.3g')}", directional_verdict(d25, positive=True),
               "paired difference of the 25 s runs against the 20 s runs is > 0 (yes: CI "
               "above 0; partly: mean only)",
-              "" if d25.mean > 0 else "the 25 s horizon is no worse than 20 s here"),
+              "" if d25.mean > 0 else "the 25 s horizon is no worse than 20 s here",
+              power=paired_power(d25)),
     ]
     return ExperimentReport(
         name=name, title="NMPC horizon length", paper_ref="Sec. 5.2, Fig. 12, Table 3",
@@ -178,12 +183,13 @@ def baselines(ctx: Context) -> ExperimentReport:
               "GA-NMPC's scenario-mean J_mGMC is below both baselines' at more than half of "
               "the control periods", "" if frac > 0.5 else
               "GA-NMPC is clearly ahead of random motion; against loitering the curves "
-              "cross (see the halves and D2-c)"),
+              "cross (see the halves and D2-c)", power=Power(len(seeds))),
         Claim("D2-b", "GA-NMPC's mean over the run is lower than random motion's",
               "Fig. 13", f"random minus GA: {d_rand.fmt('.3g')}; GA lower in "
                          f"{int(np.sum(m['ga'] < m['random']))}/{len(seeds)} scenarios",
               directional_verdict(d_rand, positive=True),
-              "paired difference of mission means > 0 (yes: CI above 0)"),
+              "paired difference of mission means > 0 (yes: CI above 0)",
+              power=paired_power(d_rand)),
         Claim("D2-c", "GA-NMPC's mean over the run is lower than loitering's", "Fig. 13",
               f"loiter minus GA: {d_loit.fmt('.3g')}; GA lower in "
               f"{int(np.sum(m['ga'] < m['loiter']))}/{len(seeds)} scenarios",
@@ -194,7 +200,7 @@ def baselines(ctx: Context) -> ExperimentReport:
               "is flat and the UAVs fly straight on, away from where weak links come back, "
               "while circling keeps them over the city (the paper saw loitering ahead for "
               "part of the run as well, 30-40 s); a floor on beta beats loitering: see "
-              "beyond-beta"),
+              "beyond-beta", power=paired_power(d_loit)),
     ]
     return ExperimentReport(
         name=name, title="GA-NMPC against random motion and loitering",
@@ -258,7 +264,8 @@ def num_uavs(ctx: Context) -> ExperimentReport:
                                                                          strict=True)),
                     "yes" if mono and all_sig else ("partly" if mono else "no"),
                     "mean J_mGMC strictly decreases with each added UAV (yes: every paired "
-                    "gain's CI above 0)")]
+                    "gain's CI above 0)",
+                    power=paired_power(*gains) if gains else Power(len(seeds)))]
     if 3 in counts:
         g12, g23 = gains[0].mean, gains[1].mean
         ok = g23 < g12
@@ -268,7 +275,8 @@ def num_uavs(ctx: Context) -> ExperimentReport:
             f"({100 * g23 / summ[2].mean:+.1f} % of the 2-UAV mean)",
             "yes" if ok else "no", "the mean gain of the third UAV is below that of the "
                                    "second", "" if ok else "the third UAV still helps more "
-                                                           "than the second in our city"))
+                                                           "than the second in our city",
+            power=Power(len(seeds))))
     return ExperimentReport(
         name=name, title="number of UAVs", paper_ref="Sec. 5.2, Fig. 14",
         command=ctx.command(name), out_dir=out,
@@ -328,7 +336,8 @@ def dynamics(ctx: Context) -> ExperimentReport:
             + f"; {lo:g} minus {hi:g}: {d.fmt('.3g')}", holds,
             f"mean J_mGMC monotone in {label} in the claimed direction and the paired "
             f"difference of the extremes significant (partly: one of the two)",
-            "" if holds == "yes" else "the effect is small against the scenario spread"))
+            "" if holds == "yes" else "the effect is small against the scenario spread",
+            power=paired_power(d)))
         write_curves_csv(out / f"series_{key}.csv", t_s, curves)
     table = Table("Mean J_mGMC by aircraft dynamics (mean ± std [95 % CI] over scenarios)",
                   ("setting", "mean J_mGMC"), tuple(rows))
@@ -404,7 +413,7 @@ def with_without(ctx: Context) -> ExperimentReport:
         f"the paper's counts are {PAPER_WEAK_LINKS[0]:g} and {PAPER_WEAK_LINKS[1]:g}; ours "
         f"are {w_with.mean() / PAPER_WEAK_LINKS[0]:.2f} and "
         f"{w_without.mean() / PAPER_WEAK_LINKS[1]:.2f} times those (another city and W_d "
-        "= 20 as printed)")]
+        "= 20 as printed)", power=paired_power(red))]
     return ExperimentReport(
         name=name, title="with and without UAVs", paper_ref="Sec. 5.2, Fig. 17",
         command=ctx.command(name), out_dir=out,

@@ -29,6 +29,7 @@ from sitl_sim.harness.experiments.report import (
     write_results_md,
 )
 from sitl_sim.harness.experiments.runner import Context
+from sitl_sim.harness.experiments.stats import SETTLE_CAP
 
 __all__ = ["Experiment", "EXPERIMENTS", "ALL", "run_experiments"]
 
@@ -44,6 +45,23 @@ READING_GUIDE = (
     "but not significant or only part of the claim is met, **vacuous** when the data could "
     "not have contradicted it (every setting tied), **no** otherwise; a claim that "
     "does not hold keeps its verdict and a note on the likely reason.",
+    "",
+    "Power. Beside each verdict, in brackets, is what it rests on. For a directional claim "
+    "(one about the sign of a paired difference) it is n, the runs compared, and whether the "
+    "95 % CI of the difference excludes 0: \"**yes** (n = 30, CI excludes 0)\". Where the "
+    "CI includes 0 the claim is not settled either way, whatever the sign of the mean, and "
+    "the cell adds how many scenarios would settle it: the smallest n' at which the "
+    "interval's half-width t_{0.975, n'-1} s / sqrt(n') falls below |mean|, for the "
+    "observed mean and std s of the differences (\"**partly** (n = 30, CI includes 0; "
+    "about 85 scenarios would settle it)\"). It is a planning figure, not a promise: if "
+    "the observed mean and spread were the true ones, a run of n' scenarios would exclude "
+    "0 about half the time, and more scenarios would make that likelier. It reads \"more "
+    f"than {SETTLE_CAP:,}\" when the difference is tiny against its spread and \"cannot be "
+    "settled\" when the mean difference is exactly 0. A claim that is not such a test (a "
+    "count over UAV counts, a timing, a fraction of time, a count over missions) states "
+    "only its n, with what n counts: \"**yes** (n = 30 scenes)\". The dynamic and beyond "
+    "experiments fly 30 scenarios where the paper flies ten (Sec. 5.2): the interval is "
+    "then about half as wide.",
     "",
     "What differs from the paper. The paper gives no city layout, traffic model or GPS "
     "noise: our scenes come from the seeded street-grid generator (`sitl_sim.citygen`, "
@@ -120,7 +138,8 @@ def run_experiments(names: Sequence[str], ctx: Context, *,
     total_s = time.perf_counter() - t0
     if len(wanted) > 1:
         preamble = [f"Every experiment with its defaults (`--runs` unset: the paper's "
-                    f"sizes), base seed {ctx.settings.seed}, "
+                    f"sizes, but 30 scenarios for the dynamic and beyond missions where "
+                    f"the paper flies ten), base seed {ctx.settings.seed}, "
                     f"{ctx.settings.workers}{', reduced CI size' if ctx.settings.reduced else ''}; "
                     f"elapsed {total_s / 60.0:.1f} min.", "", _machine(), "", *READING_GUIDE]
         command = ctx.argv_command or ctx.command(ALL)

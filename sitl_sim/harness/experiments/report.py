@@ -14,7 +14,9 @@ experiments were regenerated, by which command.
 A claim "holds" only by the criterion written next to it; one that does not hold says
 so, with the likely reason. Verdicts are one of HOLDS_VALUES; "vacuous" marks a claim
 that could not have failed in the data at hand (e.g. every setting tied), so it is
-neither a "yes" nor a "no".
+neither a "yes" nor a "no". Every claim carries its power (`stats.Power`), which its
+Holds cell states after the verdict (`holds_cell`): "**partly** (n = 30, CI includes
+0; about 85 scenarios would settle it)".
 """
 
 from __future__ import annotations
@@ -27,9 +29,12 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from sitl_sim.harness.experiments.stats import Power
+
 __all__ = [
     "HOLDS_VALUES",
     "Claim",
+    "holds_cell",
     "Table",
     "ExperimentReport",
     "write_csv",
@@ -56,10 +61,22 @@ class Claim:
     holds: str  # one of HOLDS_VALUES
     criterion: str  # how "holds" was decided
     note: str = ""  # likely reason when it does not hold, caveats
+    power: Power = field(kw_only=True)  # the n the verdict rests on (stats.Power)
 
     def __post_init__(self) -> None:
         if self.holds not in HOLDS_VALUES:
             raise ValueError(f"holds: must be one of {list(HOLDS_VALUES)}, got {self.holds!r}")
+        if not isinstance(self.power, Power):
+            raise ValueError(f"power: must be a stats.Power, got {self.power!r}")
+        if self.holds == "yes" and self.power.tested and not self.power.excludes_zero:
+            raise ValueError(f"holds: {self.id} is a directional claim whose CI includes 0, "
+                             "so it cannot be 'yes'")
+
+
+def holds_cell(claim: Claim) -> str:
+    """The Holds cell: the verdict in bold, then its power, e.g. "**yes** (n = 30, CI
+    excludes 0)"."""
+    return f"**{claim.holds}** ({claim.power.text()})"
 
 
 @dataclass(frozen=True)
@@ -132,7 +149,7 @@ def write_csv(path: Path | str, header: Sequence[str], rows: Sequence[Sequence[o
 
 def _claims_table(claims: Sequence[Claim]) -> str:
     header = ("ID", "Claim", "Paper", "Ours", "Holds", "Criterion", "Note")
-    rows = [(c.id, c.claim, c.paper, c.ours, f"**{c.holds}**", c.criterion, c.note)
+    rows = [(c.id, c.claim, c.paper, c.ours, holds_cell(c), c.criterion, c.note)
             for c in claims]
     return markdown_table(header, rows)
 
@@ -182,7 +199,7 @@ def write_results_md(reports: Sequence[ExperimentReport], path: Path | str, *, c
     parts += list(preamble)
     if preamble:
         parts.append("")
-    summary_rows = [(c.id, r.name, c.claim, c.ours, f"**{c.holds}**")
+    summary_rows = [(c.id, r.name, c.claim, c.ours, holds_cell(c))
                     for r in reports for c in r.claims]
     if summary_rows:
         parts += ["## Summary of the claims", "",
@@ -200,7 +217,7 @@ _UPDATED = "Regenerated since, experiment by experiment: "
 
 def _summary_rows(report: ExperimentReport) -> list[str]:
     return markdown_table(("ID", "Experiment", "Claim", "Ours", "Holds"),
-                          [(c.id, report.name, c.claim, c.ours, f"**{c.holds}**")
+                          [(c.id, report.name, c.claim, c.ours, holds_cell(c))
                            for c in report.claims]).splitlines()[2:]
 
 

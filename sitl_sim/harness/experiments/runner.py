@@ -2,7 +2,8 @@
 
 Theory of operation. `Settings` holds what the command line chose: the output folder,
 the base seed S (run i of an experiment uses seed S + i), the number of runs R (None:
-each experiment's default, which follows the paper), the reduced CI size, the number
+each experiment's default: the paper's sizes, but 30 scenarios for the missions of the
+dynamic and beyond experiments, where the paper flies ten), the reduced CI size, the number
 of worker processes, and the executor (`sitl_sim.harness.executors`: a
 local process pool, or a Dask cluster, local or at a scheduler address). `Context`
 carries the settings through one invocation and adds
@@ -40,7 +41,7 @@ class Settings:
 
     out_dir: Path
     seed: int = 0  # S: run i uses S + i
-    runs: int | None = None  # R; None: each experiment's default (the paper's)
+    runs: int | None = None  # R; None: each experiment's default
     reduced: bool = False  # the CI size: few runs, short missions, small swarms
     jobs: int = 2  # worker processes (local pool or LocalCluster)
     max_uavs: int | None = None  # static-mc / num-uavs: 1..N UAVs (None: their default)

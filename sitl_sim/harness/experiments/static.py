@@ -42,7 +42,7 @@ import numpy as np
 
 from sitl_sim.harness.experiments.report import Claim, ExperimentReport, Table, write_csv
 from sitl_sim.harness.experiments.runner import Context
-from sitl_sim.harness.experiments.stats import fmt_number, paired_difference, summarize
+from sitl_sim.harness.experiments.stats import Power, fmt_number, paired_difference, summarize
 
 __all__ = [
     "METRIC_LABELS",
@@ -349,7 +349,7 @@ def static_sample(ctx: Context) -> ExperimentReport:
             criterion=f"J_{METRIC_LABELS[m]} of the {METRIC_LABELS[m]}-optimised placement is "
                       "the lowest of the three (a two-way tie counts; a three-way tie is "
                       "vacuous)",
-            note=note))
+            note=note, power=Power(1, "scenes")))
     mg_wcc_ok = values["mgmc"][1] <= PAPER_W_D if w_d == PAPER_W_D else None
     if mg_wcc_ok is not None:
         claims.append(Claim(
@@ -359,7 +359,7 @@ def static_sample(ctx: Context) -> ExperimentReport:
             holds="yes" if mg_wcc_ok else "no",
             criterion="J_WCC of the mGMC-optimised placement <= W_d",
             note="" if mg_wcc_ok else "two UAVs cannot lift every link of this scene below "
-                                      "W_d"))
+                                      "W_d", power=Power(1, "scenes")))
     return ExperimentReport(
         name=name, title="static sample scene", paper_ref="Sec. 5.1.1, Fig. 9",
         command=ctx.command(name), out_dir=out,
@@ -476,7 +476,8 @@ def _ordering_claim(J: dict, z: str, counts: list[int], n_scenes: int) -> Claim:
         criterion=f"mean over {n_scenes} scenes of J_{lab} is lowest for the {lab}-optimised "
                   "placement at each UAV count",
         note="" if k == len(counts) else
-        "PSO is stochastic: where the margin's CI spans 0 the placements are equally good")
+        "PSO is stochastic: where the margin's CI spans 0 the placements are equally good",
+        power=Power(n_scenes, "scenes"))
 
 
 def _closeness_claim(J: dict, counts: list[int]) -> Claim:
@@ -500,7 +501,8 @@ def _closeness_claim(J: dict, counts: list[int]) -> Claim:
         note="" if holds == "yes" else
         ("the gap does not shrink towards few UAVs: with beta fixed at 6 the mGMC-optimised "
          "placement ignores the links below the six worst" if below_wcc else
-         "WCC-optimised placements are as good in J_GMC here"))
+         "WCC-optimised placements are as good in J_GMC here"),
+        power=Power(len(J["gmc"]["gmc"][lo]), "scenes"))
 
 
 def _diminishing_claim(summ: dict, counts: list[int]) -> Claim:
@@ -508,7 +510,8 @@ def _diminishing_claim(summ: dict, counts: list[int]) -> Claim:
         return Claim(id="S2-e", claim="each added UAV improves the metric less",
                      paper="Fig. 10 (all panels)", ours=f"only {len(counts)} UAV counts",
                      holds="n/a", criterion="needs at least 3 UAV counts",
-                     note="run with --max-uavs 3 or more")
+                     note="run with --max-uavs 3 or more",
+                     power=Power(summ["gmc"]["gmc"][0].n, "scenes"))
     ok_metrics, texts = [], []
     for z in METRICS:
         means = np.array([s.mean for s in summ[z][z]])
@@ -526,5 +529,6 @@ def _diminishing_claim(summ: dict, counts: list[int]) -> Claim:
         criterion="for each metric's own optimisation, the mean gains of each added UAV are "
                   "positive and strictly shrinking",
         note="" if k == 3 else "a gain that grows means the swarm found a better "
-                               "configuration only with more UAVs (or PSO noise)")
+                               "configuration only with more UAVs (or PSO noise)",
+        power=Power(summ["gmc"]["gmc"][0].n, "scenes"))
 

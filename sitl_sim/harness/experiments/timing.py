@@ -40,7 +40,7 @@ import numpy as np
 
 from sitl_sim.harness.experiments.report import Claim, ExperimentReport, Table, write_csv
 from sitl_sim.harness.experiments.runner import Context
-from sitl_sim.harness.experiments.stats import paired_difference, summarize
+from sitl_sim.harness.experiments.stats import Power, paired_difference, paired_power, summarize
 
 __all__ = ["PAPER_TABLE4_S", "CONTROL_PERIOD_S", "frozen_scene", "time_iterations",
            "time_faithful_iterations", "compute_time", "beyond_scale"]
@@ -194,7 +194,8 @@ def compute_time(ctx: Context) -> ExperimentReport:
         (1.0 if means[-1] > means[0] else -1.0)
     all_ms = np.array([r[4] for r in rows if r[1] == "with"])
     p99 = float(np.percentile(all_ms, 99))
-    p99_f = float(np.percentile([r[4] for r in rows if r[1] == "with_faithful"], 99))
+    faithful_with_ms = [r[4] for r in rows if r[1] == "with_faithful"]
+    p99_f = float(np.percentile(faithful_with_ms, 99))
     claims = [
         Claim("T1-a", "LOS obstruction dominates the iteration time: buildings multiply it",
               f"Table 4: {paper_ratio:.1f}x",
@@ -205,13 +206,13 @@ def compute_time(ctx: Context) -> ExperimentReport:
               "> 0) and by more than 2x (partly: slower, not 2x)",
               "exact in-building lengths over a grid index (Eq. 6) keep the buildings "
               "cheaper than the paper's; the tree table scores each reachable position once"
-              if ratio_f < paper_ratio else ""),
+              if ratio_f < paper_ratio else "", power=paired_power(d)),
         Claim("T1-b", "time grows with the number of ground vehicles", "Fig. 18",
               f"{counts[0]} -> {counts[-1]} vehicles: {means[0]:.3g} -> {means[-1]:.3g} ms; "
               f"Spearman rho {rho:.2f}",
               "yes" if rho > 0.8 else ("partly" if means[-1] > means[0] else "no"),
               "rank correlation of mean time with vehicle count above 0.8 (partly: the "
-              "largest count is slower than the smallest)"),
+              "largest count is slower than the smallest)", power=Power(len(seeds))),
         Claim("T1-c", "an iteration must fit the 0.5 s control period; Matlab misses it by "
                       "18x with buildings (the paper suggests a compiled implementation)",
               "Table 4: 8.9 s > 0.5 s",
@@ -220,7 +221,7 @@ def compute_time(ctx: Context) -> ExperimentReport:
               f"{p99:.3g} ms",
               "yes" if p99_f < CONTROL_PERIOD_S * 1e3 else "no",
               "the 99th percentile of the paper-faithful with-building iterations is below "
-              "500 ms", load),
+              "500 ms", load, power=Power(len(faithful_with_ms), "iterations")),
     ]
     return ExperimentReport(
         name=name, title="computation time", paper_ref="Sec. 5.2, Table 4, Fig. 18",
@@ -309,7 +310,7 @@ def beyond_scale(ctx: Context) -> ExperimentReport:
             f"{max(fits) if fits else 'none'}; growth ~ n^{slope:.2f} between {lo_k} and "
             f"{hi_k}", "yes" if ok else "no",
             "mean time per iteration below 500 ms at every vehicle count",
-            load if label == biggest else ""))
+            load if label == biggest else "", power=Power(len(seeds), "cities")))
     return ExperimentReport(
         name=name, title="iteration time at city scale", paper_ref="beyond Fig. 18",
         command=ctx.command(name), out_dir=out,
