@@ -106,12 +106,26 @@ def mgmc(tree_weights: np.ndarray, beta: int | np.ndarray) -> np.ndarray | float
     b = np.asarray(beta)
     if b.dtype == np.bool_ or not np.issubdtype(b.dtype, np.integer) or np.any(b < 0):
         raise ValueError(f"beta: expected non-negative integer(s), got {beta!r}")
-    # Eq. 15: the non-zero part of vec(W_t A') sorted descending, each edge twice.
-    entries = np.repeat(-np.sort(-t, axis=-1), 2, axis=-1)
-    partial = np.concatenate([np.zeros(t.shape[:-1] + (1,)), np.cumsum(entries, axis=-1)],
-                             axis=-1)
-    idx = np.minimum(np.broadcast_to(b, t.shape[:-1]), entries.shape[-1])
-    return np.take_along_axis(partial, np.asarray(idx)[..., None], axis=-1)[..., 0]
+    lead = t.shape[:-1]
+    flat = np.ascontiguousarray(t.reshape(math.prod(lead), t.shape[-1]))
+    counts = np.ascontiguousarray(np.broadcast_to(b, lead).reshape(-1), dtype=np.int64)
+    out = np.empty(len(flat))
+    _mgmc_kernel(flat, counts, out)
+    return out.reshape(lead) if lead else out[0]
+
+
+@njit(cache=True, nogil=True)
+def _mgmc_kernel(tree_w, beta, out):
+    """Eqs. 15-16 per row: the non-zero part of vec(W_t A') sorted descending (each edge
+    twice), summed in that order over its first beta entries (all of them if fewer)."""
+    m = tree_w.shape[1]
+    for k in range(tree_w.shape[0]):
+        desc = np.sort(tree_w[k])[::-1]
+        count = min(beta[k], 2 * m)
+        total = 0.0
+        for i in range(count):
+            total += desc[i // 2]
+        out[k] = total
 
 
 @dataclass(frozen=True)

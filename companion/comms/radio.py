@@ -54,6 +54,7 @@ __all__ = [
     "distances_m",
     "link_constant",
     "pair_weights",
+    "fan_weights",
     "weight_matrix",
     "undirected_weights",
 ]
@@ -219,6 +220,30 @@ def pair_weights(
     if not np.isscalar(coef):
         coef = coef[ii, jj]
     return _total_weight(d, lb, low_link, coef, radio)
+
+
+def fan_weights(
+    hub_m: np.ndarray,
+    hub_is_uav: bool,
+    spokes_m: np.ndarray,
+    spokes_is_uav: np.ndarray,
+    inside_m: np.ndarray,
+    radio: RadioParams,
+) -> np.ndarray:
+    """W_t (Eq. 8) of the links hub[k] -> spokes[k, j] with one radio for all nodes: the
+    planner's K candidate positions of its UAV against the n_f fixed nodes at each one's
+    time. ``hub_m`` (K, 3), ``spokes_m`` (K, n_f, 3), ``inside_m`` (K, n_f) l_b; returns
+    (K, n_f), the same values `pair_weights` gives for node 0 -> 1..n_f of the (K, n, 3)
+    configurations, without assembling them."""
+    hub = _positions(hub_m, "hub_m")
+    spokes = _positions(spokes_m, "spokes_m")
+    diff = hub[:, None, :] - spokes
+    d = np.sqrt(np.sum(diff * diff, axis=-1))
+    floor = radio.min_uav_altitude_m
+    low_link = (bool(hub_is_uav) & (hub[:, 2] < floor))[:, None] | (
+        np.asarray(spokes_is_uav, dtype=np.bool_) & (spokes[..., 2] < floor))
+    lb = _inside(inside_m, d.shape)
+    return _total_weight(d, lb, low_link, link_constant(radio, None, 1), radio)
 
 
 def weight_matrix(

@@ -53,7 +53,13 @@ import numpy as np
 
 from companion.comms.metrics import mgmc, tree_metrics
 from companion.comms.network import Obstructing
-from companion.comms.radio import NodeRadios, pair_weights, undirected_weights, weight_matrix
+from companion.comms.radio import (
+    NodeRadios,
+    fan_weights,
+    pair_weights,
+    undirected_weights,
+    weight_matrix,
+)
 from companion.control.candidate_tree import build_tree, tree_bound
 from companion.control.command_grid import CommandGrid
 from companion.control.cost_tables import CostTables
@@ -259,8 +265,9 @@ class PlanningProblem(CostTables):
         dd, pp = np.nonzero(ask)
         ff_a = fixed[dd, iu[pp]]
         ff_b = fixed[dd, ju[pp]]
+        fixed_at = fixed[depth]  # (K, n_f, 3): the fixed nodes at each tree node's t_k
         own_a = np.repeat(own_m, n_f, axis=0)
-        own_b = fixed[depth].reshape(-1, 3)
+        own_b = fixed_at.reshape(-1, 3)
         lb = self._lengths(obstruction, np.concatenate([own_a, ff_a]),
                            np.concatenate([own_b, ff_b]))
         lb_own = lb[: len(own_a)].reshape(k_nodes, n_f)
@@ -272,15 +279,17 @@ class PlanningProblem(CostTables):
 
         # Step 3: W_t (Eq. 8) per node = fixed block of its depth + its own links.
         w_ff = self._fixed_weights(lb_ff, sub)
-        config = np.empty((k_nodes, n, 3))
-        config[:, 0] = own_m
-        config[:, 1:] = fixed[depth]
-        ii = np.zeros(n_f, dtype=np.intp)
-        jj = np.arange(1, n, dtype=np.intp)
-        w_out = pair_weights(config, ii, jj, lb_own, self.is_uav, self.radio, self.radios)
-        w_in = (w_out if self.radios is None
-                else pair_weights(config, jj, ii, lb_own, self.is_uav, self.radio, self.radios))
-        if self.radios is not None:
+        if self.radios is None:  # one radio: W_t is symmetric
+            w_out = w_in = fan_weights(own_m, True, fixed_at, self.is_uav[1:], lb_own,
+                                       self.radio)
+        else:
+            config = np.empty((k_nodes, n, 3))
+            config[:, 0] = own_m
+            config[:, 1:] = fixed_at
+            ii = np.zeros(n_f, dtype=np.intp)
+            jj = np.arange(1, n, dtype=np.intp)
+            w_out = pair_weights(config, ii, jj, lb_own, self.is_uav, self.radio, self.radios)
+            w_in = pair_weights(config, jj, ii, lb_own, self.is_uav, self.radio, self.radios)
             w_out = w_in = np.maximum(w_out, w_in)
 
         gmc = np.empty(k_nodes)

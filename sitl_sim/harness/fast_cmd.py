@@ -84,6 +84,11 @@ def run(args: argparse.Namespace) -> int:
     from sitl_sim.harness.mission import format_summary, write_outputs
 
     threads = plan_threads(args.plan_threads)
+    if threads > 1:
+        # A plan thread leaving a compiled kernel waits for the GIL until the thread
+        # holding it reaches a kernel of its own or the switch interval ends (5 ms by
+        # default, a whole plan): 0.1 ms lets the threads interleave.
+        sys.setswitchinterval(1e-4)
     scenario = load_scenario(args.scenario)
     out = Path(args.out or default_out_dir("fast"))
     result = with_scene(args, "fast", lambda on_period: run_fast(
