@@ -1,16 +1,17 @@
 """`relay-sim experiment NAME [--runs R] [--out DIR] [--seed S] [--reduced] [--jobs J]
 [--executor local|dask] [--scheduler ADDRESS]`.
 
-Reproduces the paper's results (Sec. 5; PAPER-NOTES IDs S1, S2, D1-D5, T1) and goes
-past them. NAME is one of the experiments below, or ``all`` for every one of them in
-order. Each writes into DIR/<name>/ its raw per-run data (runs.csv, and series.csv for
-the time plots), its figures in the paper's form (PNG) and claim.md: the paper's
-claims, our figures with their spread (mean ± std [95 % CI] over runs) and whether
-each claim holds, by the criterion stated beside it. ``all`` also writes
-DIR/RESULTS.md gathering every table and figure, and --results-md FILE a copy of it
-with its links relative to FILE (e.g. docs/RESULTS.md). One experiment regenerates
-its own section and summary rows inside DIR/RESULTS.md and --results-md FILE where
-those exist, and keeps the other experiments' as they are.
+Reproduces the paper's results (Sec. 5; PAPER-NOTES IDs S1, S2, D1-D5, T1) and goes past
+them. NAME is one of the experiments below, ``all`` for every one of them in order, or
+several joined by commas (``horizon,baselines``), run in one invocation so that the
+missions they share fly once. Each writes into DIR/<name>/ its raw per-run data
+(runs.csv, and series.csv for the time plots), its figures in the paper's form (PNG) and
+claim.md: the paper's claims, our figures with their spread (mean ± std [95 % CI] over
+runs) and whether each claim holds, by the criterion stated beside it. ``all`` also
+writes DIR/RESULTS.md gathering every table and figure, and --results-md FILE a copy of
+it with its links relative to FILE (e.g. docs/RESULTS.md). A selection (one experiment
+or several) regenerates its own sections and summary rows inside DIR/RESULTS.md and
+--results-md FILE where those exist, and keeps the other experiments' as they are.
 
 Runs: run i of an experiment uses seed S + i (scene, traffic and planner streams all
 follow from it), so every figure can be rerun alone. --runs overrides the default
@@ -70,7 +71,8 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = add_subcommand(sub, "experiment",
                        "reproduce the paper's results (Sec. 5) and go past them",
                        __doc__)
-    p.add_argument("name", metavar="NAME", help=f"one of: {', '.join(NAMES)}")
+    p.add_argument("name", metavar="NAME",
+                   help=f"one of: {', '.join(NAMES)}; or several, comma-separated")
     p.add_argument("--runs", type=int, default=None, metavar="R",
                    help="runs (scenes / scenarios) per setting (default: each "
                         "experiment's, 30 scenarios for the missions)")
@@ -96,13 +98,28 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     return p
 
 
+def experiment_names(value: str) -> list[str]:
+    """NAME: one experiment, ``all``, or several joined by commas (run in one invocation,
+    so that the missions they share fly once)."""
+    names = [n.strip() for n in value.split(",")]
+    if any(not n for n in names):
+        raise ProtocolError("NAME", f"an empty name in {value!r}")
+    if ALL_NAME in names and len(names) > 1:
+        raise ProtocolError("NAME", f"'all' runs every experiment; list no others, got {value!r}")
+    return names
+
+
+ALL_NAME = "all"
+
+
 def _settings(args: argparse.Namespace):
     from sitl_sim.harness.executors import check_executor
     from sitl_sim.harness.experiments.runner import Settings
 
-    if args.name not in NAMES:
-        raise ProtocolError("NAME", f"unknown experiment {args.name!r}; choose one of "
-                                    f"{list(NAMES)}")
+    for name in experiment_names(args.name):
+        if name not in NAMES:
+            raise ProtocolError("NAME", f"unknown experiment {name!r}; choose one of "
+                                        f"{list(NAMES)}")
     checks = (("--runs", args.runs, 1, None), ("--seed", args.seed, 0, None),
               ("--jobs", args.jobs, 1, 64), ("--max-uavs", args.max_uavs, 1, 8))
     for flag, value, lo, hi in checks:
@@ -131,7 +148,7 @@ def run(args: argparse.Namespace) -> int:
     argv = ["relay-sim", *sys.argv[1:]] if sys.argv and Path(sys.argv[0]).name == \
         "relay-sim" else []
     ctx = Context(settings, argv_command=shlex.join(argv) if argv else "")
-    reports = run_experiments([args.name], ctx, results_md=args.results_md)
+    reports = run_experiments(experiment_names(args.name), ctx, results_md=args.results_md)
     for r in reports:
         verdicts = ", ".join(f"{c.id} {c.holds}" for c in r.claims)
         print(f"{r.name}: {r.wall_time_s:.0f} s; {verdicts}; {r.out_dir / 'claim.md'}")

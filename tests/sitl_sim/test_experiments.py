@@ -394,3 +394,34 @@ def test_cli_rejects_bad_arguments(capsys, tmp_path):
     assert "--runs" in capsys.readouterr().err
     assert main(["experiment", "horizon", "--jobs", "0", "--out", str(tmp_path)]) == 2
     assert "--jobs" in capsys.readouterr().err
+
+
+def test_a_comma_separated_selection_runs_once_and_splices(reduced_run, tmp_path, capsys):
+    # Two experiments in one invocation share their missions (with-without reuses the
+    # GA missions of baselines) and replace only their own sections and summary rows.
+    import shutil
+
+    from sitl_sim.harness.cli import main
+
+    out, docs, _ = reduced_run
+    mine = tmp_path / "out"
+    shutil.copytree(out, mine)
+    doc = tmp_path / "RESULTS.md"
+    shutil.copy(docs, doc)
+    before = doc.read_text()
+    assert main(["experiment", "baselines,with-without", "--reduced", "--jobs", "1",
+                 "--no-progress", "--out", str(mine), "--results-md", str(doc)]) == 0
+    printed = capsys.readouterr().out
+    assert printed.startswith("baselines: ") and "\nwith-without: " in printed
+    after = doc.read_text()
+    assert "(baselines, with-without)." in after
+    for section in ("## static-sample: ", "## horizon: ", "## beyond-airspace: "):
+        start = before.index(section)
+        assert after[after.index(section):].split("\n## ")[0].rstrip() == \
+            before[start:].split("\n## ")[0].rstrip(), section
+    assert main(["experiment", "baselines,,horizon", "--out", str(tmp_path)]) == 2
+    assert "empty name" in capsys.readouterr().err
+    assert main(["experiment", "all,horizon", "--out", str(tmp_path)]) == 2
+    assert "'all'" in capsys.readouterr().err
+    assert main(["experiment", "baselines,nope", "--out", str(tmp_path)]) == 2
+    assert "unknown experiment 'nope'" in capsys.readouterr().err

@@ -120,8 +120,9 @@ def run_experiments(names: Sequence[str], ctx: Context, *,
                     results_md: Path | None = None) -> list[ExperimentReport]:
     """Run ``names`` (or every experiment for ["all"]) in registry order.
 
-    ``all`` writes DIR/RESULTS.md (and ``results_md``); a selection splices its reports
-    into DIR/RESULTS.md and ``results_md`` where those exist."""
+    ``all`` writes DIR/RESULTS.md (and ``results_md``); a selection (one experiment or
+    several) splices its reports into DIR/RESULTS.md and ``results_md`` where those
+    exist."""
     wanted = list(EXPERIMENTS) if list(names) == [ALL] else list(names)
     for n in wanted:
         if n not in EXPERIMENTS:
@@ -136,7 +137,7 @@ def run_experiments(names: Sequence[str], ctx: Context, *,
         reports.append(report)
         log.info("experiment %s done in %.0f s", n, report.wall_time_s)
     total_s = time.perf_counter() - t0
-    if len(wanted) > 1:
+    if list(names) == [ALL]:
         preamble = [f"Every experiment with its defaults (`--runs` unset: the paper's "
                     f"sizes, but 30 scenarios for the dynamic and beyond missions where "
                     f"the paper flies ten), base seed {ctx.settings.seed}, "
