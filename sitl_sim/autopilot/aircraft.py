@@ -33,6 +33,8 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
+from typing import NamedTuple
 
 import numpy as np
 
@@ -85,8 +87,10 @@ class AircraftParams:
         return self.airspeed_m_s / self.max_turn_rate_rad_s
 
 
-@dataclass(frozen=True)
-class AircraftState:
+# The state, the command and the attitude are immutable NamedTuples rather than frozen
+# dataclasses: they are built at every physics step, and a frozen dataclass's __init__
+# (one object.__setattr__ per field) costs several times a tuple's.
+class AircraftState(NamedTuple):
     x_m: float
     y_m: float
     z_m: float  # ENU up, metres above the scenario origin
@@ -101,15 +105,13 @@ class AircraftState:
         return (self.x_m, self.y_m, self.z_m)
 
 
-@dataclass(frozen=True)
-class AircraftCommand:
+class AircraftCommand(NamedTuple):
     turn_rate_rad_s: float = 0.0  # u_omega, ENU; limited to +-omega_max by `step`
     target_alt_m: float | None = None  # ENU z to hold; None holds the current altitude
     motor_on: bool = True
 
 
-@dataclass(frozen=True)
-class Attitude:
+class Attitude(NamedTuple):
     """NED attitude and FRD body rates, as MAVLink's ATTITUDE carries them."""
 
     roll_rad: float
@@ -130,34 +132,47 @@ def ground_velocity_enu_m_s(state: AircraftState, params: AircraftParams) -> tup
             state.climb_rate_m_s)
 
 
-def _heading_at(psi0: float, u: float, d: float, tau: float, s: float) -> float:
-    # psi(s) = psi0 + u s + (omega0 - u) tau (1 - e^(-s/tau))
-    return psi0 + u * s - d * tau * math.expm1(-s / tau)
+@lru_cache(maxsize=16)
+def _step_constants(dt: float, tau: float, tau_z: float) -> tuple:
+    """What a step of ``dt`` needs that depends only on dt and the time constants, once
+    per (dt, tau, tau_z) rather than at every step: (e^(-dt/tau), expm1(-dt/tau),
+    e^(-dt/tau_z), the panel width h, and the quadrature nodes ((s_j, w_j,
+    expm1(-s_j/tau)), ...) of all panels in order)."""
+    n = max(1, math.ceil(dt / _MAX_PANEL_S))
+    h = dt / n
+    nodes = []
+    for k in range(n):
+        mid = (k + 0.5) * h
+        for node, weight in zip(_GL_NODES, _GL_WEIGHTS, strict=True):
+            s = mid + 0.5 * h * node
+            nodes.append((s, weight, math.expm1(-s / tau)))
+    return (math.exp(-dt / tau), math.expm1(-dt / tau), math.exp(-dt / tau_z), h,
+            tuple(nodes))
 
 
 def _air_displacement(psi0: float, omega0: float, u: float, tau: float, v: float,
-                      dt: float) -> tuple[float, float]:
-    """int_0^dt v (cos psi(s), sin psi(s)) ds."""
+                      dt: float, h: float, nodes: tuple) -> tuple[float, float]:
+    """int_0^dt v (cos psi(s), sin psi(s)) ds, on the panels (h, nodes) of
+    `_step_constants`."""
     d = omega0 - u
     if d == 0.0:
         half = 0.5 * u * dt
         length = dt if half == 0.0 else dt * math.sin(half) / half  # dt sinc(u dt / 2)
         return (v * length * math.cos(psi0 + half), v * length * math.sin(psi0 + half))
-    n = max(1, math.ceil(dt / _MAX_PANEL_S))
-    h = dt / n
+    d_tau = d * tau
+    cos, sin = math.cos, math.sin
     sx = sy = 0.0
-    for k in range(n):
-        mid = (k + 0.5) * h
-        for node, weight in zip(_GL_NODES, _GL_WEIGHTS, strict=True):
-            psi = _heading_at(psi0, u, d, tau, mid + 0.5 * h * node)
-            sx += weight * math.cos(psi)
-            sy += weight * math.sin(psi)
+    for s, weight, expm1_s in nodes:
+        psi = psi0 + u * s - d_tau * expm1_s  # psi(s) = psi0 + u s - d tau expm1(-s/tau)
+        sx += weight * cos(psi)
+        sy += weight * sin(psi)
     return (0.5 * h * v * sx, 0.5 * h * v * sy)
 
 
 def _altitude_hold(z: float, z_t: float, dt: float, tau_z: float,
-                   c_max: float) -> tuple[float, float]:
-    """(z, z_dot) after dt of z_dot = clip((z_t - z) / tau_z, -c_max, c_max)."""
+                   c_max: float, exp_dt: float | None = None) -> tuple[float, float]:
+    """(z, z_dot) after dt of z_dot = clip((z_t - z) / tau_z, -c_max, c_max);
+    ``exp_dt``: e^(-dt/tau_z) if known."""
     e = z_t - z
     band = c_max * tau_z
     if abs(e) > band:
@@ -166,7 +181,8 @@ def _altitude_hold(z: float, z_t: float, dt: float, tau_z: float,
             return z + math.copysign(c_max * dt, e), math.copysign(c_max, e)
         dt -= t_sat
         e = math.copysign(band, e)
-    e_end = e * math.exp(-dt / tau_z)  # e(t) = e_0 e^(-t/tau_z)
+        exp_dt = None  # a shorter interval
+    e_end = e * (math.exp(-dt / tau_z) if exp_dt is None else exp_dt)  # e_0 e^(-t/tau_z)
     return z_t - e_end, e_end / tau_z
 
 
@@ -182,17 +198,21 @@ def step(state: AircraftState, command: AircraftCommand, dt_s: float,
     u = min(w_max, max(-w_max, u))
     tau, v = params.tau_s, params.airspeed_m_s
     omega0, psi0 = state.turn_rate_rad_s, state.heading_rad
+    exp_tau, expm1_tau, exp_tau_z, h, nodes = _step_constants(dt_s, tau,
+                                                              params.altitude_tau_s)
 
-    omega1 = u + (omega0 - u) * math.exp(-dt_s / tau)
-    psi1 = _heading_at(psi0, u, omega0 - u, tau, dt_s)
-    ax, ay = _air_displacement(psi0, omega0, u, tau, v, dt_s)
-    x1 = state.x_m + ax + params.wind_enu_m_s[0] * dt_s
-    y1 = state.y_m + ay + params.wind_enu_m_s[1] * dt_s
+    omega1 = u + (omega0 - u) * exp_tau  # omega(s) = u + (omega0 - u) e^(-s/tau)
+    # psi(s) = psi0 + u s + (omega0 - u) tau (1 - e^(-s/tau))
+    psi1 = psi0 + u * dt_s - (omega0 - u) * tau * expm1_tau
+    ax, ay = _air_displacement(psi0, omega0, u, tau, v, dt_s, h, nodes)
+    wind_e, wind_n = params.wind_enu_m_s
+    x1 = state.x_m + ax + wind_e * dt_s
+    y1 = state.y_m + ay + wind_n * dt_s
 
     if command.motor_on:
         z_t = state.z_m if command.target_alt_m is None else float(command.target_alt_m)
         z1, climb = _altitude_hold(state.z_m, z_t, dt_s, params.altitude_tau_s,
-                                   params.max_climb_rate_m_s)
+                                   params.max_climb_rate_m_s, exp_tau_z)
     else:
         climb = -params.glide_sink_rate_m_s
         z1 = state.z_m + climb * dt_s
