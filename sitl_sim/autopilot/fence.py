@@ -204,6 +204,38 @@ class FenceLimits:
     margin_m: float = 2.0
 
 
+# How far beyond a ring's bounding box a point is surely outside the ring whatever the
+# rounding of `inside_point`'s edge crossings (some 1e-16 of the coordinates).
+_BOX_MARGIN_M = 1e-3
+
+
+@dataclass(frozen=True)
+class _Ring:
+    """One stored polygon in ENU, with its bounding box widened by _BOX_MARGIN_M."""
+
+    inclusion: bool
+    vertices_m: tuple[tuple[float, float], ...]  # (east_m, north_m)
+    box_m: tuple[float, float, float, float] = field(init=False)  # x_lo, x_hi, y_lo, y_hi
+
+    def __post_init__(self) -> None:
+        xs = [x for x, _ in self.vertices_m]
+        ys = [y for _, y in self.vertices_m]
+        m = _BOX_MARGIN_M
+        object.__setattr__(self, "box_m", (min(xs) - m, max(xs) + m, min(ys) - m, max(ys) + m))
+
+    def contains(self, x_m: float, y_m: float) -> bool:
+        """`inside_point`, answered without it outside the box (the fence is tested at
+        every physics step, mostly far from the no-fly zones). There it is False too:
+        it counts the edges that straddle y_m (``ay > y_m`` differs at the two ends)
+        and cross right of x_m; below or above the ring none straddles, right of it none
+        crosses to the right, and left of it every straddling edge does, an even number
+        on a closed ring."""
+        x_lo, x_hi, y_lo, y_hi = self.box_m
+        if x_m < x_lo or x_m > x_hi or y_m < y_lo or y_m > y_hi:
+            return False
+        return inside_point(self.vertices_m, x_m, y_m)
+
+
 @dataclass
 class Geofence:
     """Stored polygons in ENU about the scenario origin, and the breach state."""
@@ -214,18 +246,19 @@ class Geofence:
     breach_count: int = 0
     breach_time_s: float = 0.0  # of the first breach of the current episode
     floor_armed: bool = False
-    # (inclusion, ring of (east_m, north_m) floats) per stored polygon
-    _enu: list[tuple[bool, tuple[tuple[float, float], ...]]] = field(default_factory=list)
+    # The stored polygons in ENU: exclusions, inclusions (of transfer's `_version`).
+    _enu: tuple[tuple[_Ring, ...], tuple[_Ring, ...]] = ((), ())
     _version: int = -1
 
-    def _rings(self) -> list[tuple[bool, tuple[tuple[float, float], ...]]]:
+    def _rings(self) -> tuple[tuple[_Ring, ...], tuple[_Ring, ...]]:
         if self._version != self.transfer.version:
-            self._enu = []
+            rings = []
             for poly in self.transfer.polygons:
                 pts = [enu_from_geodetic(lat, lon, self.origin.alt_m, self.origin)[:2]
                        for lat, lon in poly.vertices_deg]
-                ring = tuple((float(e), float(n)) for e, n in pts)
-                self._enu.append((poly.inclusion, ring))
+                rings.append(_Ring(poly.inclusion, tuple((float(e), float(n)) for e, n in pts)))
+            self._enu = (tuple(r for r in rings if not r.inclusion),
+                         tuple(r for r in rings if r.inclusion))
             self._version = self.transfer.version
         return self._enu
 
@@ -234,14 +267,19 @@ class Geofence:
         return bool(self.transfer.polygons)
 
     def polygon_breached(self, pos_enu_m, union: bool = False) -> bool:
+        """Inside an exclusion, or outside the inclusions (their intersection; ``union``:
+        their union)."""
         x, y = float(pos_enu_m[0]), float(pos_enu_m[1])
-        rings = self._rings()
-        if any(inside_point(r, x, y) for inc, r in rings if not inc):
-            return True
-        incl = [inside_point(r, x, y) for inc, r in rings if inc]
-        if not incl:
+        exclusions, inclusions = self._rings()
+        for ring in exclusions:
+            if ring.contains(x, y):
+                return True
+        if not inclusions:
             return False
-        return not (any(incl) if union else all(incl))
+        for ring in inclusions:
+            if ring.contains(x, y) == union:  # union: inside one; else: outside one
+                return not union
+        return union
 
     def check(self, pos_enu_m, home_enu_m, limits: FenceLimits, now_s: float) -> int:
         """The fence types newly breached at ``pos_enu_m`` (and the state updated)."""
