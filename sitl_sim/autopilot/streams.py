@@ -24,6 +24,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import cached_property
+from typing import NamedTuple
 
 from protocol.geodesy import geodetic_from_enu
 from protocol.mavlink_commands import PlaneMode, mavlink2
@@ -126,8 +127,7 @@ def base_mode(mode: PlaneMode, armed: bool) -> int:
     return flags
 
 
-@dataclass(frozen=True)
-class FenceReport:
+class FenceReport(NamedTuple):  # a tuple: built for every snapshot
     """The geofence as SYS_STATUS and FENCE_STATUS report it (AC_Fence sys_status_*)."""
 
     present: bool
@@ -326,6 +326,8 @@ class StreamSchedule:
             mid: 1.0 / hz for mid, hz in self._defaults.items()
         }
         self._next_s: dict[int, float] = {mid: now_s for mid in self._defaults}
+        self._earliest_s = now_s  # the first due time of a streamed message (inf: none)
+        self._update_earliest()
 
     def streamable(self, message_id: int) -> bool:
         return message_id in self._defaults
@@ -340,6 +342,11 @@ class StreamSchedule:
             raise KeyError(message_id)
         self._interval_s[message_id] = interval_s
         self._next_s[message_id] = now_s
+        self._update_earliest()
+
+    def _update_earliest(self) -> None:
+        self._earliest_s = min((self._next_s[mid] for mid, interval in self._interval_s.items()
+                                if interval is not None), default=math.inf)
 
     def reset(self, message_id: int, now_s: float) -> None:
         """Back to the default rate."""
@@ -347,6 +354,8 @@ class StreamSchedule:
 
     def due(self, now_s: float) -> list[int]:
         """The message ids due at ``now_s``; each is then scheduled one interval later."""
+        if now_s + self._EPS_S < self._earliest_s:
+            return []  # nothing due (most steps): what the loop below finds, sooner
         out: list[int] = []
         for mid, interval in self._interval_s.items():
             if interval is None or now_s + self._EPS_S < self._next_s[mid]:
@@ -355,4 +364,5 @@ class StreamSchedule:
             nxt = self._next_s[mid] + interval
             # After a stall, restart the cadence rather than send a burst.
             self._next_s[mid] = nxt if nxt + self._EPS_S > now_s else now_s + interval
+        self._update_earliest()
         return out
