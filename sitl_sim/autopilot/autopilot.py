@@ -201,7 +201,7 @@ class Autopilot(AutopilotBase):
                 self._announce(M.MAV_SEVERITY_WARNING,
                                f"GCS Failsafe On: switched to {self.mode.name}")
 
-    def _fence_limits(self) -> FenceLimits:
+    def _fence_limits_from_params(self) -> FenceLimits:
         p = self.params
         if p["FENCE_ENABLE"] != 1:
             return FenceLimits()
@@ -248,8 +248,10 @@ class Autopilot(AutopilotBase):
             status = streams.build(streams.FENCE_STATUS, self.snapshot())
             if status is not None:  # AC_Fence::record_breach sends it at once
                 self._pending.append(Outgoing(status))
+        if not f.breaches:
+            return
         action = int(self.params["FENCE_ACTION"])
-        if not f.breaches or action == 0:
+        if action == 0:
             return
         if orig and (self.mode in _GUIDED_MODES or self.mode == PlaneMode.RTL):
             return  # already triggered: not again until the breach clears

@@ -180,6 +180,7 @@ class AutopilotBase:
         self.params = ParamTable(specs, encoding)
         self.counters = Counters()
         self._rate_hz = float(config.sitl.rate_hz)
+        self._dt_s = 1.0 / self._rate_hz
         self._k = 0  # physics step index; now_s = k / rate_hz
         x0, y0, z0 = config.start_enu_m
         self.state = AircraftState(x0, y0, z0, config.start_heading_rad)
@@ -188,6 +189,8 @@ class AutopilotBase:
         self.target_alt_m = z0
         self.armed = True
         self.fence = Geofence(config.origin)
+        self._derived: dict = {}  # build method -> its value, see `_from_params`
+        self._derived_version = self.params.version
         self._aircraft = self._aircraft_from_params()
         self._schedules = [streams.StreamSchedule(0.0, self.stream_rates_hz)
                            for _ in range(config.n_links)]
@@ -209,7 +212,7 @@ class AutopilotBase:
     def _custom_mode(self) -> int:
         raise NotImplementedError
 
-    def _fence_limits(self) -> FenceLimits:
+    def _fence_limits_from_params(self) -> FenceLimits:
         return FenceLimits()
 
     def _fence_report(self) -> streams.FenceReport | None:
@@ -224,6 +227,26 @@ class AutopilotBase:
 
     def _on_params_changed(self) -> None:
         self._aircraft = self._aircraft_from_params()
+        self._derived.clear()  # some derive from the aircraft too
+
+    # -- values derived from the parameters ---------------------------------------------
+    def _from_params(self, build):
+        """``build()``, a value computed from the parameters alone, built once per version
+        of the parameter table rather than at every step: any accepted set, by PARAM_SET
+        or otherwise, bumps the version, so the next use sees the new value exactly as
+        if it were rebuilt every time."""
+        if self._derived_version != self.params.version:
+            self._derived.clear()
+            self._derived_version = self.params.version
+        try:
+            return self._derived[build]
+        except KeyError:
+            value = self._derived[build] = build()
+            return value
+
+    def _fence_limits(self) -> FenceLimits:
+        """What the parameters switch on of the fence."""
+        return self._from_params(self._fence_limits_from_params)
 
     # -- read-only views ------------------------------------------------------------------
     @property
@@ -232,7 +255,7 @@ class AutopilotBase:
 
     @property
     def dt_s(self) -> float:
-        return 1.0 / self._rate_hz
+        return self._dt_s
 
     @property
     def aircraft(self) -> AircraftParams:
@@ -280,19 +303,25 @@ class AutopilotBase:
         """Step the physics up to simulated time ``now_s``; the messages to send."""
         target_k = math.floor(now_s * self._rate_hz + 1e-9)
         out = self._take_pending()
+        transfer = self.fence.transfer
         while self._k < target_k:
             self._physics_step()
             self._k += 1
             self._after_step()
-            for reply in self.fence.transfer.poll(self.now_s):
-                self._pending.append(Outgoing(reply.msg, reply.link))
-            self._fence_announcements()
-            out.extend(self._take_pending())
-            out.extend(self._due_streams())
+            if transfer.receiving:  # an upload's re-sent requests and timeout
+                for reply in transfer.poll(self.now_s):
+                    self._pending.append(Outgoing(reply.msg, reply.link))
+            if transfer.announcements:
+                self._fence_announcements()
+            if self._pending:
+                out.extend(self._take_pending())
+            streamed = self._due_streams()
+            if streamed:
+                out.extend(streamed)
         return out
 
     def _physics_step(self) -> None:
-        self.state = step(self.state, self._control(), self.dt_s, self._aircraft)
+        self.state = step(self.state, self._control(), self._dt_s, self._aircraft)
 
     def _due_streams(self) -> list[Outgoing]:
         out: list[Outgoing] = []
@@ -300,7 +329,8 @@ class AutopilotBase:
         now = self.now_s
         for link, schedule in enumerate(self._schedules):
             for mid in schedule.due(now):
-                snap = snap or self.snapshot()
+                if snap is None:
+                    snap = self.snapshot()
                 msg = streams.build(mid, snap)
                 if msg is not None:
                     out.append(Outgoing(msg, link))

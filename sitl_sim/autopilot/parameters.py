@@ -12,7 +12,8 @@ A set of an unknown name is not answered at all, as ArduPilot does (its
 ``handle_param_set`` returns when ``AP_Param::find`` fails); a rejected value (out of
 range, not finite, not an integer for an integer type, or a read-only parameter) leaves
 the value unchanged, and the caller answers with the unchanged value so the client can
-see the set did not take. Sets are applied live by the autopilot.
+see the set did not take. Sets are applied live by the autopilot: every accepted set
+bumps ``version``, on which the autopilot keys what it derives from the parameters.
 """
 
 from __future__ import annotations
@@ -102,6 +103,9 @@ class ParamTable:
             raise ValueError(f"parameter names must be unique and <= 16 characters: {names}")
         self._index = {s.name: i for i, s in enumerate(self._specs)}
         self._values = [float32(s.default) for s in self._specs]
+        # Bumped by every accepted set: values derived from the parameters are cached
+        # per version, so a change reaches them at once however it is made.
+        self.version = 0
 
     @property
     def count(self) -> int:
@@ -160,4 +164,5 @@ class ParamTable:
         if reason is not None:
             return SetResult(name, i, current, False, reason)
         self._values[i] = x
+        self.version += 1
         return SetResult(name, i, x, True)

@@ -156,6 +156,10 @@ class Px4Autopilot(AutopilotBase):
             wind_enu_m_s=wind_enu_from_speed_dir(p["SIM_WIND_SPD"], p["SIM_WIND_DIR"]))
 
     def flight_params(self) -> of.FlightParams:
+        """The offboard flight model's parameters (from the parameters and the wind)."""
+        return self._from_params(self._flight_params_from_params)
+
+    def _flight_params_from_params(self) -> of.FlightParams:
         p = self.params
         return of.FlightParams(
             trim_airspeed_m_s=p["FW_AIRSPD_TRIM"], thrust_trim=p["FW_THR_TRIM"],
@@ -240,7 +244,7 @@ class Px4Autopilot(AutopilotBase):
             self._gcs_seen_s = self.now_s
             self._dl_lost = False
 
-    def _fence_limits(self) -> FenceLimits:
+    def _fence_limits_from_params(self) -> FenceLimits:
         p = self.params
         if int(p["GF_ACTION"]) == 0:
             return FenceLimits()
