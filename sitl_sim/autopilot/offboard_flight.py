@@ -35,7 +35,8 @@ alpha_t V_t / g ~ 0.14 s). The ground (z = 0) stops the aircraft.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
+from typing import NamedTuple
 
 from protocol.fields import check
 from protocol.mavlink_commands import STANDARD_GRAVITY_M_S2
@@ -87,8 +88,9 @@ class FlightParams:
         return self.trim_drag_m_s2 / self.thrust_trim
 
 
-@dataclass(frozen=True)
-class FlightState:
+# The state and the demands are NamedTuples (immutable, and cheaper to build than a
+# frozen dataclass): they are built at every physics step.
+class FlightState(NamedTuple):
     x_m: float
     y_m: float
     z_m: float
@@ -111,24 +113,17 @@ class FlightState:
         return 0.0 if self.on_ground else self.airspeed_m_s * math.sin(self.gamma_rad)
 
 
-@dataclass(frozen=True)
-class AttitudeDemand:
+class AttitudeDemand(NamedTuple):
     roll_rad: float
     pitch_rad: float
     thrust: float  # 0..1
 
 
-@dataclass(frozen=True)
-class RateDemand:
+class RateDemand(NamedTuple):
     roll_rate_rad_s: float  # FRD p; NaN: hold 0
     pitch_rate_rad_s: float
     yaw_rate_rad_s: float
     thrust: float
-
-
-def _lift(p: FlightParams, v: float, alpha: float) -> float:
-    a = min(max(alpha, -p.alpha_max_rad), p.alpha_max_rad)
-    return G * (a / p.alpha_trim_rad) * (v / p.trim_airspeed_m_s) ** 2
 
 
 def _alpha_for(p: FlightParams, v: float, load_g: float) -> float:
@@ -136,66 +131,92 @@ def _alpha_for(p: FlightParams, v: float, load_g: float) -> float:
     return p.alpha_trim_rad * load_g * (p.trim_airspeed_m_s / v) ** 2
 
 
-def _substep(s: FlightState, demand, h: float, p: FlightParams) -> FlightState:
-    v = max(s.airspeed_m_s, 1.0)
-    phi, theta, gamma, beta = s.roll_rad, s.pitch_rad, s.gamma_rad, s.sideslip_rad
-    if isinstance(demand, AttitudeDemand):
-        phi_cmd = min(max(demand.roll_rad, -p.roll_limit_rad), p.roll_limit_rad)
-        theta_cmd = min(max(demand.pitch_rad, p.pitch_min_rad), p.pitch_max_rad)
-        phi_dot = (phi_cmd - phi) / p.roll_tau_s
-        theta_dot = (theta_cmd - theta) / p.pitch_tau_s
-        thrust, yaw_dot, coordinated = demand.thrust, None, True
-    else:
-        pr = 0.0 if math.isnan(demand.roll_rate_rad_s) else demand.roll_rate_rad_s
-        qr = 0.0 if math.isnan(demand.pitch_rate_rad_s) else demand.pitch_rate_rad_s
-        rr = 0.0 if math.isnan(demand.yaw_rate_rad_s) else demand.yaw_rate_rad_s
-        ct = math.cos(theta)
-        phi_dot = pr + (qr * math.sin(phi) + rr * math.cos(phi)) * math.tan(theta)
-        theta_dot = qr * math.cos(phi) - rr * math.sin(phi)
-        yaw_dot = (qr * math.sin(phi) + rr * math.cos(phi)) / ct
-        thrust, coordinated = demand.thrust, False
-    lift = _lift(p, v, theta - gamma)
-    drag = p.trim_drag_m_s2 * (0.5 * (v / p.trim_airspeed_m_s) ** 2
-                               + 0.5 * (lift / G) ** 2 * (p.trim_airspeed_m_s / v) ** 2
-                               + p.sideslip_drag * beta * beta)
-    v_dot = p.thrust_accel_m_s2 * min(max(thrust, 0.0), 1.0) - drag - G * math.sin(gamma)
-    gamma_dot = (lift * math.cos(phi) - G * math.cos(gamma)) / v
-    side = 0.0 if coordinated else p.side_force_m_s2 * beta
-    chi_dot_ned = (lift * math.sin(phi) + side) / (v * max(math.cos(gamma), 0.1))
-    beta_next = 0.0 if coordinated else wrap_pi(beta + (yaw_dot - chi_dot_ned) * h)
-    vh = v * math.cos(gamma)
-    x = s.x_m + (vh * math.cos(s.course_rad) + p.wind_enu_m_s[0]) * h
-    y = s.y_m + (vh * math.sin(s.course_rad) + p.wind_enu_m_s[1]) * h
-    z = s.z_m + v * math.sin(gamma) * h
-    psi_dot = chi_dot_ned if coordinated else yaw_dot
-    # FRD body rates of the Euler rates (phi_dot, theta_dot, psi_dot).
-    rates = (phi_dot - psi_dot * math.sin(theta),
-             theta_dot * math.cos(phi) + psi_dot * math.sin(phi) * math.cos(theta),
-             -theta_dot * math.sin(phi) + psi_dot * math.cos(phi) * math.cos(theta))
-    if z <= 0.0:
-        return replace(s, x_m=x, y_m=y, z_m=0.0, airspeed_m_s=0.0, gamma_rad=0.0,
-                       rates=(0.0, 0.0, 0.0), course_rate_rad_s=0.0, on_ground=True)
-    return FlightState(x, y, z, max(v + v_dot * h, 1.0),
-                       max(min(gamma + gamma_dot * h, math.pi / 2 - 0.01), -math.pi / 2 + 0.01),
-                       wrap_pi(s.course_rad - chi_dot_ned * h), wrap_pi(phi + phi_dot * h),
-                       max(min(theta + theta_dot * h, math.pi / 2 - 0.01), -math.pi / 2 + 0.01),
-                       beta_next, rates, -chi_dot_ned)
+# Pitch and flight-path angle stay off the vertical.
+_ANGLE_MAX_RAD = math.pi / 2 - 0.01
+_ANGLE_MIN_RAD = -math.pi / 2 + 0.01
+
+
+def _clamp(x: float, lo: float, hi: float) -> float:
+    """min(max(x, lo), hi), as the builtins decide it (NaN stays NaN)."""
+    x = lo if lo > x else x
+    return hi if hi < x else x
 
 
 def step(state: FlightState, demand: AttitudeDemand | RateDemand, dt_s: float,
          params: FlightParams) -> FlightState:
-    """The state ``dt_s`` later under a constant ``demand``."""
+    """The state ``dt_s`` later under a constant ``demand``: explicit Euler substeps of at
+    most _MAX_SUBSTEP_S (module docstring). The loop keeps the state in local floats
+    and hoists what is constant over the step (the parameters, the demand, its limits);
+    every expression is the one the maths gives, in the same order."""
     check(math.isfinite(dt_s) and dt_s >= 0, "dt_s", dt_s, "must be a finite number >= 0")
     if state.on_ground or dt_s == 0.0:
         return state
     n = max(1, math.ceil(dt_s / _MAX_SUBSTEP_S - 1e-9))
     h = dt_s / n
-    s = state
+    p = params
+    cos, sin, tan = math.cos, math.sin, math.tan
+    v_t, alpha_t, alpha_max = p.trim_airspeed_m_s, p.alpha_trim_rad, p.alpha_max_rad
+    drag_t, c_beta, k_beta = p.trim_drag_m_s2, p.sideslip_drag, p.side_force_m_s2
+    wind_e, wind_n = p.wind_enu_m_s
+    coordinated = isinstance(demand, AttitudeDemand)
+    if coordinated:  # the attitude loops, limited to FW_R_LIM, FW_P_LIM_*
+        phi_cmd = _clamp(demand.roll_rad, -p.roll_limit_rad, p.roll_limit_rad)
+        theta_cmd = _clamp(demand.pitch_rad, p.pitch_min_rad, p.pitch_max_rad)
+        roll_tau, pitch_tau = p.roll_tau_s, p.pitch_tau_s
+    else:  # body rates (NaN: hold 0)
+        pr = 0.0 if math.isnan(demand.roll_rate_rad_s) else demand.roll_rate_rad_s
+        qr = 0.0 if math.isnan(demand.pitch_rate_rad_s) else demand.pitch_rate_rad_s
+        rr = 0.0 if math.isnan(demand.yaw_rate_rad_s) else demand.yaw_rate_rad_s
+    thrust_accel = p.thrust_accel_m_s2 * _clamp(demand.thrust, 0.0, 1.0)  # a_T T
+
+    x, y, z = state.x_m, state.y_m, state.z_m
+    airspeed, gamma, chi = state.airspeed_m_s, state.gamma_rad, state.course_rad
+    phi, theta, beta = state.roll_rad, state.pitch_rad, state.sideslip_rad
     for _ in range(n):
-        s = _substep(s, demand, h, params)
-        if s.on_ground:
-            break
-    return s
+        v = 1.0 if 1.0 > airspeed else airspeed  # max(V, 1)
+        sin_phi, cos_phi = sin(phi), cos(phi)
+        sin_gamma, cos_gamma = sin(gamma), cos(gamma)
+        if coordinated:
+            phi_dot = (phi_cmd - phi) / roll_tau
+            theta_dot = (theta_cmd - theta) / pitch_tau
+        else:  # Z-Y-X Euler kinematics
+            phi_dot = pr + (qr * sin_phi + rr * cos_phi) * tan(theta)
+            theta_dot = qr * cos_phi - rr * sin_phi
+            yaw_dot = (qr * sin_phi + rr * cos_phi) / cos(theta)
+        # L = g (alpha / alpha_t) (V / V_t)^2, alpha limited to +-alpha_max (the stall)
+        alpha = _clamp(theta - gamma, -alpha_max, alpha_max)
+        lift = G * (alpha / alpha_t) * (v / v_t) ** 2
+        # D = D_t [(V / V_t)^2 / 2 + (L / g)^2 (V_t / V)^2 / 2 + c_beta beta^2]
+        drag = drag_t * (0.5 * (v / v_t) ** 2 + 0.5 * (lift / G) ** 2 * (v_t / v) ** 2
+                         + c_beta * beta * beta)
+        v_dot = thrust_accel - drag - G * sin_gamma
+        gamma_dot = (lift * cos_phi - G * cos_gamma) / v
+        side = 0.0 if coordinated else k_beta * beta
+        chi_dot_ned = (lift * sin_phi + side) / (v * (0.1 if 0.1 > cos_gamma else cos_gamma))
+        beta_next = 0.0 if coordinated else wrap_pi(beta + (yaw_dot - chi_dot_ned) * h)
+        vh = v * cos_gamma
+        x_next = x + (vh * cos(chi) + wind_e) * h
+        y_next = y + (vh * sin(chi) + wind_n) * h
+        z_next = z + v * sin_gamma * h
+        psi_dot = chi_dot_ned if coordinated else yaw_dot
+        if z_next <= 0.0:  # on the ground: stopped, the attitude as it was
+            return FlightState(x_next, y_next, 0.0, 0.0, 0.0, chi, phi, theta, beta,
+                               (0.0, 0.0, 0.0), 0.0, True)
+        theta_k = theta  # for the body rates of the last substep
+        x, y, z = x_next, y_next, z_next
+        airspeed = v + v_dot * h
+        airspeed = 1.0 if 1.0 > airspeed else airspeed
+        gamma = _clamp(gamma + gamma_dot * h, _ANGLE_MIN_RAD, _ANGLE_MAX_RAD)
+        chi = wrap_pi(chi - chi_dot_ned * h)
+        phi = wrap_pi(phi + phi_dot * h)
+        theta = _clamp(theta + theta_dot * h, _ANGLE_MIN_RAD, _ANGLE_MAX_RAD)
+        beta = beta_next
+    # FRD body rates of the last substep's Euler rates (phi_dot, theta_dot, psi_dot).
+    sin_theta, cos_theta = sin(theta_k), cos(theta_k)
+    rates = (phi_dot - psi_dot * sin_theta,
+             theta_dot * cos_phi + psi_dot * sin_phi * cos_theta,
+             -theta_dot * sin_phi + psi_dot * cos_phi * cos_theta)
+    return FlightState(x, y, z, airspeed, gamma, chi, phi, theta, beta, rates, -chi_dot_ned)
 
 
 def from_kinematic(state: AircraftState, aircraft: AircraftParams,

@@ -199,7 +199,7 @@ class Px4Autopilot(AutopilotBase):
         else:
             demand = of.RateDemand(sp.roll_rate_rad_s, sp.pitch_rate_rad_s, sp.yaw_rate_rad_s,
                                    thrust)
-        self._flight = of.step(self._flight, demand, self.dt_s, params)
+        self._flight = of.step(self._flight, demand, self._dt_s, params)
         self.state = of.to_kinematic(self._flight)
 
     def _control(self) -> AircraftCommand:
@@ -216,7 +216,7 @@ class Px4Autopilot(AutopilotBase):
         else:
             u = orbit_turn_rate(self.state, self._orbit_centre, radius, CLOCKWISE,
                                 self._aircraft, self.config.orbit)
-        return AircraftCommand(u, self.target_alt_m, motor_on=self.armed)
+        return AircraftCommand(u, self.target_alt_m, self.armed)  # motor_on: armed
 
     # -- failsafes and fence ----------------------------------------------------------------
     def _after_step(self) -> None:
