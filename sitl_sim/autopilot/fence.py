@@ -204,36 +204,19 @@ class FenceLimits:
     margin_m: float = 2.0
 
 
-# How far beyond a ring's bounding box a point is surely outside the ring whatever the
-# rounding of `inside_point`'s edge crossings (some 1e-16 of the coordinates).
-_BOX_MARGIN_M = 1e-3
+# Farther than this from every edge, `inside_point` gives the exact even-odd answer: its
+# only rounded step, the x of an edge's crossing, errs by some 1e-16 of the coordinates,
+# and a crossing is at least the point's distance to that edge away from it.
+_EDGE_MARGIN_M = 1e-3
 
 
-@dataclass(frozen=True)
-class _Ring:
-    """One stored polygon in ENU, with its bounding box widened by _BOX_MARGIN_M."""
-
-    inclusion: bool
-    vertices_m: tuple[tuple[float, float], ...]  # (east_m, north_m)
-    box_m: tuple[float, float, float, float] = field(init=False)  # x_lo, x_hi, y_lo, y_hi
-
-    def __post_init__(self) -> None:
-        xs = [x for x, _ in self.vertices_m]
-        ys = [y for _, y in self.vertices_m]
-        m = _BOX_MARGIN_M
-        object.__setattr__(self, "box_m", (min(xs) - m, max(xs) + m, min(ys) - m, max(ys) + m))
-
-    def contains(self, x_m: float, y_m: float) -> bool:
-        """`inside_point`, answered without it outside the box (the fence is tested at
-        every physics step, mostly far from the no-fly zones). There it is False too:
-        it counts the edges that straddle y_m (``ay > y_m`` differs at the two ends)
-        and cross right of x_m; below or above the ring none straddles, right of it none
-        crosses to the right, and left of it every straddling edge does, an even number
-        on a closed ring."""
-        x_lo, x_hi, y_lo, y_hi = self.box_m
-        if x_m < x_lo or x_m > x_hi or y_m < y_lo or y_m > y_hi:
-            return False
-        return inside_point(self.vertices_m, x_m, y_m)
+def _distance_to_edge_m(x: float, y: float, ax: float, ay: float, bx: float,
+                        by: float) -> float:
+    """Distance from (x, y) to the segment a-b."""
+    dx, dy = bx - ax, by - ay
+    len2 = dx * dx + dy * dy
+    t = 0.0 if len2 == 0.0 else min(1.0, max(0.0, ((x - ax) * dx + (y - ay) * dy) / len2))
+    return math.hypot(x - (ax + t * dx), y - (ay + t * dy))
 
 
 @dataclass
@@ -246,20 +229,23 @@ class Geofence:
     breach_count: int = 0
     breach_time_s: float = 0.0  # of the first breach of the current episode
     floor_armed: bool = False
-    # The stored polygons in ENU: exclusions, inclusions (of transfer's `_version`).
-    _enu: tuple[tuple[_Ring, ...], tuple[_Ring, ...]] = ((), ())
+    # (inclusion, ring of (east_m, north_m) floats) per stored polygon
+    _enu: list[tuple[bool, tuple[tuple[float, float], ...]]] = field(default_factory=list)
     _version: int = -1
+    # The last answer of `polygon_breached` and the disk about its position where it
+    # holds: (x_m, y_m, radius_m^2, union, breached), None before the first.
+    _answer: tuple | None = None
 
-    def _rings(self) -> tuple[tuple[_Ring, ...], tuple[_Ring, ...]]:
+    def _rings(self) -> list[tuple[bool, tuple[tuple[float, float], ...]]]:
         if self._version != self.transfer.version:
-            rings = []
+            self._enu = []
             for poly in self.transfer.polygons:
                 pts = [enu_from_geodetic(lat, lon, self.origin.alt_m, self.origin)[:2]
                        for lat, lon in poly.vertices_deg]
-                rings.append(_Ring(poly.inclusion, tuple((float(e), float(n)) for e, n in pts)))
-            self._enu = (tuple(r for r in rings if not r.inclusion),
-                         tuple(r for r in rings if r.inclusion))
+                ring = tuple((float(e), float(n)) for e, n in pts)
+                self._enu.append((poly.inclusion, ring))
             self._version = self.transfer.version
+            self._answer = None
         return self._enu
 
     @property
@@ -268,18 +254,34 @@ class Geofence:
 
     def polygon_breached(self, pos_enu_m, union: bool = False) -> bool:
         """Inside an exclusion, or outside the inclusions (their intersection; ``union``:
-        their union)."""
+        their union).
+
+        The fence is tested at every physics step, mostly far from its edges, so the
+        answer is kept with the disk about the position that stays more than
+        _EDGE_MARGIN_M from every edge: there the exact answer cannot change (no edge
+        is crossed) and `inside_point` gives the exact answer, so a position inside the
+        disk gets the kept answer, and any other a fresh test and a new disk."""
         x, y = float(pos_enu_m[0]), float(pos_enu_m[1])
-        exclusions, inclusions = self._rings()
-        for ring in exclusions:
-            if ring.contains(x, y):
-                return True
-        if not inclusions:
+        rings = self._rings()
+        kept = self._answer
+        if kept is not None and kept[3] == union and \
+                (x - kept[0]) ** 2 + (y - kept[1]) ** 2 < kept[2]:
+            return kept[4]
+        breached = self._polygon_breached(x, y, rings, union)
+        clear_m = min((_distance_to_edge_m(x, y, *ring[i - 1], *ring[i])
+                       for _, ring in rings for i in range(len(ring))), default=math.inf)
+        radius_m = clear_m - 2 * _EDGE_MARGIN_M
+        self._answer = (x, y, radius_m * radius_m if radius_m > 0 else -1.0, union, breached)
+        return breached
+
+    @staticmethod
+    def _polygon_breached(x: float, y: float, rings, union: bool) -> bool:
+        if any(inside_point(r, x, y) for inc, r in rings if not inc):
+            return True
+        incl = [inside_point(r, x, y) for inc, r in rings if inc]
+        if not incl:
             return False
-        for ring in inclusions:
-            if ring.contains(x, y) == union:  # union: inside one; else: outside one
-                return not union
-        return union
+        return not (any(incl) if union else all(incl))
 
     def check(self, pos_enu_m, home_enu_m, limits: FenceLimits, now_s: float) -> int:
         """The fence types newly breached at ``pos_enu_m`` (and the state updated)."""
