@@ -9,6 +9,7 @@ It stands in for the hardware, so it never imports `companion`. The pieces:
     param_sets.py      the profiles' parameters under ArduPlane's and PX4's names
     streams.py         telemetry message builders and per-link stream schedules
     fence.py           the geofence: mission-protocol transfers and the breach test
+    config.py          AutopilotConfig: one stand-in's identity, start, profile and release
     base.py            what both profiles share: physics grid, streams, parameters, dispatch
     autopilot.py       the ArduPlane profile: modes, GUIDED, failsafes, fence action
     px4.py             the PX4 profile: custom modes, OFFBOARD, offboard loss, geofence

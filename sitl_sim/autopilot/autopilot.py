@@ -162,7 +162,7 @@ class Autopilot(AutopilotBase):
         else:  # LOITER, RTL, AUTO, GUIDED without a fresh command
             u = orbit_turn_rate(self.state, self._orbit_centre, self._aircraft.loiter_radius_m,
                                 CLOCKWISE, self._aircraft, self.config.orbit)
-        return AircraftCommand(u, self.target_alt_m, motor_on=self.armed)
+        return AircraftCommand(u, self.target_alt_m, self.armed)  # motor_on: armed
 
     def _after_step(self) -> None:
         if not self._released and self.mode == PlaneMode.GUIDED and \

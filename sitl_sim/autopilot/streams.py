@@ -139,9 +139,11 @@ class FenceReport(NamedTuple):  # a tuple: built for every snapshot
     breach_time_ms: int = 0
 
 
-@dataclass(frozen=True)
+@dataclass
 class VehicleSnapshot:
-    """What the streams describe at one instant, as the profile's flight model has it."""
+    """What the streams describe at one instant, as the profile's flight model has it.
+    Read-only once built; not a frozen dataclass, whose __init__ (an object.__setattr__
+    per field) would cost more than some of the messages built from it."""
 
     time_s: float  # simulated seconds since boot
     pos_enu_m: tuple[float, float, float]
