@@ -256,11 +256,11 @@ class Geofence:
         """Inside an exclusion, or outside the inclusions (their intersection; ``union``:
         their union).
 
-        The fence is tested at every physics step, mostly far from its edges, so the
-        answer is kept with the disk about the position that stays more than
-        _EDGE_MARGIN_M from every edge: there the exact answer cannot change (no edge
-        is crossed) and `inside_point` gives the exact answer, so a position inside the
-        disk gets the kept answer, and any other a fresh test and a new disk."""
+        The fence is tested at every physics step, mostly far from its edges. So the
+        answer is kept with the disk about the tested position whose points all lie more
+        than _EDGE_MARGIN_M from every edge: within it no edge is crossed, so the exact
+        answer is the same, and `inside_point` gives the exact answer. A position in the
+        disk gets the kept answer; any other a fresh test and a new disk."""
         x, y = float(pos_enu_m[0]), float(pos_enu_m[1])
         rings = self._rings()
         kept = self._answer

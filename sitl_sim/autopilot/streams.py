@@ -328,7 +328,6 @@ class StreamSchedule:
             mid: 1.0 / hz for mid, hz in self._defaults.items()
         }
         self._next_s: dict[int, float] = {mid: now_s for mid in self._defaults}
-        self._earliest_s = now_s  # the first due time of a streamed message (inf: none)
         self._update_earliest()
 
     def streamable(self, message_id: int) -> bool:
@@ -347,6 +346,7 @@ class StreamSchedule:
         self._update_earliest()
 
     def _update_earliest(self) -> None:
+        """_earliest_s: the first due time of a streamed message (inf: none streamed)."""
         self._earliest_s = min((self._next_s[mid] for mid, interval in self._interval_s.items()
                                 if interval is not None), default=math.inf)
 
