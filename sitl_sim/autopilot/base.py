@@ -26,14 +26,11 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass
+from typing import NamedTuple
 
 from protocol.errors import MessageError, ProtocolError
-from protocol.fields import check
 from protocol.mavlink_commands import FORCE_ARM_DISARM_MAGIC, mavlink2
-from protocol.params import FleetParams, SitlParams
-from protocol.px4_offboard import PX4_MODES
-from protocol.scenario import Origin, Scenario
 from sitl_sim.autopilot import streams
 from sitl_sim.autopilot.aircraft import (
     AircraftCommand,
@@ -43,79 +40,15 @@ from sitl_sim.autopilot.aircraft import (
     ground_velocity_enu_m_s,
     step,
 )
+from sitl_sim.autopilot.config import PROFILES, AutopilotConfig
 from sitl_sim.autopilot.fence import FenceLimits, Geofence
-from sitl_sim.autopilot.guidance import OrbitParams
-from sitl_sim.autopilot.param_sets import ARDUPILOT_RELEASES, PROFILES, PX4_RELEASES
 from sitl_sim.autopilot.parameters import ParamSpec, ParamTable
 
 __all__ = ["PROFILES", "AutopilotConfig", "Outgoing", "Counters", "AutopilotBase"]
 
 log = logging.getLogger(__name__)
 M = mavlink2
-_RELEASES = {"ardupilot": ARDUPILOT_RELEASES, "px4": PX4_RELEASES}
-# The modes each profile can start in (ArduPlane: the flown ones; PX4: Hold and RTL).
-_INITIAL_MODES = {"ardupilot": frozenset({0, 2, 5, 6, 7, 10, 11, 12, 15}),
-                  "px4": frozenset({PX4_MODES["AUTO_LOITER"], PX4_MODES["AUTO_RTL"]})}
-
-
-@dataclass(frozen=True)
-class AutopilotConfig:
-    system_id: int
-    origin: Origin
-    start_enu_m: tuple[float, float, float]
-    start_heading_rad: float  # ENU, Eq. 18's psi
-    fleet: FleetParams = field(default_factory=FleetParams)
-    sitl: SitlParams = field(default_factory=SitlParams)
-    component_id: int = M.MAV_COMP_ID_AUTOPILOT1
-    n_links: int = 1
-    initial_mode: object = None  # the profile's mode; None: ArduPlane LOITER, PX4 AUTO_LOITER
-    orbit: OrbitParams = field(default_factory=OrbitParams)
-    profile: str = "ardupilot"  # "ardupilot" or "px4"
-    release: str | None = None  # None: the newest (ArduPilot master, PX4 main)
-
-    def __post_init__(self) -> None:
-        check(isinstance(self.system_id, int) and 1 <= self.system_id <= 255, "system_id",
-              self.system_id, "must be an integer in 1..255")
-        check(isinstance(self.component_id, int) and 1 <= self.component_id <= 255,
-              "component_id", self.component_id, "must be an integer in 1..255")
-        check(isinstance(self.n_links, int) and self.n_links >= 1, "n_links", self.n_links,
-              "must be an integer >= 1")
-        check(len(self.start_enu_m) == 3 and all(math.isfinite(c) for c in self.start_enu_m),
-              "start_enu_m", self.start_enu_m, "must be three finite numbers")
-        check(self.start_enu_m[2] > 0, "start_enu_m", self.start_enu_m,
-              "must start airborne (z > 0)")
-        check(math.isfinite(self.start_heading_rad), "start_heading_rad",
-              self.start_heading_rad, "must be finite")
-        check(self.profile in PROFILES, "profile", self.profile, f"must be one of {PROFILES}")
-        if self.release is not None:
-            check(self.release in _RELEASES[self.profile], "release", self.release,
-                  f"must be one of {_RELEASES[self.profile]} for {self.profile}")
-        if self.initial_mode is not None:
-            check(int(self.initial_mode) in _INITIAL_MODES[self.profile], "initial_mode",
-                  self.initial_mode, f"is not a mode the {self.profile} profile starts in")
-
-    @property
-    def release_name(self) -> str:
-        return self.release or _RELEASES[self.profile][0]
-
-    @classmethod
-    def from_scenario(cls, scenario: Scenario, uav_id: int, *, n_links: int = 1,
-                      wind_enu_m_s: tuple[float, float] | None = None,
-                      profile: str = "ardupilot", release: str | None = None
-                      ) -> AutopilotConfig:
-        """The stand-in for UAV ``uav_id`` of ``scenario`` (system id = UAV id)."""
-        uav = scenario.uav(uav_id)
-        sitl = scenario.sitl
-        if wind_enu_m_s is not None:
-            sitl = replace(sitl, wind_enu_m_s=tuple(float(w) for w in wind_enu_m_s))
-        return cls(system_id=uav.id, origin=scenario.origin,
-                   start_enu_m=tuple(float(c) for c in uav.position_m),
-                   start_heading_rad=float(uav.heading_rad), fleet=scenario.fleet, sitl=sitl,
-                   n_links=n_links, profile=profile, release=release)
-
-
-@dataclass(frozen=True)
-class Outgoing:
+class Outgoing(NamedTuple):  # a tuple: several are built every tenth of a second
     msg: object  # a pymavlink MAVLink_message
     link: int | None = None  # None: every link
 
@@ -150,7 +83,7 @@ class Counters:
     @property
     def outcomes(self) -> int:
         """The sum of the fates (all counters but ``received``)."""
-        return sum(v for k, v in self.__dict__.items() if k != "received")
+        return sum(self.__dict__.values()) - self.received
 
     @property
     def rejected(self) -> int:
@@ -180,6 +113,7 @@ class AutopilotBase:
         self.params = ParamTable(specs, encoding)
         self.counters = Counters()
         self._rate_hz = float(config.sitl.rate_hz)
+        self._dt_s = 1.0 / self._rate_hz
         self._k = 0  # physics step index; now_s = k / rate_hz
         x0, y0, z0 = config.start_enu_m
         self.state = AircraftState(x0, y0, z0, config.start_heading_rad)
@@ -188,6 +122,8 @@ class AutopilotBase:
         self.target_alt_m = z0
         self.armed = True
         self.fence = Geofence(config.origin)
+        self._derived: dict = {}  # build method -> its value, see `_from_params`
+        self._derived_version = self.params.version
         self._aircraft = self._aircraft_from_params()
         self._schedules = [streams.StreamSchedule(0.0, self.stream_rates_hz)
                            for _ in range(config.n_links)]
@@ -209,7 +145,7 @@ class AutopilotBase:
     def _custom_mode(self) -> int:
         raise NotImplementedError
 
-    def _fence_limits(self) -> FenceLimits:
+    def _fence_limits_from_params(self) -> FenceLimits:
         return FenceLimits()
 
     def _fence_report(self) -> streams.FenceReport | None:
@@ -224,6 +160,26 @@ class AutopilotBase:
 
     def _on_params_changed(self) -> None:
         self._aircraft = self._aircraft_from_params()
+        self._derived.clear()  # some derive from the aircraft too
+
+    # -- values derived from the parameters ---------------------------------------------
+    def _from_params(self, build):
+        """``build()``, a value computed from the parameters alone, built once per version
+        of the parameter table rather than at every step: any accepted set, by PARAM_SET
+        or otherwise, bumps the version, so the next use sees the new value exactly as
+        if it were rebuilt every time."""
+        if self._derived_version != self.params.version:
+            self._derived.clear()
+            self._derived_version = self.params.version
+        try:
+            return self._derived[build]
+        except KeyError:
+            value = self._derived[build] = build()
+            return value
+
+    def _fence_limits(self) -> FenceLimits:
+        """What the parameters switch on of the fence."""
+        return self._from_params(self._fence_limits_from_params)
 
     # -- read-only views ------------------------------------------------------------------
     @property
@@ -232,7 +188,7 @@ class AutopilotBase:
 
     @property
     def dt_s(self) -> float:
-        return 1.0 / self._rate_hz
+        return self._dt_s
 
     @property
     def aircraft(self) -> AircraftParams:
@@ -280,19 +236,25 @@ class AutopilotBase:
         """Step the physics up to simulated time ``now_s``; the messages to send."""
         target_k = math.floor(now_s * self._rate_hz + 1e-9)
         out = self._take_pending()
+        transfer = self.fence.transfer
         while self._k < target_k:
             self._physics_step()
             self._k += 1
             self._after_step()
-            for reply in self.fence.transfer.poll(self.now_s):
-                self._pending.append(Outgoing(reply.msg, reply.link))
-            self._fence_announcements()
-            out.extend(self._take_pending())
-            out.extend(self._due_streams())
+            if transfer.receiving:  # an upload's re-sent requests and timeout
+                for reply in transfer.poll(self.now_s):
+                    self._pending.append(Outgoing(reply.msg, reply.link))
+            if transfer.announcements:
+                self._fence_announcements()
+            if self._pending:
+                out.extend(self._take_pending())
+            streamed = self._due_streams()
+            if streamed:
+                out.extend(streamed)
         return out
 
     def _physics_step(self) -> None:
-        self.state = step(self.state, self._control(), self.dt_s, self._aircraft)
+        self.state = step(self.state, self._control(), self._dt_s, self._aircraft)
 
     def _due_streams(self) -> list[Outgoing]:
         out: list[Outgoing] = []
@@ -300,7 +262,8 @@ class AutopilotBase:
         now = self.now_s
         for link, schedule in enumerate(self._schedules):
             for mid in schedule.due(now):
-                snap = snap or self.snapshot()
+                if snap is None:
+                    snap = self.snapshot()
                 msg = streams.build(mid, snap)
                 if msg is not None:
                     out.append(Outgoing(msg, link))

@@ -204,6 +204,21 @@ class FenceLimits:
     margin_m: float = 2.0
 
 
+# Farther than this from every edge, `inside_point` gives the exact even-odd answer: its
+# only rounded step, the x of an edge's crossing, errs by some 1e-16 of the coordinates,
+# and a crossing is at least the point's distance to that edge away from it.
+_EDGE_MARGIN_M = 1e-3
+
+
+def _distance_to_edge_m(x: float, y: float, ax: float, ay: float, bx: float,
+                        by: float) -> float:
+    """Distance from (x, y) to the segment a-b."""
+    dx, dy = bx - ax, by - ay
+    len2 = dx * dx + dy * dy
+    t = 0.0 if len2 == 0.0 else min(1.0, max(0.0, ((x - ax) * dx + (y - ay) * dy) / len2))
+    return math.hypot(x - (ax + t * dx), y - (ay + t * dy))
+
+
 @dataclass
 class Geofence:
     """Stored polygons in ENU about the scenario origin, and the breach state."""
@@ -217,6 +232,9 @@ class Geofence:
     # (inclusion, ring of (east_m, north_m) floats) per stored polygon
     _enu: list[tuple[bool, tuple[tuple[float, float], ...]]] = field(default_factory=list)
     _version: int = -1
+    # The last answer of `polygon_breached` and the disk about its position where it
+    # holds: (x_m, y_m, radius_m^2, union, breached), None before the first.
+    _answer: tuple | None = None
 
     def _rings(self) -> list[tuple[bool, tuple[tuple[float, float], ...]]]:
         if self._version != self.transfer.version:
@@ -227,6 +245,7 @@ class Geofence:
                 ring = tuple((float(e), float(n)) for e, n in pts)
                 self._enu.append((poly.inclusion, ring))
             self._version = self.transfer.version
+            self._answer = None
         return self._enu
 
     @property
@@ -234,8 +253,29 @@ class Geofence:
         return bool(self.transfer.polygons)
 
     def polygon_breached(self, pos_enu_m, union: bool = False) -> bool:
+        """Inside an exclusion, or outside the inclusions (their intersection; ``union``:
+        their union).
+
+        The fence is tested at every physics step, mostly far from its edges. So the
+        answer is kept with the disk about the tested position whose points all lie more
+        than _EDGE_MARGIN_M from every edge: within it no edge is crossed, so the exact
+        answer is the same, and `inside_point` gives the exact answer. A position in the
+        disk gets the kept answer; any other a fresh test and a new disk."""
         x, y = float(pos_enu_m[0]), float(pos_enu_m[1])
         rings = self._rings()
+        kept = self._answer
+        if kept is not None and kept[3] == union and \
+                (x - kept[0]) ** 2 + (y - kept[1]) ** 2 < kept[2]:
+            return kept[4]
+        breached = self._polygon_breached(x, y, rings, union)
+        clear_m = min((_distance_to_edge_m(x, y, *ring[i - 1], *ring[i])
+                       for _, ring in rings for i in range(len(ring))), default=math.inf)
+        radius_m = clear_m - 2 * _EDGE_MARGIN_M
+        self._answer = (x, y, radius_m * radius_m if radius_m > 0 else -1.0, union, breached)
+        return breached
+
+    @staticmethod
+    def _polygon_breached(x: float, y: float, rings, union: bool) -> bool:
         if any(inside_point(r, x, y) for inc, r in rings if not inc):
             return True
         incl = [inside_point(r, x, y) for inc, r in rings if inc]

@@ -156,6 +156,10 @@ class Px4Autopilot(AutopilotBase):
             wind_enu_m_s=wind_enu_from_speed_dir(p["SIM_WIND_SPD"], p["SIM_WIND_DIR"]))
 
     def flight_params(self) -> of.FlightParams:
+        """The offboard flight model's parameters (from the parameters and the wind)."""
+        return self._from_params(self._flight_params_from_params)
+
+    def _flight_params_from_params(self) -> of.FlightParams:
         p = self.params
         return of.FlightParams(
             trim_airspeed_m_s=p["FW_AIRSPD_TRIM"], thrust_trim=p["FW_THR_TRIM"],
@@ -195,7 +199,7 @@ class Px4Autopilot(AutopilotBase):
         else:
             demand = of.RateDemand(sp.roll_rate_rad_s, sp.pitch_rate_rad_s, sp.yaw_rate_rad_s,
                                    thrust)
-        self._flight = of.step(self._flight, demand, self.dt_s, params)
+        self._flight = of.step(self._flight, demand, self._dt_s, params)
         self.state = of.to_kinematic(self._flight)
 
     def _control(self) -> AircraftCommand:
@@ -212,7 +216,7 @@ class Px4Autopilot(AutopilotBase):
         else:
             u = orbit_turn_rate(self.state, self._orbit_centre, radius, CLOCKWISE,
                                 self._aircraft, self.config.orbit)
-        return AircraftCommand(u, self.target_alt_m, motor_on=self.armed)
+        return AircraftCommand(u, self.target_alt_m, self.armed)  # motor_on: armed
 
     # -- failsafes and fence ----------------------------------------------------------------
     def _after_step(self) -> None:
@@ -240,7 +244,7 @@ class Px4Autopilot(AutopilotBase):
             self._gcs_seen_s = self.now_s
             self._dl_lost = False
 
-    def _fence_limits(self) -> FenceLimits:
+    def _fence_limits_from_params(self) -> FenceLimits:
         p = self.params
         if int(p["GF_ACTION"]) == 0:
             return FenceLimits()

@@ -24,6 +24,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import cached_property
+from typing import NamedTuple
 
 from protocol.geodesy import geodetic_from_enu
 from protocol.mavlink_commands import PlaneMode, mavlink2
@@ -126,8 +127,7 @@ def base_mode(mode: PlaneMode, armed: bool) -> int:
     return flags
 
 
-@dataclass(frozen=True)
-class FenceReport:
+class FenceReport(NamedTuple):  # a tuple: built for every snapshot
     """The geofence as SYS_STATUS and FENCE_STATUS report it (AC_Fence sys_status_*)."""
 
     present: bool
@@ -139,9 +139,11 @@ class FenceReport:
     breach_time_ms: int = 0
 
 
-@dataclass(frozen=True)
+@dataclass
 class VehicleSnapshot:
-    """What the streams describe at one instant, as the profile's flight model has it."""
+    """What the streams describe at one instant, as the profile's flight model has it.
+    Read-only once built; not a frozen dataclass, whose __init__ (an object.__setattr__
+    per field) would cost more than some of the messages built from it."""
 
     time_s: float  # simulated seconds since boot
     pos_enu_m: tuple[float, float, float]
@@ -326,6 +328,7 @@ class StreamSchedule:
             mid: 1.0 / hz for mid, hz in self._defaults.items()
         }
         self._next_s: dict[int, float] = {mid: now_s for mid in self._defaults}
+        self._update_earliest()
 
     def streamable(self, message_id: int) -> bool:
         return message_id in self._defaults
@@ -340,6 +343,12 @@ class StreamSchedule:
             raise KeyError(message_id)
         self._interval_s[message_id] = interval_s
         self._next_s[message_id] = now_s
+        self._update_earliest()
+
+    def _update_earliest(self) -> None:
+        """_earliest_s: the first due time of a streamed message (inf: none streamed)."""
+        self._earliest_s = min((self._next_s[mid] for mid, interval in self._interval_s.items()
+                                if interval is not None), default=math.inf)
 
     def reset(self, message_id: int, now_s: float) -> None:
         """Back to the default rate."""
@@ -347,6 +356,8 @@ class StreamSchedule:
 
     def due(self, now_s: float) -> list[int]:
         """The message ids due at ``now_s``; each is then scheduled one interval later."""
+        if now_s + self._EPS_S < self._earliest_s:
+            return []  # nothing due (most steps): what the loop below finds, sooner
         out: list[int] = []
         for mid, interval in self._interval_s.items():
             if interval is None or now_s + self._EPS_S < self._next_s[mid]:
@@ -355,4 +366,5 @@ class StreamSchedule:
             nxt = self._next_s[mid] + interval
             # After a stall, restart the cadence rather than send a burst.
             self._next_s[mid] = nxt if nxt + self._EPS_S > now_s else now_s + interval
+        self._update_earliest()
         return out
