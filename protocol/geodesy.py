@@ -17,7 +17,11 @@ N(lat) = a^2 / hypot(a cos(lat), b sin(lat)) the prime-vertical radius of curvat
                        correction of Eq. 13, then lat = atan(a tan(beta) / b) (Eq. 4c) and
                        the height of Eq. 7, negative inside the ellipsoid.
 
-Arrays go through pymap3d, which implements exactly these formulas. One finite point
+Arrays go through pymap3d, which implements exactly these formulas; ENU -> geodetic
+arrays (a GPS epoch of every vehicle) take `_geodetic_from_enu_arrays`, pymap3d's own
+sequence of numpy operations without its per-call checks and masks, so the same bits
+at under half the cost; points at the centre, on the polar axis or at a pole go to
+pymap3d itself. One finite point
 (three scalars) takes a scalar path with the same operations in the same order on
 Python floats: `math` where it rounds as numpy does (sqrt, sin, cos, unit conversions)
 and numpy's scalar ufuncs for atan, tan, atan2 and hypot, whose libm and numpy
@@ -121,6 +125,51 @@ def _geodetic_from_enu_point(e_m: float, n_m: float, u_m: float, origin: Origin)
     return _ecef2geodetic(x0 + (co * t - so * e_m), y0 + (so * t + co * e_m), z0 + w)
 
 
+@lru_cache(maxsize=16)
+def _frame_np(lat0_deg: float, lon0_deg: float, alt0_m: float):
+    """The origin's ECEF point and the sines and cosines of its latitude and longitude,
+    as pymap3d computes them (numpy scalars)."""
+    lat0, lon0 = np.radians(lat0_deg), np.radians(lon0_deg)
+    return (pymap3d.geodetic2ecef(lat0_deg, lon0_deg, alt0_m),
+            (np.sin(lat0), np.cos(lat0), np.sin(lon0), np.cos(lon0)))
+
+
+def _geodetic_from_enu_arrays(e_m: np.ndarray, n_m: np.ndarray, u_m: np.ndarray,
+                              origin: Origin):
+    """pymap3d.enu2geodetic of float arrays (at least one of them 1-D or more): its
+    enu2ecef, then its ecef2geodetic, operation by operation (You 2000, module
+    docstring); None where pymap3d would take a special case (|u| or hypot(x, y) within
+    1e-8 of 0, or |beta| within an ulp of pi/2), which the caller leaves to pymap3d."""
+    (x0, y0, z0), (sl, cl, so, co) = _frame_np(origin.lat_deg, origin.lon_deg, origin.alt_m)
+    # enu2uvw, then the origin added (enu2ecef)
+    t = cl * u_m - sl * n_m
+    w = sl * u_m + cl * n_m
+    x = x0 + (co * t - so * e_m)
+    y = y0 + (so * t + co * e_m)
+    z = z0 + w
+    # ecef2geodetic, in pymap3d's order and types
+    a, b = _A, _B
+    r = np.sqrt(x**2 + y**2 + z**2)
+    E = np.sqrt(a**2 - b**2)
+    u = np.sqrt(0.5 * (r**2 - E**2) + 0.5 * np.hypot(r**2 - E**2, 2 * E * z))  # Eq. 4a
+    hxy = np.hypot(x, y)
+    huE = np.hypot(u, E)
+    if (np.abs(u) <= _ISCLOSE_ZERO).any() or (np.abs(hxy) <= _ISCLOSE_ZERO).any():
+        return None  # the centre or the polar axis
+    beta = np.arctan(huE / u * z / hxy)  # Eq. 4b
+    beta += ((b * u - a * huE + E**2) * np.sin(beta)) / (
+        a * huE * 1 / np.cos(beta) - E**2 * np.cos(beta))  # Eq. 13
+    if (np.abs(beta) >= _LIM_PI2).any():
+        return None  # a pole
+    lat = np.arctan(a / b * np.tan(beta))  # Eq. 4c
+    lon = np.arctan2(y, x)
+    alt = np.hypot(z - b * np.sin(beta), hxy - a * np.cos(beta))  # Eq. 7
+    inside = x**2 / a**2 + y**2 / a**2 + z**2 / b**2 < 1
+    if inside.any():
+        alt[inside] = -alt[inside]
+    return np.degrees(lat), np.degrees(lon), alt
+
+
 def enu_point(lat_deg: float, lon_deg: float, alt_m: float, origin: Origin
               ) -> tuple[float, float, float] | None:
     """(e_m, n_m, u_m) of one finite WGS84 point as floats, exactly as
@@ -152,12 +201,10 @@ def geodetic_from_enu(e_m, n_m, u_m, origin: Origin):
     if point is not None:
         lat, lon, alt = _geodetic_from_enu_point(*point, origin)
         return np.asarray(lat), np.asarray(lon), np.asarray(alt)
-    lat, lon, alt = pymap3d.enu2geodetic(
-        np.asarray(e_m, dtype=float),
-        np.asarray(n_m, dtype=float),
-        np.asarray(u_m, dtype=float),
-        origin.lat_deg,
-        origin.lon_deg,
-        origin.alt_m,
-    )
+    e, n, u = (np.asarray(v, dtype=float) for v in (e_m, n_m, u_m))
+    out = None
+    if max(e.ndim, n.ndim, u.ndim) > 0:
+        out = _geodetic_from_enu_arrays(e, n, u, origin)
+    lat, lon, alt = out if out is not None else pymap3d.enu2geodetic(
+        e, n, u, origin.lat_deg, origin.lon_deg, origin.alt_m)
     return np.asarray(lat), np.asarray(lon), np.asarray(alt)

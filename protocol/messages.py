@@ -44,7 +44,7 @@ import json
 import re
 import sys
 from dataclasses import dataclass
-from typing import Annotated, Any, Literal, TypeVar
+from typing import Annotated, Literal, TypeVar
 
 import msgspec
 
@@ -170,20 +170,15 @@ Message = GroundFix | TruthSample | Plan | UavState | CompanionReport
 M = TypeVar("M", GroundFix, TruthSample, Plan, UavState, CompanionReport)
 
 
-def _plain(value: Any) -> Any:
-    if isinstance(value, tuple):
-        return [_plain(v) for v in value]
-    if isinstance(value, dict):
-        return dict(value)
-    return value
+# json.dumps(obj, separators=(",", ":"), allow_nan=False), built once instead of per call.
+_JSON_ENCODER = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
 
 
 def encode(msg: Message) -> bytes:
     """Compact UTF-8 JSON for ``msg``. Raises MessageError if it would not decode."""
-    fields = {k: _plain(v) for k, v in msg.__dict__.items()}
-    obj = {"v": SCHEMA_VERSION, "type": msg.TYPE, **fields}
+    obj = {"v": SCHEMA_VERSION, "type": msg.TYPE, **msg.__dict__}  # tuples write as arrays
     try:
-        data = json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
+        data = _JSON_ENCODER.encode(obj).encode()
     except ValueError as exc:
         raise MessageError(msg.TYPE, f"cannot encode: {exc}") from None
     decode(data)  # the encoder never emits what the decoder would refuse
@@ -194,8 +189,11 @@ def _reject_constant(name: str) -> float:
     raise ValueError(f"{name} is not allowed")
 
 
+_NOT_ID_CHARS = frozenset("/*$?# ")
+
+
 def _id_ok(value: str) -> bool:
-    return bool(value) and len(value) <= 64 and not any(c in "/*$?# " for c in value)
+    return bool(value) and len(value) <= 64 and _NOT_ID_CHARS.isdisjoint(value)
 
 
 def _id(f: Fields, name: str) -> str:
@@ -479,7 +477,7 @@ def _from_fast(m) -> Message | None:
 
 def _decode_fast(data, cls: type | None = None) -> Message | None:
     """The message if the typed decoder accepts ``data`` (as a ``cls``), else None."""
-    if not isinstance(data, bytes | bytearray | memoryview) or len(data) > MAX_PAYLOAD_BYTES:
+    if not isinstance(data, (bytes, bytearray, memoryview)) or len(data) > MAX_PAYLOAD_BYTES:
         return None
     try:
         msg = _from_fast(_FAST_DECODER.decode(data))

@@ -10,6 +10,10 @@ compiled call each:
                                      if NIS <= g (the gate):  K = P H' S^-1,
                                      x = x + K y,  P = (I - K H) P (I - K H)' + K R K'
                                      (Joseph form, as filterpy), then P = (P + P') / 2
+    predict_gated_update(x, P, F, Q, z, R, H, g)
+                                     the two in one call, the tracker's step per fix:
+                                     the same compiled arithmetic in the same order, so
+                                     the same bits, without a second call's overhead
 
 S is 2x2 (the GPS measures x and y, Eq. 24) and is inverted in closed form,
 S^-1 = [[s11, -s01], [-s10, s00]] / (s00 s11 - s01 s10); filterpy inverts it with
@@ -28,7 +32,8 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["predict", "gated_update", "reference_predict", "reference_update", "warm_up"]
+__all__ = ["predict", "gated_update", "predict_gated_update", "reference_predict",
+           "reference_update", "warm_up"]
 
 
 @njit(cache=True, nogil=True)
@@ -116,6 +121,15 @@ def _gated_update(x, P, z, R, H, gate, x_out, P_out):
     return nis, True
 
 
+@njit(cache=True, nogil=True)
+def _predict_gated_update(x, P, F, Q, z, R, H, gate, x_out, P_out):
+    """`_predict` into a prior, then `_gated_update` of it into x_out, P_out."""
+    x_prior = np.empty(x.shape[0])
+    P_prior = np.empty(P.shape)
+    _predict(x, P, F, Q, x_prior, P_prior)
+    return _gated_update(x_prior, P_prior, z, R, H, gate, x_out, P_out)
+
+
 def predict(x: np.ndarray, P: np.ndarray, F: np.ndarray, Q: np.ndarray
             ) -> tuple[np.ndarray, np.ndarray]:
     """The prior: x = F x, P = F P F' + Q (new arrays)."""
@@ -131,6 +145,19 @@ def gated_update(x: np.ndarray, P: np.ndarray, z: np.ndarray, R: np.ndarray, H: 
     x_out = np.empty(x.shape[0])
     P_out = np.empty(P.shape)
     nis, written = _gated_update(x, P, z, R, H, float(gate), x_out, P_out)
+    if not written:
+        return None, None, nis
+    return x_out, P_out, nis
+
+
+def predict_gated_update(x: np.ndarray, P: np.ndarray, F: np.ndarray, Q: np.ndarray,
+                         z: np.ndarray, R: np.ndarray, H: np.ndarray, gate: float = math.inf
+                         ) -> tuple[np.ndarray | None, np.ndarray | None, float]:
+    """`gated_update` of `predict`'s prior in one call: (x, P, NIS) of the posterior if
+    NIS <= ``gate``, else (None, None, NIS)."""
+    x_out = np.empty(x.shape[0])
+    P_out = np.empty(P.shape)
+    nis, written = _predict_gated_update(x, P, F, Q, z, R, H, float(gate), x_out, P_out)
     if not written:
         return None, None, nis
     return x_out, P_out, nis
@@ -158,3 +185,4 @@ def warm_up() -> None:
     H = np.zeros((2, 6))
     H[0, 0] = H[1, 3] = 1.0
     gated_update(x, P, np.zeros(2), np.eye(2), H)
+    predict_gated_update(x, P, np.eye(6), np.zeros((6, 6)), np.zeros(2), np.eye(2), H)

@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -76,6 +77,15 @@ def measurement_covariance(
     return np.diag(sigma**2)
 
 
+@lru_cache(maxsize=64)
+def _isotropic_covariance(sigma_m: float) -> np.ndarray:
+    """R = diag(sigma^2, sigma^2), read-only: fixes of one receiver share their accuracy."""
+    R = np.zeros((2, 2))
+    R[0, 0] = R[1, 1] = sigma_m * sigma_m
+    R.flags.writeable = False
+    return R
+
+
 def validate_fix(
     stamp_s: float,
     pos_enu_m: Sequence[float] | np.ndarray,
@@ -83,15 +93,17 @@ def validate_fix(
     default_sigma_m: float,
 ) -> Fix:
     """Check a raw fix and build its z and R; raises `InvalidFixError` naming the field."""
-    if type(stamp_s) is float and type(pos_enu_m) is tuple and len(pos_enu_m) == 3 and \
-            all(type(v) is float and math.isfinite(v) for v in pos_enu_m) and \
-            math.isfinite(stamp_s):
+    if type(stamp_s) is float and type(pos_enu_m) is tuple and len(pos_enu_m) == 3:
         # The common case (three floats from a decoded fix), without numpy's array handling.
-        R = measurement_covariance(accuracy_m, default_sigma_m)
-        z = np.array(pos_enu_m[:2])
-        z.flags.writeable = False
-        R.flags.writeable = False
-        return Fix(stamp_s, z, R, pos_enu_m[2])
+        e_m, n_m, u_m = pos_enu_m
+        sigma_m = default_sigma_m if accuracy_m is None else accuracy_m
+        if type(e_m) is float and type(n_m) is float and type(u_m) is float and \
+                type(sigma_m) is float and math.isfinite(stamp_s) and math.isfinite(e_m) and \
+                math.isfinite(n_m) and math.isfinite(u_m) and math.isfinite(sigma_m) and \
+                sigma_m > 0:
+            z = np.array((e_m, n_m))
+            z.setflags(write=False)
+            return Fix(stamp_s, z, _isotropic_covariance(sigma_m), u_m)
     try:
         stamp = float(stamp_s)
     except (TypeError, ValueError) as exc:

@@ -26,6 +26,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, fields
 from enum import StrEnum
+from typing import NamedTuple
 
 import numpy as np
 
@@ -122,9 +123,9 @@ class TrackStatus:
     counters: TrackCounters
 
 
-@dataclass(frozen=True, eq=False)
-class _Entry:
-    """A buffered fix, the state it was applied to, and what it produced."""
+class _Entry(NamedTuple):
+    """A buffered fix, the state it was applied to, and what it produced (a tuple: one
+    is made per fix, at a third of a frozen dataclass's cost)."""
 
     fix: Fix
     before: FilterState | None
@@ -147,6 +148,7 @@ class Track:
         self.counters = TrackCounters()
         self.stale = False
         self._history: list[_Entry] = []
+        self._stamps_s: list[float] = []  # the stamps of _history, for bisect
         self._evicted_stamp_s: float | None = None
 
     @property
@@ -195,7 +197,7 @@ class Track:
             return UpdateResult(self.vehicle_id, _as_float(stamp_s), FixStatus.INVALID,
                                 reason=str(exc))
         self.counters.fixes += 1
-        stamps = [entry.fix.stamp_s for entry in self._history]
+        stamps = self._stamps_s
         k = bisect.bisect_right(stamps, fix.stamp_s)
         if (k > 0 and stamps[k - 1] == fix.stamp_s) or fix.stamp_s == self._evicted_stamp_s:
             self.counters.duplicates += 1
@@ -231,9 +233,12 @@ class Track:
             self._count(old.step.outcome, -1)
             self._count(replayed.step.outcome, +1)
             entries.append(replayed)
+        stamps = self._stamps_s
+        stamps = [*stamps[:k], fix.stamp_s, *stamps[k:]]  # the replayed keep their stamps
         while len(entries) > self.params.buffer_len:
             self._evicted_stamp_s = entries.pop(0).fix.stamp_s
-        self._history = entries
+            stamps.pop(0)
+        self._history, self._stamps_s = entries, stamps
         if entry.step.outcome is not FixStatus.REJECTED_OUTLIER:
             # A fix entered the filter; the next prune() re-flags the track if it is old.
             self.stale = False

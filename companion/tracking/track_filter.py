@@ -42,7 +42,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from companion.tracking.kalman import gated_update
+from companion.tracking.kalman import gated_update, predict_gated_update
 from companion.tracking.kalman import predict as kf_predict
 from companion.tracking.measurement import Fix, H
 from companion.tracking.motion_models import POS_INDEX, STATE_DIM, MotionModel
@@ -86,8 +86,8 @@ class FilterState:
     alt_m: float = 0.0
 
     def __post_init__(self) -> None:
-        self.x.flags.writeable = False
-        self.P.flags.writeable = False
+        self.x.setflags(write=False)  # setflags: half the cost of .flags.writeable
+        self.P.setflags(write=False)
 
 
 @dataclass(frozen=True, eq=False)
@@ -178,9 +178,9 @@ def innovation(x: np.ndarray, P: np.ndarray, fix: Fix) -> tuple[np.ndarray, np.n
 
 def kalman_update(state: FilterState, fix: Fix, model: MotionModel) -> FilterState:
     """Predict to the fix and update with it, ungated (filterpy, Joseph form)."""
-    x_prior, P_prior = propagate(state, model, fix.stamp_s)
-    posterior, _ = _correct(state, x_prior, P_prior, fix)
+    posterior, _ = _predict_and_correct(state, fix, model)
     if posterior is None:  # a singular S (never with R > 0): keep the prior's state
+        x_prior, P_prior = propagate(state, model, fix.stamp_s)
         return FilterState(fix.stamp_s, x_prior, P_prior, state.alt_m)
     return posterior
 
@@ -190,6 +190,21 @@ def _correct(state: FilterState, x_prior: np.ndarray, P_prior: np.ndarray,
     """The posterior at the fix from the prior there (filterpy's update, Joseph form,
     symmetrised) and the NIS; None instead of the posterior if NIS > ``gate``."""
     x, P, nis = gated_update(x_prior, P_prior, fix.z_m, fix.R_m2, H, gate)
+    if x is None:
+        return None, nis
+    alt_m = state.alt_m if fix.alt_m is None else fix.alt_m
+    return FilterState(fix.stamp_s, x, P, alt_m), nis
+
+
+def _predict_and_correct(state: FilterState, fix: Fix, model: MotionModel,
+                         gate: float = math.inf) -> tuple[FilterState | None, float]:
+    """`_correct` of `propagate`'s prior at the fix. A fix after the posterior (every
+    fix the filter takes) runs both as one compiled call, which computes the same."""
+    dt_s = fix.stamp_s - state.stamp_s
+    if not dt_s > 0.0:  # propagate's prior is the posterior itself
+        return _correct(state, *propagate(state, model, fix.stamp_s), fix, gate)
+    x, P, nis = predict_gated_update(state.x, state.P, *_transition_and_noise(model, dt_s),
+                                     fix.z_m, fix.R_m2, H, gate)
     if x is None:
         return None, nis
     alt_m = state.alt_m if fix.alt_m is None else fix.alt_m
@@ -212,8 +227,7 @@ def filter_step(
     if fix.stamp_s - state.stamp_s > params.reinit_gap_s:
         return StepResult(initial_state(fix, params, state.alt_m), FixStatus.REINITIALISED,
                           math.nan, reason="gap")
-    x_prior, P_prior = propagate(state, model, fix.stamp_s)
-    posterior, nis = _correct(state, x_prior, P_prior, fix, params.gate_threshold)
+    posterior, nis = _predict_and_correct(state, fix, model, params.gate_threshold)
     if posterior is None:
         run = (*rejected, fix)
         if len(run) < params.max_consecutive_rejections:

@@ -47,7 +47,7 @@ import bisect
 import logging
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -148,12 +148,14 @@ class Route:
         object.__setattr__(self, "_limit", np.asarray(self.limit_m_s, dtype=float).tolist())
         object.__setattr__(self, "_cruise", np.asarray(self.cruise_m_s, dtype=float).tolist())
         stops = np.asarray(self.stop_s, dtype=float)
+        object.__setattr__(self, "_stop_s", stops.tolist())
         object.__setattr__(self, "_is_stop", (~np.isnan(stops)).tolist())
         object.__setattr__(self, "_stops", np.flatnonzero(~np.isnan(stops)).tolist())
+        object.__setattr__(self, "_length_m", self._s[-1])
 
     @property
     def length_m(self) -> float:
-        return float(self.s_m[-1])
+        return self._length_m
 
     def segment(self, s: float) -> int:
         # np.searchsorted(s_m, s, side="right") - 1, clipped to a segment
@@ -178,22 +180,23 @@ class Route:
         The braking curves are evaluated one step ahead (at s + v h), so that the speed
         reached at the end of the step is already on them.
         """
-        i = self.segment(s)
-        s_m, cruise = self._s, self._cruise
+        s_m, cruise, is_stop, limit = self._s, self._cruise, self._is_stop, self._limit
+        i = min(max(bisect.bisect_right(s_m, s) - 1, 0), len(s_m) - 2)  # self.segment(s)
+        two_b = 2.0 * motion.decel_m_s2
         lead = v * motion.substep_s
         target = cruise[i]
         fastest = max(target, v)
-        horizon = s + fastest * fastest / (2.0 * motion.decel_m_s2) + 1.0
+        horizon = s + fastest * fastest / two_b + 1.0
         j0 = bisect.bisect_right(s_m, s + _EPS_M)
         j1 = bisect.bisect_right(s_m, horizon)
         by_stop = False
+        n_cruise = len(cruise)
         for j in range(j0, min(j1 + 1, len(s_m))):
-            stop = self._is_stop[j]
-            v_j = 0.0 if stop else self._limit[j]
-            if j < len(cruise):
+            stop = is_stop[j]
+            v_j = 0.0 if stop else limit[j]
+            if j < n_cruise:
                 v_j = min(v_j, cruise[j])
-            cap = math.sqrt(v_j * v_j + 2.0 * motion.decel_m_s2
-                            * max(s_m[j] - s - lead, 0.0))
+            cap = math.sqrt(v_j * v_j + two_b * max(s_m[j] - s - lead, 0.0))
             if cap < target:
                 target, by_stop = cap, stop
         if by_stop:
@@ -414,6 +417,7 @@ def step_vehicle(state: VehicleState, dt_s: float, driver: Driver, traffic: Traf
         raise ValueError(f"dt_s: must be a finite number >= 0, got {dt_s!r}")
     route, s, v, stop_left, legs = (state.route, state.s_m, state.speed_m_s,
                                     state.stop_left_s, state.legs_done)
+    substep_s, accel, decel = motion.substep_s, motion.accel_m_s2, motion.decel_m_s2
     t = dt_s
     while t > 1e-12:
         if stop_left > 0.0:
@@ -422,35 +426,36 @@ def step_vehicle(state: VehicleState, dt_s: float, driver: Driver, traffic: Traf
             t -= used
             v = 0.0
             continue
-        if s >= route.length_m - _EPS_M:
+        length_m = route.length_m
+        if s >= length_m - _EPS_M:
             nxt = driver.next_route(route, traffic, motion, rng)
             if nxt is None:  # nowhere left to go: parked at the end
                 stop_left, v = math.inf, 0.0
                 continue
             route, s, legs = nxt, 0.0, legs + 1
             continue
-        h = min(t, motion.substep_s)
+        h = min(t, substep_s)
         target, _ = route.speed_target(s, v, motion)
         # Bounded acceleration towards the target: dv in [-b h, a h].
-        v_new = max(0.0, v + min(max(target - v, -motion.decel_m_s2 * h), motion.accel_m_s2 * h))
+        v_new = max(0.0, v + min(max(target - v, -decel * h), accel * h))
         ds = 0.5 * (v + v_new) * h  # trapezoidal position update
         j = route.next_stop(s)
-        s_stop = route.s_m[j] if j >= 0 else math.inf
-        s_end = min(s_stop, route.length_m)
+        s_stop = route._s[j] if j >= 0 else math.inf
+        s_end = min(s_stop, length_m)
         if ds > 0 and s + ds >= s_end - _EPS_M:
             # Arrive exactly at the stop (or the end) after the matching fraction of h.
             frac = min(max((s_end - s) / ds, 0.0), 1.0)
             t -= frac * h
             s = s_end
-            if j >= 0 and s_stop <= route.length_m:
+            if j >= 0 and s_stop <= length_m:
                 v = 0.0
-                stop_left = float(route.stop_s[j])
+                stop_left = route._stop_s[j]
             else:
                 v = v + frac * (v_new - v)
             continue
         s, v = s + ds, v_new
         t -= h
-    return replace(state, route=route, s_m=s, speed_m_s=v, stop_left_s=stop_left, legs_done=legs)
+    return VehicleState(state.id, route, s, v, stop_left, state.z_m, legs)
 
 
 # -- GPS ------------------------------------------------------------------------------
@@ -491,22 +496,22 @@ def ground_fixes(ids: Sequence[str], batch: GpsBatch, origin: Origin, accuracy_m
     lat, lon, alt = geodetic_from_enu(batch.enu_m[:, 0], batch.enu_m[:, 1], batch.enu_m[:, 2],
                                       origin)
     acc = max(float(accuracy_m), MIN_ACCURACY_M)
-    out: list[GroundFix | None] = []
-    for k, gid in enumerate(ids):
-        if not batch.valid[k]:
-            out.append(None)
-            continue
-        out.append(GroundFix(id=gid, lat_deg=float(lat[k]), lon_deg=float(lon[k]),
-                             alt_m=float(alt[k]), accuracy_m=acc, seq=int(seqs[k]),
-                             stamp_s=float(stamp_s)))
-    return out
+    stamp_s = float(stamp_s)
+    # Python floats and ints, converted once per column (tolist) rather than per element.
+    rows = zip(ids, batch.valid.tolist(), lat.tolist(), lon.tolist(), alt.tolist(),
+               np.asarray(seqs).tolist(), strict=True)
+    return [GroundFix(id=gid, lat_deg=la, lon_deg=lo, alt_m=al, accuracy_m=acc, seq=int(seq),
+                      stamp_s=stamp_s) if valid else None
+            for gid, valid, la, lo, al, seq in rows]
 
 
 def truth_samples(ids: Sequence[str], truth_enu_m: np.ndarray, seqs: Sequence[int],
                   stamp_s: float) -> list[TruthSample]:
-    return [TruthSample(id=gid, position_m=tuple(float(x) for x in truth_enu_m[k]),
-                        seq=int(seqs[k]), stamp_s=float(stamp_s))
-            for k, gid in enumerate(ids)]
+    stamp_s = float(stamp_s)
+    rows = zip(ids, np.asarray(truth_enu_m, dtype=float).tolist(), np.asarray(seqs).tolist(),
+               strict=True)
+    return [TruthSample(id=gid, position_m=tuple(position), seq=int(seq), stamp_s=stamp_s)
+            for gid, position, seq in rows]
 
 
 # -- all vehicles ----------------------------------------------------------------------
