@@ -18,7 +18,9 @@ plus its own fields (units in the names):
                      final (true on the last one, sent at shutdown)
                                                               (a companion's diagnostics)
 
-`encode` turns a message into bytes; `decode` (or the typed `decode_as`) validates
+The messages are frozen msgspec Structs (immutable, built in a fifth of a frozen
+dataclass's time: a fix is built by its sender, checked by `encode` and decoded by
+every companion). `encode` turns a message into bytes; `decode` (or the typed `decode_as`) validates
 strictly and raises `MessageError` naming the field for anything malformed: not UTF-8,
 not JSON, NaN or infinity, a wrong type, a missing or unknown field, an absurd value, or
 a payload over `MAX_PAYLOAD_BYTES`. Receivers log, count and drop such payloads.
@@ -95,8 +97,7 @@ class Oversized:
     limit_bytes: int
 
 
-@dataclass(frozen=True)
-class GroundFix:
+class GroundFix(msgspec.Struct, frozen=True):
     id: str
     lat_deg: float
     lon_deg: float
@@ -107,8 +108,7 @@ class GroundFix:
     TYPE = "gps"
 
 
-@dataclass(frozen=True)
-class TruthSample:
+class TruthSample(msgspec.Struct, frozen=True):
     id: str
     position_m: tuple[float, float, float]
     seq: int
@@ -116,8 +116,7 @@ class TruthSample:
     TYPE = "truth"
 
 
-@dataclass(frozen=True)
-class Plan:
+class Plan(msgspec.Struct, frozen=True):
     uav_id: int
     times_s: tuple[float, ...]
     positions_m: tuple[tuple[float, float, float], ...]
@@ -130,8 +129,7 @@ class Plan:
     TYPE = "plan"
 
 
-@dataclass(frozen=True)
-class UavState:
+class UavState(msgspec.Struct, frozen=True):
     uav_id: int
     position_m: tuple[float, float, float]
     heading_rad: float
@@ -143,8 +141,7 @@ class UavState:
     TYPE = "state"
 
 
-@dataclass(frozen=True)
-class CompanionReport:
+class CompanionReport(msgspec.Struct, frozen=True):
     """One companion's diagnostics at one control tick (docs/PROTOCOL.md).
 
     ``counters`` holds every counter and gauge of the companion's ``counters:`` log line,
@@ -176,7 +173,8 @@ _JSON_ENCODER = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
 
 def encode(msg: Message) -> bytes:
     """Compact UTF-8 JSON for ``msg``. Raises MessageError if it would not decode."""
-    obj = {"v": SCHEMA_VERSION, "type": msg.TYPE, **msg.__dict__}  # tuples write as arrays
+    # The fields in order; json writes tuples as arrays.
+    obj = {"v": SCHEMA_VERSION, "type": msg.TYPE, **msgspec.structs.asdict(msg)}
     try:
         data = _JSON_ENCODER.encode(obj).encode()
     except ValueError as exc:

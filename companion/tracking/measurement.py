@@ -13,9 +13,9 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
 from functools import lru_cache
 
+import msgspec
 import numpy as np
 
 from companion.tracking.motion_models import POS_INDEX, STATE_DIM
@@ -34,9 +34,13 @@ class InvalidFixError(ProtocolError):
     """A fix that must not enter a filter: non-finite, wrong shape or bad accuracy."""
 
 
-@dataclass(frozen=True, eq=False)
-class Fix:
-    """A validated GPS fix: z (Eq. 23) and R (Eq. 25), with the measured height if any."""
+class Fix(msgspec.Struct, frozen=True, eq=False):
+    """A validated GPS fix: z (Eq. 23) and R (Eq. 25), with the measured height if any.
+
+    A frozen msgspec Struct, like the tracker's other per-fix records (`FilterState`,
+    `StepResult`, `UpdateResult`): immutable as a frozen dataclass, built in a quarter of
+    its time, and several are built for every fix.
+    """
 
     stamp_s: float
     z_m: np.ndarray  # (2,) east, north

@@ -28,6 +28,7 @@ from dataclasses import dataclass, fields
 from enum import StrEnum
 from typing import NamedTuple
 
+import msgspec
 import numpy as np
 
 from companion.tracking.measurement import Fix, InvalidFixError, validate_fix
@@ -89,8 +90,7 @@ _OUTCOME_COUNTER = {
 }
 
 
-@dataclass(frozen=True)
-class UpdateResult:
+class UpdateResult(msgspec.Struct, frozen=True):
     """The result of one fix.
 
     ``status`` is what happened to the fix; ``outcome`` is the filter's verdict on it

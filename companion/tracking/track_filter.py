@@ -36,10 +36,10 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
 from enum import StrEnum
 from functools import lru_cache
 
+import msgspec
 import numpy as np
 
 from companion.tracking.kalman import gated_update, predict_gated_update
@@ -76,9 +76,9 @@ class FixStatus(StrEnum):
     INVALID = "invalid"  # malformed fix; nothing changed
 
 
-@dataclass(frozen=True, eq=False)
-class FilterState:
-    """A posterior: the mean x (6,) and covariance P (6, 6) at ``stamp_s`` (read-only)."""
+class FilterState(msgspec.Struct, frozen=True, eq=False):
+    """A posterior: the mean x (6,) and covariance P (6, 6) at ``stamp_s`` (read-only;
+    a frozen Struct, as `companion.tracking.measurement.Fix` says why)."""
 
     stamp_s: float
     x: np.ndarray
@@ -90,8 +90,7 @@ class FilterState:
         self.P.setflags(write=False)
 
 
-@dataclass(frozen=True, eq=False)
-class StepResult:
+class StepResult(msgspec.Struct, frozen=True, eq=False):
     """The pure filter step's output: the new posterior and the gate's verdict.
 
     ``rejected`` is the run of fixes rejected in a row since the last one that entered

@@ -152,6 +152,12 @@ class Route:
         object.__setattr__(self, "_is_stop", (~np.isnan(stops)).tolist())
         object.__setattr__(self, "_stops", np.flatnonzero(~np.isnan(stops)).tolist())
         object.__setattr__(self, "_length_m", self._s[-1])
+        # The speed each vertex must be reached at, squared: 0 at a stop, else its limit
+        # and the next segment's cruise speed (speed_target's braking curves).
+        v_cap = [0.0 if stop else limit for stop, limit in zip(self._is_stop, self._limit,
+                                                                strict=True)]
+        v_cap = [min(v, c) for v, c in zip(v_cap, self._cruise, strict=False)] + v_cap[-1:]
+        object.__setattr__(self, "_v_cap_sq", [v * v for v in v_cap])
 
     @property
     def length_m(self) -> float:
@@ -180,25 +186,21 @@ class Route:
         The braking curves are evaluated one step ahead (at s + v h), so that the speed
         reached at the end of the step is already on them.
         """
-        s_m, cruise, is_stop, limit = self._s, self._cruise, self._is_stop, self._limit
+        s_m, v_cap_sq = self._s, self._v_cap_sq
         i = min(max(bisect.bisect_right(s_m, s) - 1, 0), len(s_m) - 2)  # self.segment(s)
         two_b = 2.0 * motion.decel_m_s2
         lead = v * motion.substep_s
-        target = cruise[i]
+        target = self._cruise[i]
         fastest = max(target, v)
         horizon = s + fastest * fastest / two_b + 1.0
         j0 = bisect.bisect_right(s_m, s + _EPS_M)
         j1 = bisect.bisect_right(s_m, horizon)
         by_stop = False
-        n_cruise = len(cruise)
         for j in range(j0, min(j1 + 1, len(s_m))):
-            stop = is_stop[j]
-            v_j = 0.0 if stop else limit[j]
-            if j < n_cruise:
-                v_j = min(v_j, cruise[j])
-            cap = math.sqrt(v_j * v_j + two_b * max(s_m[j] - s - lead, 0.0))
+            # v_j reached at vertex j: v^2 = v_j^2 + 2 b (s_j - s - lead)
+            cap = math.sqrt(v_cap_sq[j] + two_b * max(s_m[j] - s - lead, 0.0))
             if cap < target:
-                target, by_stop = cap, stop
+                target, by_stop = cap, self._is_stop[j]
         if by_stop:
             target = max(target, motion.creep_m_s)
         return target, by_stop
