@@ -167,16 +167,61 @@ Message = GroundFix | TruthSample | Plan | UavState | CompanionReport
 M = TypeVar("M", GroundFix, TruthSample, Plan, UavState, CompanionReport)
 
 
-# json.dumps(obj, separators=(",", ":"), allow_nan=False), built once instead of per call.
+# -- encoding -----------------------------------------------------------------------------
+# Two encoders, one output: the bytes are json.dumps(obj, separators=(",", ":"),
+# allow_nan=False) (ASCII, Python's shortest round-trip floats). msgspec writes the same
+# bytes ten times faster whenever every float is 0 or has 1e-4 <= |x| < 1e16 (both then
+# write the shortest round-trip digits in fixed notation; outside it they spell the
+# exponent differently: 1e-05 / 1e-5) and every string is printable ASCII without a quote
+# or backslash (nothing to escape). `_plain_for_msgspec` checks that, and anything else
+# (NaN, other types, other strings) goes through json itself;
+# tests/protocol/test_messages.py compares the two on random and boundary messages.
 _JSON_ENCODER = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
+_MSGSPEC_ENCODER = msgspec.json.Encoder()
+_MIN_FIXED, _MAX_FIXED = 1e-4, 1e16  # repr's fixed-notation range of |x|
+
+
+def _plain_for_msgspec(values) -> bool:
+    """Whether msgspec writes each of ``values`` byte for byte as json does (block
+    comment above)."""
+    for value in values:
+        kind = type(value)
+        if kind is float:
+            if not (value == 0.0 or _MIN_FIXED <= abs(value) < _MAX_FIXED):  # NaN: not
+                return False
+        elif kind is str:
+            if not (value.isascii() and value.isprintable() and '"' not in value
+                    and "\\" not in value):
+                return False
+        elif kind is int or kind is bool:
+            if not -2**63 <= value < 2**63:
+                return False
+        elif kind is tuple or kind is list:
+            if not _plain_for_msgspec(value):
+                return False
+        elif kind is dict:
+            if not (all(type(k) is str for k in value) and _plain_for_msgspec(value)
+                    and _plain_for_msgspec(value.values())):
+                return False
+        else:
+            return False
+    return True
+
+
+def _json_bytes(obj: dict) -> bytes:
+    """json.dumps(obj, separators=(",", ":"), allow_nan=False) as UTF-8 bytes (its keys
+    are field names); ValueError for NaN or infinity."""
+    if _plain_for_msgspec(obj.values()):
+        return _MSGSPEC_ENCODER.encode(obj)
+    return _JSON_ENCODER.encode(obj).encode()
 
 
 def encode(msg: Message) -> bytes:
     """Compact UTF-8 JSON for ``msg``. Raises MessageError if it would not decode."""
-    # The fields in order; json writes tuples as arrays.
+    # The fields in order; both encoders write tuples as arrays.
     obj = {"v": SCHEMA_VERSION, "type": msg.TYPE, **msgspec.structs.asdict(msg)}
     try:
-        data = _JSON_ENCODER.encode(obj).encode()
+        data = _json_bytes(obj)
     except ValueError as exc:
         raise MessageError(msg.TYPE, f"cannot encode: {exc}") from None
     decode(data)  # the encoder never emits what the decoder would refuse

@@ -210,7 +210,14 @@ class GroundAdmission:
                             "at %d", fix.id, fix.seq, level=logging.INFO)
         result = self.tracker.update(fix.id, fix.stamp_s, (e, n, u), fix.accuracy_m)
         status = result.status
-        if status is FixStatus.INVALID:
+        if result.outcome is not None:  # it reached the filter (the common case first)
+            if status is FixStatus.REPROCESSED:
+                c.fixes_reordered += 1
+            if result.accepted:
+                c.fixes_accepted += 1
+            else:
+                c.fixes_rejected += 1
+        elif status is FixStatus.INVALID:
             c.fixes_invalid += 1
             self._warn.warn("fix", now_s, "ground fix %s refused by the tracker: %s", fix.id,
                             result.reason)
@@ -218,11 +225,4 @@ class GroundAdmission:
             c.fixes_duplicate += 1
         elif status is FixStatus.OUT_OF_ORDER_DROPPED:
             c.fixes_out_of_order += 1
-        else:
-            if status is FixStatus.REPROCESSED:
-                c.fixes_reordered += 1
-            if result.accepted:
-                c.fixes_accepted += 1
-            else:
-                c.fixes_rejected += 1
-        return str(status.value)
+        return str(status)  # a StrEnum's str is its value

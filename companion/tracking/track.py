@@ -26,7 +26,6 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, fields
 from enum import StrEnum
-from typing import NamedTuple
 
 import msgspec
 import numpy as np
@@ -109,7 +108,10 @@ class UpdateResult(msgspec.Struct, frozen=True):
     @property
     def accepted(self) -> bool:
         """Whether the fix entered the filter (as an update or a restart)."""
-        return self.outcome in (FixStatus.CREATED, FixStatus.ACCEPTED, FixStatus.REINITIALISED)
+        return self.outcome in _ENTERED
+
+
+_ENTERED = frozenset({FixStatus.CREATED, FixStatus.ACCEPTED, FixStatus.REINITIALISED})
 
 
 @dataclass(frozen=True)
@@ -123,9 +125,8 @@ class TrackStatus:
     counters: TrackCounters
 
 
-class _Entry(NamedTuple):
-    """A buffered fix, the state it was applied to, and what it produced (a tuple: one
-    is made per fix, at a third of a frozen dataclass's cost)."""
+class _Entry(msgspec.Struct, frozen=True, eq=False):
+    """A buffered fix, the state it was applied to, and what it produced."""
 
     fix: Fix
     before: FilterState | None
@@ -218,27 +219,32 @@ class Track:
 
     def _insert(self, fix: Fix, k: int) -> UpdateResult:
         """Apply ``fix`` at buffer position k, replaying the buffered fixes after it."""
-        later = self._history[k:]
+        history, stamps = self._history, self._stamps_s
+        later = history[k:]
         if later:
             before, rejected = later[0].before, later[0].before_rejected
         else:
-            before = self.state
-            rejected = self._history[-1].step.rejected if self._history else ()
+            last = history[-1].step if history else None
+            before, rejected = (last.state, last.rejected) if last else (None, ())
         entry = self._run(fix, before, rejected)
         self._count(entry.step.outcome, +1)
-        entries = [*self._history[:k], entry]
-        for old in later:
-            prev = entries[-1].step
-            replayed = self._run(old.fix, prev.state, prev.rejected)
-            self._count(old.step.outcome, -1)
-            self._count(replayed.step.outcome, +1)
-            entries.append(replayed)
-        stamps = self._stamps_s
-        stamps = [*stamps[:k], fix.stamp_s, *stamps[k:]]  # the replayed keep their stamps
-        while len(entries) > self.params.buffer_len:
-            self._evicted_stamp_s = entries.pop(0).fix.stamp_s
-            stamps.pop(0)
-        self._history, self._stamps_s = entries, stamps
+        if later:  # new lists: a replay that raised would leave the buffer as it was
+            history = [*history[:k], entry]
+            for old in later:
+                prev = history[-1].step
+                replayed = self._run(old.fix, prev.state, prev.rejected)
+                self._count(old.step.outcome, -1)
+                self._count(replayed.step.outcome, +1)
+                history.append(replayed)
+            stamps = [*stamps[:k], fix.stamp_s, *stamps[k:]]  # the replayed keep theirs
+            self._history, self._stamps_s = history, stamps
+        else:  # in order, the common case: nothing after it to replay
+            history.append(entry)
+            stamps.append(fix.stamp_s)
+        excess = len(history) - self.params.buffer_len
+        if excess > 0:  # the oldest leave the buffer
+            self._evicted_stamp_s = stamps[excess - 1]
+            del history[:excess], stamps[:excess]
         if entry.step.outcome is not FixStatus.REJECTED_OUTLIER:
             # A fix entered the filter; the next prune() re-flags the track if it is old.
             self.stale = False

@@ -107,17 +107,17 @@ class GroundPublisher:
             t = self.next_event_s()
             self.traffic.advance_to(t)
             stamp = self.epoch_unix_s + t
+            truth = self.traffic.truth_enu_m()  # both epochs at t sample the same truth
             if abs(self.next_truth_s() - t) <= _TIME_EPS_S:
-                sent += self._publish_truth(stamp)
+                sent += self._publish_truth(stamp, truth)
                 self._k_truth += 1
             if abs(self.next_gps_s() - t) <= _TIME_EPS_S:
-                sent += self._publish_gps(stamp)
+                sent += self._publish_gps(stamp, truth)
                 self._k_gps += 1
         return sent
 
-    def _publish_truth(self, stamp_s: float) -> int:
-        msgs = truth_samples(self.traffic.ids, self.traffic.truth_enu_m(), self.truth_seq,
-                             stamp_s)
+    def _publish_truth(self, stamp_s: float, truth_enu_m: np.ndarray) -> int:
+        msgs = truth_samples(self.traffic.ids, truth_enu_m, self.truth_seq, stamp_s)
         for key, msg in zip(self.truth_keys, msgs, strict=True):
             self.sink.put(key, encode(msg))
         self.truth_seq += 1
@@ -125,8 +125,8 @@ class GroundPublisher:
         self.stats.truth_epochs += 1
         return len(msgs)
 
-    def _publish_gps(self, stamp_s: float) -> int:
-        batch = self.traffic.gps()
+    def _publish_gps(self, stamp_s: float, truth_enu_m: np.ndarray) -> int:
+        batch = self.traffic.gps(truth_enu_m)
         fixes = ground_fixes(self.traffic.ids, batch, self.origin,
                              self.traffic.traffic.gps_noise_m, self.gps_seq, stamp_s)
         sent = 0

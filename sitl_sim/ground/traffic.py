@@ -588,6 +588,8 @@ class Traffic:
     def speeds_m_s(self) -> np.ndarray:
         return np.array([s.speed_m_s for s in self.states], dtype=float)
 
-    def gps(self) -> GpsBatch:
-        """One GPS epoch of every vehicle at the current time."""
-        return sample_gps(self.truth_enu_m(), self.traffic, self.gps_rng)
+    def gps(self, truth_enu_m: np.ndarray | None = None) -> GpsBatch:
+        """One GPS epoch of every vehicle at the current time (``truth_enu_m``: the
+        current `truth_enu_m()`, if the caller has it already)."""
+        truth = self.truth_enu_m() if truth_enu_m is None else truth_enu_m
+        return sample_gps(truth, self.traffic, self.gps_rng)
