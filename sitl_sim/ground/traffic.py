@@ -57,6 +57,7 @@ from protocol.geodesy import geodetic_from_enu
 from protocol.messages import GroundFix, TruthSample
 from protocol.params import TrafficParams
 from protocol.scenario import GroundSpec, Origin, Scenario
+from sitl_sim.ground.drive import EPS_M, drive
 from sitl_sim.ground.road_graph import GraphPoint, RoadGraph
 from sitl_sim.ground.roads import road_graph_for_scenario
 
@@ -83,7 +84,6 @@ log = logging.getLogger(__name__)
 
 VERTICAL_RATIO = 1.5  # vertical / horizontal GPS sigma (ours)
 MIN_ACCURACY_M = 0.01  # GroundFix.accuracy_m must be > 0, even for noise-free fixes
-_EPS_M = 1e-6
 _ON_GRAPH_M = 0.05  # a start this close to the graph is on it (file positions are in cm)
 
 
@@ -141,27 +141,25 @@ class Route:
                 raise ValueError(f"{name}: expected {n} values, got {len(getattr(self, name))}")
         object.__setattr__(self, "points_m", p)
         object.__setattr__(self, "s_m", np.r_[0.0, np.cumsum(seg)])
-        # The same values as plain floats: a vehicle's step reads a few of them at a
-        # time, where numpy's per-call cost would be most of the work.
+        # The same values as plain floats, for `position`: numpy's per-call cost would be
+        # most of the work of reading a few of them.
         object.__setattr__(self, "_s", self.s_m.tolist())
         object.__setattr__(self, "_pts", p.tolist())
-        object.__setattr__(self, "_limit", np.asarray(self.limit_m_s, dtype=float).tolist())
-        object.__setattr__(self, "_cruise", np.asarray(self.cruise_m_s, dtype=float).tolist())
+        cruise = np.asarray(self.cruise_m_s, dtype=float)
         stops = np.asarray(self.stop_s, dtype=float)
-        object.__setattr__(self, "_stop_s", stops.tolist())
-        object.__setattr__(self, "_is_stop", (~np.isnan(stops)).tolist())
-        object.__setattr__(self, "_stops", np.flatnonzero(~np.isnan(stops)).tolist())
-        object.__setattr__(self, "_length_m", self._s[-1])
-        # The speed each vertex must be reached at, squared: 0 at a stop, else its limit
-        # and the next segment's cruise speed (speed_target's braking curves).
-        v_cap = [0.0 if stop else limit for stop, limit in zip(self._is_stop, self._limit,
-                                                                strict=True)]
-        v_cap = [min(v, c) for v, c in zip(v_cap, self._cruise, strict=False)] + v_cap[-1:]
-        object.__setattr__(self, "_v_cap_sq", [v * v for v in v_cap])
+        is_stop = ~np.isnan(stops)
+        # The speed each vertex must be reached at, squared (`drive`'s braking curves):
+        # 0 at a stop, else its limit, and at most the next segment's cruise speed.
+        v_cap = [0.0 if stop else limit for stop, limit in
+                 zip(is_stop.tolist(), np.asarray(self.limit_m_s, dtype=float).tolist(),
+                     strict=True)]
+        v_cap = [min(v, c) for v, c in zip(v_cap, cruise.tolist(), strict=False)] + v_cap[-1:]
+        object.__setattr__(self, "_drive", (self.s_m, cruise, np.array([v * v for v in v_cap]),
+                                            is_stop, np.flatnonzero(is_stop), stops))
 
     @property
     def length_m(self) -> float:
-        return self._length_m
+        return float(self.s_m[-1])
 
     def segment(self, s: float) -> int:
         # np.searchsorted(s_m, s, side="right") - 1, clipped to a segment
@@ -180,41 +178,16 @@ class Route:
         a, b = self._pts[i], self._pts[i + 1]
         return math.atan2(b[1] - a[1], b[0] - a[0])
 
-    def speed_target(self, s: float, v: float, motion: MotionParams) -> tuple[float, bool]:
-        """Target speed at arc length s when driving at v, and whether a stop limits it.
-
-        The braking curves are evaluated one step ahead (at s + v h), so that the speed
-        reached at the end of the step is already on them.
-        """
-        s_m, v_cap_sq = self._s, self._v_cap_sq
-        i = min(max(bisect.bisect_right(s_m, s) - 1, 0), len(s_m) - 2)  # self.segment(s)
-        two_b = 2.0 * motion.decel_m_s2
-        lead = v * motion.substep_s
-        target = self._cruise[i]
-        fastest = max(target, v)
-        horizon = s + fastest * fastest / two_b + 1.0
-        j0 = bisect.bisect_right(s_m, s + _EPS_M)
-        j1 = bisect.bisect_right(s_m, horizon)
-        by_stop = False
-        for j in range(j0, min(j1 + 1, len(s_m))):
-            # v_j reached at vertex j: v^2 = v_j^2 + 2 b (s_j - s - lead)
-            cap = math.sqrt(v_cap_sq[j] + two_b * max(s_m[j] - s - lead, 0.0))
-            if cap < target:
-                target, by_stop = cap, self._is_stop[j]
-        if by_stop:
-            target = max(target, motion.creep_m_s)
-        return target, by_stop
-
-    def next_stop(self, s: float) -> int:
-        """Index of the first stop vertex strictly ahead of s, or -1."""
-        j0 = bisect.bisect_right(self._s, s + _EPS_M)
-        k = bisect.bisect_left(self._stops, j0)
-        return self._stops[k] if k < len(self._stops) else -1
+    def drive(self, s: float, v: float, stop_left_s: float, t_s: float, motion: MotionParams
+              ) -> tuple[float, float, float, float]:
+        """`sitl_sim.ground.drive.drive` on this route: (s, v, stop_left_s, t_s left)."""
+        return drive(*self._drive, s, v, stop_left_s, t_s, motion.substep_s,
+                     motion.accel_m_s2, motion.decel_m_s2, motion.creep_m_s)
 
 
 def _dedupe(points: np.ndarray, flags: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Drop points equal to their predecessor; a dropped point's flags go to the kept one."""
-    keep = np.r_[True, np.hypot(*np.diff(points, axis=0).T) > _EPS_M]
+    keep = np.r_[True, np.hypot(*np.diff(points, axis=0).T) > EPS_M]
     idx = np.cumsum(keep) - 1
     merged = np.full((int(keep.sum()),) + flags.shape[1:], -1, dtype=flags.dtype)
     for k, f in zip(idx, flags, strict=True):
@@ -363,7 +336,7 @@ class GraphDriver:
             dest = int(rng.integers(n))
             if dest == here:
                 continue
-            if gp is not None and math.dist(self.graph.nodes_m[dest], gp.point_m) < _EPS_M:
+            if gp is not None and math.dist(self.graph.nodes_m[dest], gp.point_m) < EPS_M:
                 continue
             return dest
 
@@ -419,44 +392,15 @@ def step_vehicle(state: VehicleState, dt_s: float, driver: Driver, traffic: Traf
         raise ValueError(f"dt_s: must be a finite number >= 0, got {dt_s!r}")
     route, s, v, stop_left, legs = (state.route, state.s_m, state.speed_m_s,
                                     state.stop_left_s, state.legs_done)
-    substep_s, accel, decel = motion.substep_s, motion.accel_m_s2, motion.decel_m_s2
     t = dt_s
     while t > 1e-12:
-        if stop_left > 0.0:
-            used = min(stop_left, t)
-            stop_left -= used
-            t -= used
-            v = 0.0
-            continue
-        length_m = route.length_m
-        if s >= length_m - _EPS_M:
+        s, v, stop_left, t = route.drive(s, v, stop_left, t, motion)
+        if t > 1e-12:  # at the end of the route, with time left: the next one
             nxt = driver.next_route(route, traffic, motion, rng)
             if nxt is None:  # nowhere left to go: parked at the end
                 stop_left, v = math.inf, 0.0
                 continue
             route, s, legs = nxt, 0.0, legs + 1
-            continue
-        h = min(t, substep_s)
-        target, _ = route.speed_target(s, v, motion)
-        # Bounded acceleration towards the target: dv in [-b h, a h].
-        v_new = max(0.0, v + min(max(target - v, -decel * h), accel * h))
-        ds = 0.5 * (v + v_new) * h  # trapezoidal position update
-        j = route.next_stop(s)
-        s_stop = route._s[j] if j >= 0 else math.inf
-        s_end = min(s_stop, length_m)
-        if ds > 0 and s + ds >= s_end - _EPS_M:
-            # Arrive exactly at the stop (or the end) after the matching fraction of h.
-            frac = min(max((s_end - s) / ds, 0.0), 1.0)
-            t -= frac * h
-            s = s_end
-            if j >= 0 and s_stop <= length_m:
-                v = 0.0
-                stop_left = route._stop_s[j]
-            else:
-                v = v + frac * (v_new - v)
-            continue
-        s, v = s + ds, v_new
-        t -= h
     return VehicleState(state.id, route, s, v, stop_left, state.z_m, legs)
 
 

@@ -230,6 +230,49 @@ def test_one_long_step_equals_many_short_ones(grid):
     assert a.truth_enu_m() == pytest.approx(b.truth_enu_m(), abs=1e-6)
 
 
+# The compiled drive (sitl_sim.ground.drive) against the same source run by the
+# interpreter (NUMBA_DISABLE_JIT=1, in a fresh process): generated cities with no stops,
+# some and a stop at every junction, stepped at irregular intervals across many routes.
+_DRIVE_PROBE = """
+import dataclasses, json, sys
+import numpy as np
+from sitl_sim.citygen import CityParams, generate_city
+from sitl_sim.ground.roads import road_graph_for_scenario
+from sitl_sim.ground.traffic import Traffic
+out = []
+for seed, stop_prob in ((31, 0.0), (32, 0.3), (33, 1.0)):
+    sc = generate_city(CityParams(n_ground=6), np.random.default_rng(seed), seed=seed).scenario
+    tp = dataclasses.replace(sc.traffic, stop_prob_per_node=stop_prob)
+    t = Traffic(sc.ground, tp, np.random.default_rng(seed), road_graph_for_scenario(sc))
+    dts = np.random.default_rng(seed + 100).choice([0.05, 0.1, 0.25, 0.5, 0.73, 3.0], 300)
+    for dt in dts.tolist():
+        t.step(dt)
+        out.append([[float(v.s_m), float(v.speed_m_s), float(v.stop_left_s), v.legs_done]
+                    for v in t.states])
+json.dump(out, sys.stdout)
+"""
+
+
+def test_compiled_drive_equals_the_interpreted_one_bit_for_bit():
+    import json
+    import os
+    import subprocess
+    import sys
+
+    from tests.processes import ROOT
+
+    def states(**env):
+        res = subprocess.run([sys.executable, "-c", _DRIVE_PROBE], cwd=ROOT, capture_output=True,
+                             text=True, timeout=600, env={**os.environ, **env})
+        assert res.returncode == 0, res.stderr[-2000:]
+        return json.loads(res.stdout)
+
+    compiled, interpreted = states(), states(NUMBA_DISABLE_JIT="1")
+    assert len(compiled) == 900 and max(v[3] for row in compiled for v in row) >= 2
+    assert any(v[2] > 0 for row in compiled for v in row)  # stops were made
+    assert compiled == interpreted  # json floats round-trip: the same bits
+
+
 # -- GPS ---------------------------------------------------------------------------------
 
 
