@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cached_property, lru_cache
 
 from companion.tracking.motion_models import ConstantAcceleration, MotionModel, Singer
 from protocol.fields import check
@@ -91,7 +91,13 @@ class TrackerParams:
         return float(-2.0 * math.log1p(-self.gate_prob))
 
     def motion(self) -> MotionModel:
-        """The configured motion model."""
+        """The configured motion model: one (immutable) instance per setting, which the
+        trackers share, so that the F(dt), Q(dt) cache finds it by identity."""
         if self.motion_model == "singer":
-            return Singer(self.singer_tau_s, self.singer_sigma_acc_m_s2)
-        return ConstantAcceleration(self.jerk_psd_m2_s5)
+            return _shared(Singer, self.singer_tau_s, self.singer_sigma_acc_m_s2)
+        return _shared(ConstantAcceleration, self.jerk_psd_m2_s5)
+
+
+@lru_cache(maxsize=16)
+def _shared(model: type, *settings: float) -> MotionModel:
+    return model(*settings)

@@ -428,11 +428,16 @@ def sample_gps(truth_enu_m: np.ndarray, traffic: TrafficParams, rng: np.random.G
     drop = rng.random(n) < traffic.gps_dropout_prob
     outlier = rng.random(n) < traffic.gps_outlier_prob
     angle = rng.uniform(0.0, 2.0 * math.pi, size=n)
-    offset = traffic.gps_outlier_m * np.stack([np.cos(angle), np.sin(angle)], axis=1)
+    offset = np.empty((n, 2))  # gps_outlier_m (cos, sin), without np.stack's overhead
+    offset[:, 0] = np.cos(angle)
+    offset[:, 1] = np.sin(angle)
+    offset *= traffic.gps_outlier_m
+    offset[~outlier] = 0.0  # only the outliers are displaced
     fix = truth.copy()
-    fix[:, :2] += noise_xy + np.where(outlier[:, None], offset, 0.0)
+    fix[:, :2] += noise_xy + offset
     fix[:, 2] += noise_z
-    fix[drop] = np.nan
+    if drop.any():
+        fix[drop] = np.nan
     return GpsBatch(fix, ~drop, outlier)
 
 

@@ -233,3 +233,44 @@ def test_the_largest_report_fits_a_payload():
     big = CompanionReport(255, 2**63 - 1, "engaging", tuple(range(1, 256)), 2**63 - 1,
                           counters, True, 2**63 - 1, 1.0e11)
     assert len(encode(big)) < MAX_PAYLOAD_BYTES // 2
+
+
+# Two encoders, one output (protocol.messages): msgspec where it writes json's bytes,
+# json itself elsewhere. Any JSON value a message can hold, with floats across the whole
+# double range and its boundaries, and strings with quotes, escapes and non-ASCII.
+_edge_floats = st.sampled_from([
+    0.0, -0.0, 1e-4, -1e-4, 9.999999999999999e-05, 1e-5, 1e16, -1e16, 9999999999999998.0,
+    1e15, 1e17, 0.1, 1 / 3, 5e-324, 1.7976931348623157e308, math.nan, math.inf, -math.inf])
+_any_magnitude = st.builds(lambda m, e: m * 10.0**e, st.floats(-10.0, 10.0), st.integers(-12, 20))
+_json_values = st.recursive(
+    st.none() | st.booleans() | st.integers(-2**70, 2**70) | st.floats() | _edge_floats
+    | _any_magnitude
+    | st.text(max_size=8) | st.sampled_from(["g1", 'a"b', "x\\y", "\x7f", "t\tab", "é", "\ud800"]),
+    lambda inner: st.lists(inner, max_size=4) | st.tuples(inner, inner)
+    | st.dictionaries(st.text(max_size=6), inner, max_size=4),
+    max_leaves=12)
+
+
+@settings(max_examples=2000, deadline=None)
+@given(st.dictionaries(st.sampled_from(["v", "type", "id", "lat_deg", "position_m", "counters"]),
+                       _json_values, max_size=6))
+def test_both_encoders_write_json_dumps_bytes(obj):
+    from protocol.messages import _json_bytes
+
+    try:
+        want = json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
+    except ValueError:
+        with pytest.raises(ValueError):
+            _json_bytes(obj)
+        return
+    assert _json_bytes(obj) == want
+
+
+def test_genuine_messages_take_the_msgspec_encoder():
+    from protocol.messages import _plain_for_msgspec
+
+    fix = GroundFix("g1", 52.0116, 4.3571, 43.2, 2.5, 17, 1767225600.5)
+    truth = TruthSample("g1", (12.5, -3.25, 1.5), 3, 1767225600.5)
+    for msg in (fix, truth):
+        assert _plain_for_msgspec(json.loads(encode(msg)).values())
+    assert not _plain_for_msgspec([1e-5]) and not _plain_for_msgspec(["é"])
