@@ -147,24 +147,28 @@ def _geodetic_from_enu_arrays(e_m: np.ndarray, n_m: np.ndarray, u_m: np.ndarray,
     x = x0 + (co * t - so * e_m)
     y = y0 + (so * t + co * e_m)
     z = z0 + w
-    # ecef2geodetic, in pymap3d's order and types
+    # ecef2geodetic, in pymap3d's order and types (a term it computes twice, once here)
     a, b = _A, _B
-    r = np.sqrt(x**2 + y**2 + z**2)
+    x2, y2, z2 = x**2, y**2, z**2
+    r = np.sqrt(x2 + y2 + z2)
     E = np.sqrt(a**2 - b**2)
-    u = np.sqrt(0.5 * (r**2 - E**2) + 0.5 * np.hypot(r**2 - E**2, 2 * E * z))  # Eq. 4a
+    E2 = E**2
+    q = r**2 - E2
+    u = np.sqrt(0.5 * q + 0.5 * np.hypot(q, 2 * E * z))  # Eq. 4a
     hxy = np.hypot(x, y)
     huE = np.hypot(u, E)
     if (np.abs(u) <= _ISCLOSE_ZERO).any() or (np.abs(hxy) <= _ISCLOSE_ZERO).any():
         return None  # the centre or the polar axis
     beta = np.arctan(huE / u * z / hxy)  # Eq. 4b
-    beta += ((b * u - a * huE + E**2) * np.sin(beta)) / (
-        a * huE * 1 / np.cos(beta) - E**2 * np.cos(beta))  # Eq. 13
+    cos_beta = np.cos(beta)
+    beta += ((b * u - a * huE + E2) * np.sin(beta)) / (
+        a * huE * 1 / cos_beta - E2 * cos_beta)  # Eq. 13
     if (np.abs(beta) >= _LIM_PI2).any():
         return None  # a pole
     lat = np.arctan(a / b * np.tan(beta))  # Eq. 4c
     lon = np.arctan2(y, x)
     alt = np.hypot(z - b * np.sin(beta), hxy - a * np.cos(beta))  # Eq. 7
-    inside = x**2 / a**2 + y**2 / a**2 + z**2 / b**2 < 1
+    inside = x2 / a**2 + y2 / a**2 + z2 / b**2 < 1
     if inside.any():
         alt[inside] = -alt[inside]
     return np.degrees(lat), np.degrees(lon), alt

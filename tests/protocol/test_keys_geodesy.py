@@ -169,3 +169,27 @@ def test_non_finite_points_take_the_array_path():
         assert math.isnan(float(lat)) and math.isnan(float(alt))
         e, n, u = enu_from_geodetic(math.inf, 4.36, 0.0, ORIGIN)
     assert not math.isfinite(float(e)) or not math.isfinite(float(n))
+
+
+# Arrays take pymap3d's own operation sequence without its checks (protocol.geodesy):
+# the same bits as pymap3d, NaN rows (dropped fixes) included; singular points and poles
+# are pymap3d's own.
+@settings(max_examples=300, deadline=None)
+@given(origins, st.lists(st.tuples(offsets_m, offsets_m, st.floats(-2e4, 2e5)), min_size=1,
+                         max_size=16), st.booleans())
+def test_array_geodetic_from_enu_is_pymap3d_bit_for_bit(origin, points, with_nan):
+    e, n, u = (np.array(c) for c in zip(*points, strict=True))
+    if with_nan:
+        e[0] = n[0] = u[0] = np.nan
+    want = pymap3d.enu2geodetic(e, n, u, origin.lat_deg, origin.lon_deg, origin.alt_m)
+    for got, ref in zip(geodetic_from_enu(e, n, u, origin), want, strict=True):
+        assert got.shape == ref.shape and got.tobytes() == np.asarray(ref).tobytes()
+
+
+def test_array_path_singular_points_are_pymap3d_s():
+    for origin, enu in [(Origin(90.0, 0.0, 0.0), (0.0, 0.0, 100.0)),
+                        (Origin(0.0, 0.0, 0.0), (0.0, 0.0, -6378137.0))]:
+        e, n, u = (np.array([c, c]) for c in enu)
+        want = pymap3d.enu2geodetic(e, n, u, origin.lat_deg, origin.lon_deg, origin.alt_m)
+        for got, ref in zip(geodetic_from_enu(e, n, u, origin), want, strict=True):
+            assert got.tobytes() == np.asarray(ref).tobytes()
