@@ -36,6 +36,7 @@ __all__ = [
 ]
 
 PREFIX = "relay/v1"
+_ROOT, _VERSION = PREFIX.split("/")
 DEFAULT_FLEET = "default"
 _FORBIDDEN = set("/*$?# ")
 
@@ -107,15 +108,16 @@ def parse_key(key: str) -> tuple[str, str, str]:
     Raises MessageError for anything that is not one of the keys above.
     """
     parts = str(key).split("/")
-    if len(parts) < 5 or "/".join(parts[:2]) != PREFIX:
+    if len(parts) < 5 or parts[0] != _ROOT or parts[1] != _VERSION:  # "relay/v1/..."
         raise MessageError("key", f"not a {PREFIX} key: {key!r}")
-    fleet, rest = parts[2], parts[3:]
-    if len(rest) == 3 and rest[0] == "ground" and rest[2] == "gps":
-        return fleet, "gps", rest[1]
-    if len(rest) == 3 and rest[:2] == ["truth", "ground"]:
-        return fleet, "truth", rest[2]
-    if len(rest) == 3 and rest[0] == "uav" and rest[2] in ("plan", "state", "diag"):
-        return fleet, rest[2], rest[1]
-    if len(rest) == 3 and rest[:2] == ["alive", "uav"]:
-        return fleet, "alive", rest[2]
+    if len(parts) == 6:  # relay/v1/<fleet>/a/b/c
+        fleet, a, b, c = parts[2:]
+        if a == "ground" and c == "gps":
+            return fleet, "gps", b
+        if a == "truth" and b == "ground":
+            return fleet, "truth", c
+        if a == "uav" and c in ("plan", "state", "diag"):
+            return fleet, c, b
+        if a == "alive" and b == "uav":
+            return fleet, "alive", c
     raise MessageError("key", f"unknown {PREFIX} key: {key!r}")
