@@ -27,9 +27,10 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 from numba import njit
 
-__all__ = ["EPS_M", "drive"]
+__all__ = ["EPS_M", "drive", "warm_up"]
 
 EPS_M = 1e-6  # arc-length tolerance: "at" a vertex, a stop or the route's end
 
@@ -162,3 +163,13 @@ def drive(s_m, cruise_m_s, v_cap_sq, is_stop, stops, stop_s, s, v, stop_left_s, 
         s, v = s + ds, v_new
         t_s -= h
     return s, v, stop_left_s, t_s
+
+
+def warm_up() -> None:
+    """Compile or load `drive` now, for the argument types `traffic.Route.drive` passes:
+    the first call of a process otherwise takes up to a second (numba's start-up), which
+    would hold a real-time publisher's first epochs."""
+    s_m = np.array([0.0, 10.0])
+    drive(s_m, np.array([5.0]), np.zeros(2), np.zeros(2, dtype=bool),
+          np.flatnonzero(np.zeros(2, dtype=bool)), np.full(2, np.nan), 0.0, 0.0, 0.0, 0.5,
+          0.1, 2.0, 2.5, 0.3)

@@ -57,7 +57,7 @@ from protocol.geodesy import geodetic_from_enu
 from protocol.messages import GroundFix, TruthSample
 from protocol.params import TrafficParams
 from protocol.scenario import GroundSpec, Origin, Scenario
-from sitl_sim.ground.drive import EPS_M, drive
+from sitl_sim.ground.drive import EPS_M, drive, warm_up
 from sitl_sim.ground.road_graph import GraphPoint, RoadGraph
 from sitl_sim.ground.roads import road_graph_for_scenario
 
@@ -478,6 +478,7 @@ class Traffic:
     def __init__(self, ground: Sequence[GroundSpec], traffic: TrafficParams,
                  rng: np.random.Generator, graph: RoadGraph | None = None,
                  motion: MotionParams | None = None, now_s: float = 0.0) -> None:
+        warm_up()  # the compiled drive, before the first (perhaps real-time) step
         self.traffic = traffic
         self.motion = motion or MotionParams()
         self.graph = graph
