@@ -18,7 +18,9 @@ plus its own fields (units in the names):
                      final (true on the last one, sent at shutdown)
                                                               (a companion's diagnostics)
 
-`encode` turns a message into bytes; `decode` (or the typed `decode_as`) validates
+The messages are frozen msgspec Structs (immutable, built in a fifth of a frozen
+dataclass's time: a fix is built by its sender, checked by `encode` and decoded by
+every companion). `encode` turns a message into bytes; `decode` (or the typed `decode_as`) validates
 strictly and raises `MessageError` naming the field for anything malformed: not UTF-8,
 not JSON, NaN or infinity, a wrong type, a missing or unknown field, an absurd value, or
 a payload over `MAX_PAYLOAD_BYTES`. Receivers log, count and drop such payloads.
@@ -44,7 +46,7 @@ import json
 import re
 import sys
 from dataclasses import dataclass
-from typing import Annotated, Any, Literal, TypeVar
+from typing import Annotated, Literal, TypeVar
 
 import msgspec
 
@@ -95,8 +97,7 @@ class Oversized:
     limit_bytes: int
 
 
-@dataclass(frozen=True)
-class GroundFix:
+class GroundFix(msgspec.Struct, frozen=True):
     id: str
     lat_deg: float
     lon_deg: float
@@ -107,8 +108,7 @@ class GroundFix:
     TYPE = "gps"
 
 
-@dataclass(frozen=True)
-class TruthSample:
+class TruthSample(msgspec.Struct, frozen=True):
     id: str
     position_m: tuple[float, float, float]
     seq: int
@@ -116,8 +116,7 @@ class TruthSample:
     TYPE = "truth"
 
 
-@dataclass(frozen=True)
-class Plan:
+class Plan(msgspec.Struct, frozen=True):
     uav_id: int
     times_s: tuple[float, ...]
     positions_m: tuple[tuple[float, float, float], ...]
@@ -130,8 +129,7 @@ class Plan:
     TYPE = "plan"
 
 
-@dataclass(frozen=True)
-class UavState:
+class UavState(msgspec.Struct, frozen=True):
     uav_id: int
     position_m: tuple[float, float, float]
     heading_rad: float
@@ -143,8 +141,7 @@ class UavState:
     TYPE = "state"
 
 
-@dataclass(frozen=True)
-class CompanionReport:
+class CompanionReport(msgspec.Struct, frozen=True):
     """One companion's diagnostics at one control tick (docs/PROTOCOL.md).
 
     ``counters`` holds every counter and gauge of the companion's ``counters:`` log line,
@@ -170,20 +167,61 @@ Message = GroundFix | TruthSample | Plan | UavState | CompanionReport
 M = TypeVar("M", GroundFix, TruthSample, Plan, UavState, CompanionReport)
 
 
-def _plain(value: Any) -> Any:
-    if isinstance(value, tuple):
-        return [_plain(v) for v in value]
-    if isinstance(value, dict):
-        return dict(value)
-    return value
+# -- encoding -----------------------------------------------------------------------------
+# Two encoders, one output: the bytes are json.dumps(obj, separators=(",", ":"),
+# allow_nan=False) (ASCII, Python's shortest round-trip floats). msgspec writes the same
+# bytes ten times faster whenever every float is 0 or has 1e-4 <= |x| < 1e16 (both then
+# write the shortest round-trip digits in fixed notation; outside it they spell the
+# exponent differently: 1e-05 / 1e-5) and every string is printable ASCII without a quote
+# or backslash (nothing to escape). `_plain_for_msgspec` checks that, and anything else
+# (NaN, other types, other strings) goes through json itself;
+# tests/protocol/test_messages.py compares the two on random and boundary messages.
+_JSON_ENCODER = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
+_MSGSPEC_ENCODER = msgspec.json.Encoder()
+_MIN_FIXED, _MAX_FIXED = 1e-4, 1e16  # repr's fixed-notation range of |x|
+
+
+def _plain_for_msgspec(values) -> bool:
+    """Whether msgspec writes each of ``values`` byte for byte as json does (block
+    comment above)."""
+    for value in values:
+        kind = type(value)
+        if kind is float:
+            if not (value == 0.0 or _MIN_FIXED <= abs(value) < _MAX_FIXED):  # NaN: not
+                return False
+        elif kind is str:
+            if not (value.isascii() and value.isprintable() and '"' not in value
+                    and "\\" not in value):
+                return False
+        elif kind is int or kind is bool:
+            if not -2**63 <= value < 2**63:
+                return False
+        elif kind is tuple or kind is list:
+            if not _plain_for_msgspec(value):
+                return False
+        elif kind is dict:
+            if not (all(type(k) is str for k in value) and _plain_for_msgspec(value)
+                    and _plain_for_msgspec(value.values())):
+                return False
+        else:
+            return False
+    return True
+
+
+def _json_bytes(obj: dict) -> bytes:
+    """json.dumps(obj, separators=(",", ":"), allow_nan=False) as UTF-8 bytes (its keys
+    are field names); ValueError for NaN or infinity."""
+    if _plain_for_msgspec(obj.values()):
+        return _MSGSPEC_ENCODER.encode(obj)
+    return _JSON_ENCODER.encode(obj).encode()
 
 
 def encode(msg: Message) -> bytes:
     """Compact UTF-8 JSON for ``msg``. Raises MessageError if it would not decode."""
-    fields = {k: _plain(v) for k, v in msg.__dict__.items()}
-    obj = {"v": SCHEMA_VERSION, "type": msg.TYPE, **fields}
+    # The fields in order; both encoders write tuples as arrays.
+    obj = {"v": SCHEMA_VERSION, "type": msg.TYPE, **msgspec.structs.asdict(msg)}
     try:
-        data = json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
+        data = _json_bytes(obj)
     except ValueError as exc:
         raise MessageError(msg.TYPE, f"cannot encode: {exc}") from None
     decode(data)  # the encoder never emits what the decoder would refuse
@@ -194,8 +232,11 @@ def _reject_constant(name: str) -> float:
     raise ValueError(f"{name} is not allowed")
 
 
+_NOT_ID_CHARS = frozenset("/*$?# ")
+
+
 def _id_ok(value: str) -> bool:
-    return bool(value) and len(value) <= 64 and not any(c in "/*$?# " for c in value)
+    return bool(value) and len(value) <= 64 and _NOT_ID_CHARS.isdisjoint(value)
 
 
 def _id(f: Fields, name: str) -> str:
@@ -479,7 +520,7 @@ def _from_fast(m) -> Message | None:
 
 def _decode_fast(data, cls: type | None = None) -> Message | None:
     """The message if the typed decoder accepts ``data`` (as a ``cls``), else None."""
-    if not isinstance(data, bytes | bytearray | memoryview) or len(data) > MAX_PAYLOAD_BYTES:
+    if not isinstance(data, (bytes, bytearray, memoryview)) or len(data) > MAX_PAYLOAD_BYTES:
         return None
     try:
         msg = _from_fast(_FAST_DECODER.decode(data))

@@ -13,8 +13,9 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from functools import lru_cache
 
+import msgspec
 import numpy as np
 
 from companion.tracking.motion_models import POS_INDEX, STATE_DIM
@@ -33,9 +34,13 @@ class InvalidFixError(ProtocolError):
     """A fix that must not enter a filter: non-finite, wrong shape or bad accuracy."""
 
 
-@dataclass(frozen=True, eq=False)
-class Fix:
-    """A validated GPS fix: z (Eq. 23) and R (Eq. 25), with the measured height if any."""
+class Fix(msgspec.Struct, frozen=True, eq=False):
+    """A validated GPS fix: z (Eq. 23) and R (Eq. 25), with the measured height if any.
+
+    A frozen msgspec Struct, like the tracker's other per-fix records (`FilterState`,
+    `StepResult`, `UpdateResult`): immutable as a frozen dataclass, built in a quarter of
+    its time, and several are built for every fix.
+    """
 
     stamp_s: float
     z_m: np.ndarray  # (2,) east, north
@@ -76,6 +81,15 @@ def measurement_covariance(
     return np.diag(sigma**2)
 
 
+@lru_cache(maxsize=64)
+def _isotropic_covariance(sigma_m: float) -> np.ndarray:
+    """R = diag(sigma^2, sigma^2), read-only: fixes of one receiver share their accuracy."""
+    R = np.zeros((2, 2))
+    R[0, 0] = R[1, 1] = sigma_m * sigma_m
+    R.flags.writeable = False
+    return R
+
+
 def validate_fix(
     stamp_s: float,
     pos_enu_m: Sequence[float] | np.ndarray,
@@ -83,15 +97,17 @@ def validate_fix(
     default_sigma_m: float,
 ) -> Fix:
     """Check a raw fix and build its z and R; raises `InvalidFixError` naming the field."""
-    if type(stamp_s) is float and type(pos_enu_m) is tuple and len(pos_enu_m) == 3 and \
-            all(type(v) is float and math.isfinite(v) for v in pos_enu_m) and \
-            math.isfinite(stamp_s):
+    if type(stamp_s) is float and type(pos_enu_m) is tuple and len(pos_enu_m) == 3:
         # The common case (three floats from a decoded fix), without numpy's array handling.
-        R = measurement_covariance(accuracy_m, default_sigma_m)
-        z = np.array(pos_enu_m[:2])
-        z.flags.writeable = False
-        R.flags.writeable = False
-        return Fix(stamp_s, z, R, pos_enu_m[2])
+        e_m, n_m, u_m = pos_enu_m
+        sigma_m = default_sigma_m if accuracy_m is None else accuracy_m
+        if type(e_m) is float and type(n_m) is float and type(u_m) is float and \
+                type(sigma_m) is float and math.isfinite(stamp_s) and math.isfinite(e_m) and \
+                math.isfinite(n_m) and math.isfinite(u_m) and math.isfinite(sigma_m) and \
+                sigma_m > 0:
+            z = np.array((e_m, n_m))
+            z.setflags(write=False)
+            return Fix(stamp_s, z, _isotropic_covariance(sigma_m), u_m)
     try:
         stamp = float(stamp_s)
     except (TypeError, ValueError) as exc:

@@ -27,6 +27,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, fields
 from enum import StrEnum
 
+import msgspec
 import numpy as np
 
 from companion.tracking.measurement import Fix, InvalidFixError, validate_fix
@@ -88,8 +89,7 @@ _OUTCOME_COUNTER = {
 }
 
 
-@dataclass(frozen=True)
-class UpdateResult:
+class UpdateResult(msgspec.Struct, frozen=True):
     """The result of one fix.
 
     ``status`` is what happened to the fix; ``outcome`` is the filter's verdict on it
@@ -108,7 +108,10 @@ class UpdateResult:
     @property
     def accepted(self) -> bool:
         """Whether the fix entered the filter (as an update or a restart)."""
-        return self.outcome in (FixStatus.CREATED, FixStatus.ACCEPTED, FixStatus.REINITIALISED)
+        return self.outcome in _ENTERED
+
+
+_ENTERED = frozenset({FixStatus.CREATED, FixStatus.ACCEPTED, FixStatus.REINITIALISED})
 
 
 @dataclass(frozen=True)
@@ -122,8 +125,7 @@ class TrackStatus:
     counters: TrackCounters
 
 
-@dataclass(frozen=True, eq=False)
-class _Entry:
+class _Entry(msgspec.Struct, frozen=True, eq=False):
     """A buffered fix, the state it was applied to, and what it produced."""
 
     fix: Fix
@@ -147,6 +149,7 @@ class Track:
         self.counters = TrackCounters()
         self.stale = False
         self._history: list[_Entry] = []
+        self._stamps_s: list[float] = []  # the stamps of _history, for bisect
         self._evicted_stamp_s: float | None = None
 
     @property
@@ -195,7 +198,7 @@ class Track:
             return UpdateResult(self.vehicle_id, _as_float(stamp_s), FixStatus.INVALID,
                                 reason=str(exc))
         self.counters.fixes += 1
-        stamps = [entry.fix.stamp_s for entry in self._history]
+        stamps = self._stamps_s
         k = bisect.bisect_right(stamps, fix.stamp_s)
         if (k > 0 and stamps[k - 1] == fix.stamp_s) or fix.stamp_s == self._evicted_stamp_s:
             self.counters.duplicates += 1
@@ -216,24 +219,32 @@ class Track:
 
     def _insert(self, fix: Fix, k: int) -> UpdateResult:
         """Apply ``fix`` at buffer position k, replaying the buffered fixes after it."""
-        later = self._history[k:]
+        history, stamps = self._history, self._stamps_s
+        later = history[k:]
         if later:
             before, rejected = later[0].before, later[0].before_rejected
         else:
-            before = self.state
-            rejected = self._history[-1].step.rejected if self._history else ()
+            last = history[-1].step if history else None
+            before, rejected = (last.state, last.rejected) if last else (None, ())
         entry = self._run(fix, before, rejected)
         self._count(entry.step.outcome, +1)
-        entries = [*self._history[:k], entry]
-        for old in later:
-            prev = entries[-1].step
-            replayed = self._run(old.fix, prev.state, prev.rejected)
-            self._count(old.step.outcome, -1)
-            self._count(replayed.step.outcome, +1)
-            entries.append(replayed)
-        while len(entries) > self.params.buffer_len:
-            self._evicted_stamp_s = entries.pop(0).fix.stamp_s
-        self._history = entries
+        if later:  # new lists: a replay that raised would leave the buffer as it was
+            history = [*history[:k], entry]
+            for old in later:
+                prev = history[-1].step
+                replayed = self._run(old.fix, prev.state, prev.rejected)
+                self._count(old.step.outcome, -1)
+                self._count(replayed.step.outcome, +1)
+                history.append(replayed)
+            stamps = [*stamps[:k], fix.stamp_s, *stamps[k:]]  # the replayed keep theirs
+            self._history, self._stamps_s = history, stamps
+        else:  # in order, the common case: nothing after it to replay
+            history.append(entry)
+            stamps.append(fix.stamp_s)
+        excess = len(history) - self.params.buffer_len
+        if excess > 0:  # the oldest leave the buffer
+            self._evicted_stamp_s = stamps[excess - 1]
+            del history[:excess], stamps[:excess]
         if entry.step.outcome is not FixStatus.REJECTED_OUTLIER:
             # A fix entered the filter; the next prune() re-flags the track if it is old.
             self.stale = False

@@ -47,7 +47,7 @@ import bisect
 import logging
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -57,6 +57,7 @@ from protocol.geodesy import geodetic_from_enu
 from protocol.messages import GroundFix, TruthSample
 from protocol.params import TrafficParams
 from protocol.scenario import GroundSpec, Origin, Scenario
+from sitl_sim.ground.drive import EPS_M, drive, warm_up
 from sitl_sim.ground.road_graph import GraphPoint, RoadGraph
 from sitl_sim.ground.roads import road_graph_for_scenario
 
@@ -83,7 +84,6 @@ log = logging.getLogger(__name__)
 
 VERTICAL_RATIO = 1.5  # vertical / horizontal GPS sigma (ours)
 MIN_ACCURACY_M = 0.01  # GroundFix.accuracy_m must be > 0, even for noise-free fixes
-_EPS_M = 1e-6
 _ON_GRAPH_M = 0.05  # a start this close to the graph is on it (file positions are in cm)
 
 
@@ -141,15 +141,21 @@ class Route:
                 raise ValueError(f"{name}: expected {n} values, got {len(getattr(self, name))}")
         object.__setattr__(self, "points_m", p)
         object.__setattr__(self, "s_m", np.r_[0.0, np.cumsum(seg)])
-        # The same values as plain floats: a vehicle's step reads a few of them at a
-        # time, where numpy's per-call cost would be most of the work.
+        # The same values as plain floats, for `position`: numpy's per-call cost would be
+        # most of the work of reading a few of them.
         object.__setattr__(self, "_s", self.s_m.tolist())
         object.__setattr__(self, "_pts", p.tolist())
-        object.__setattr__(self, "_limit", np.asarray(self.limit_m_s, dtype=float).tolist())
-        object.__setattr__(self, "_cruise", np.asarray(self.cruise_m_s, dtype=float).tolist())
+        cruise = np.asarray(self.cruise_m_s, dtype=float)
         stops = np.asarray(self.stop_s, dtype=float)
-        object.__setattr__(self, "_is_stop", (~np.isnan(stops)).tolist())
-        object.__setattr__(self, "_stops", np.flatnonzero(~np.isnan(stops)).tolist())
+        is_stop = ~np.isnan(stops)
+        # The speed each vertex must be reached at, squared (`drive`'s braking curves):
+        # 0 at a stop, else its limit, and at most the next segment's cruise speed.
+        v_cap = [0.0 if stop else limit for stop, limit in
+                 zip(is_stop.tolist(), np.asarray(self.limit_m_s, dtype=float).tolist(),
+                     strict=True)]
+        v_cap = [min(v, c) for v, c in zip(v_cap, cruise.tolist(), strict=False)] + v_cap[-1:]
+        object.__setattr__(self, "_drive", (self.s_m, cruise, np.array([v * v for v in v_cap]),
+                                            is_stop, np.flatnonzero(is_stop), stops))
 
     @property
     def length_m(self) -> float:
@@ -172,44 +178,16 @@ class Route:
         a, b = self._pts[i], self._pts[i + 1]
         return math.atan2(b[1] - a[1], b[0] - a[0])
 
-    def speed_target(self, s: float, v: float, motion: MotionParams) -> tuple[float, bool]:
-        """Target speed at arc length s when driving at v, and whether a stop limits it.
-
-        The braking curves are evaluated one step ahead (at s + v h), so that the speed
-        reached at the end of the step is already on them.
-        """
-        i = self.segment(s)
-        s_m, cruise = self._s, self._cruise
-        lead = v * motion.substep_s
-        target = cruise[i]
-        fastest = max(target, v)
-        horizon = s + fastest * fastest / (2.0 * motion.decel_m_s2) + 1.0
-        j0 = bisect.bisect_right(s_m, s + _EPS_M)
-        j1 = bisect.bisect_right(s_m, horizon)
-        by_stop = False
-        for j in range(j0, min(j1 + 1, len(s_m))):
-            stop = self._is_stop[j]
-            v_j = 0.0 if stop else self._limit[j]
-            if j < len(cruise):
-                v_j = min(v_j, cruise[j])
-            cap = math.sqrt(v_j * v_j + 2.0 * motion.decel_m_s2
-                            * max(s_m[j] - s - lead, 0.0))
-            if cap < target:
-                target, by_stop = cap, stop
-        if by_stop:
-            target = max(target, motion.creep_m_s)
-        return target, by_stop
-
-    def next_stop(self, s: float) -> int:
-        """Index of the first stop vertex strictly ahead of s, or -1."""
-        j0 = bisect.bisect_right(self._s, s + _EPS_M)
-        k = bisect.bisect_left(self._stops, j0)
-        return self._stops[k] if k < len(self._stops) else -1
+    def drive(self, s: float, v: float, stop_left_s: float, t_s: float, motion: MotionParams
+              ) -> tuple[float, float, float, float]:
+        """`sitl_sim.ground.drive.drive` on this route: (s, v, stop_left_s, t_s left)."""
+        return drive(*self._drive, s, v, stop_left_s, t_s, motion.substep_s,
+                     motion.accel_m_s2, motion.decel_m_s2, motion.creep_m_s)
 
 
 def _dedupe(points: np.ndarray, flags: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Drop points equal to their predecessor; a dropped point's flags go to the kept one."""
-    keep = np.r_[True, np.hypot(*np.diff(points, axis=0).T) > _EPS_M]
+    keep = np.r_[True, np.hypot(*np.diff(points, axis=0).T) > EPS_M]
     idx = np.cumsum(keep) - 1
     merged = np.full((int(keep.sum()),) + flags.shape[1:], -1, dtype=flags.dtype)
     for k, f in zip(idx, flags, strict=True):
@@ -358,7 +336,7 @@ class GraphDriver:
             dest = int(rng.integers(n))
             if dest == here:
                 continue
-            if gp is not None and math.dist(self.graph.nodes_m[dest], gp.point_m) < _EPS_M:
+            if gp is not None and math.dist(self.graph.nodes_m[dest], gp.point_m) < EPS_M:
                 continue
             return dest
 
@@ -416,41 +394,14 @@ def step_vehicle(state: VehicleState, dt_s: float, driver: Driver, traffic: Traf
                                     state.stop_left_s, state.legs_done)
     t = dt_s
     while t > 1e-12:
-        if stop_left > 0.0:
-            used = min(stop_left, t)
-            stop_left -= used
-            t -= used
-            v = 0.0
-            continue
-        if s >= route.length_m - _EPS_M:
+        s, v, stop_left, t = route.drive(s, v, stop_left, t, motion)
+        if t > 1e-12:  # at the end of the route, with time left: the next one
             nxt = driver.next_route(route, traffic, motion, rng)
             if nxt is None:  # nowhere left to go: parked at the end
                 stop_left, v = math.inf, 0.0
                 continue
             route, s, legs = nxt, 0.0, legs + 1
-            continue
-        h = min(t, motion.substep_s)
-        target, _ = route.speed_target(s, v, motion)
-        # Bounded acceleration towards the target: dv in [-b h, a h].
-        v_new = max(0.0, v + min(max(target - v, -motion.decel_m_s2 * h), motion.accel_m_s2 * h))
-        ds = 0.5 * (v + v_new) * h  # trapezoidal position update
-        j = route.next_stop(s)
-        s_stop = route.s_m[j] if j >= 0 else math.inf
-        s_end = min(s_stop, route.length_m)
-        if ds > 0 and s + ds >= s_end - _EPS_M:
-            # Arrive exactly at the stop (or the end) after the matching fraction of h.
-            frac = min(max((s_end - s) / ds, 0.0), 1.0)
-            t -= frac * h
-            s = s_end
-            if j >= 0 and s_stop <= route.length_m:
-                v = 0.0
-                stop_left = float(route.stop_s[j])
-            else:
-                v = v + frac * (v_new - v)
-            continue
-        s, v = s + ds, v_new
-        t -= h
-    return replace(state, route=route, s_m=s, speed_m_s=v, stop_left_s=stop_left, legs_done=legs)
+    return VehicleState(state.id, route, s, v, stop_left, state.z_m, legs)
 
 
 # -- GPS ------------------------------------------------------------------------------
@@ -477,11 +428,16 @@ def sample_gps(truth_enu_m: np.ndarray, traffic: TrafficParams, rng: np.random.G
     drop = rng.random(n) < traffic.gps_dropout_prob
     outlier = rng.random(n) < traffic.gps_outlier_prob
     angle = rng.uniform(0.0, 2.0 * math.pi, size=n)
-    offset = traffic.gps_outlier_m * np.stack([np.cos(angle), np.sin(angle)], axis=1)
+    offset = np.empty((n, 2))  # gps_outlier_m (cos, sin), without np.stack's overhead
+    offset[:, 0] = np.cos(angle)
+    offset[:, 1] = np.sin(angle)
+    offset *= traffic.gps_outlier_m
+    offset[~outlier] = 0.0  # only the outliers are displaced
     fix = truth.copy()
-    fix[:, :2] += noise_xy + np.where(outlier[:, None], offset, 0.0)
+    fix[:, :2] += noise_xy + offset
     fix[:, 2] += noise_z
-    fix[drop] = np.nan
+    if drop.any():
+        fix[drop] = np.nan
     return GpsBatch(fix, ~drop, outlier)
 
 
@@ -491,22 +447,22 @@ def ground_fixes(ids: Sequence[str], batch: GpsBatch, origin: Origin, accuracy_m
     lat, lon, alt = geodetic_from_enu(batch.enu_m[:, 0], batch.enu_m[:, 1], batch.enu_m[:, 2],
                                       origin)
     acc = max(float(accuracy_m), MIN_ACCURACY_M)
-    out: list[GroundFix | None] = []
-    for k, gid in enumerate(ids):
-        if not batch.valid[k]:
-            out.append(None)
-            continue
-        out.append(GroundFix(id=gid, lat_deg=float(lat[k]), lon_deg=float(lon[k]),
-                             alt_m=float(alt[k]), accuracy_m=acc, seq=int(seqs[k]),
-                             stamp_s=float(stamp_s)))
-    return out
+    stamp_s = float(stamp_s)
+    # Python floats and ints, converted once per column (tolist) rather than per element.
+    rows = zip(ids, batch.valid.tolist(), lat.tolist(), lon.tolist(), alt.tolist(),
+               np.asarray(seqs).tolist(), strict=True)
+    return [GroundFix(id=gid, lat_deg=la, lon_deg=lo, alt_m=al, accuracy_m=acc, seq=int(seq),
+                      stamp_s=stamp_s) if valid else None
+            for gid, valid, la, lo, al, seq in rows]
 
 
 def truth_samples(ids: Sequence[str], truth_enu_m: np.ndarray, seqs: Sequence[int],
                   stamp_s: float) -> list[TruthSample]:
-    return [TruthSample(id=gid, position_m=tuple(float(x) for x in truth_enu_m[k]),
-                        seq=int(seqs[k]), stamp_s=float(stamp_s))
-            for k, gid in enumerate(ids)]
+    stamp_s = float(stamp_s)
+    rows = zip(ids, np.asarray(truth_enu_m, dtype=float).tolist(), np.asarray(seqs).tolist(),
+               strict=True)
+    return [TruthSample(id=gid, position_m=tuple(position), seq=int(seq), stamp_s=stamp_s)
+            for gid, position, seq in rows]
 
 
 # -- all vehicles ----------------------------------------------------------------------
@@ -522,6 +478,7 @@ class Traffic:
     def __init__(self, ground: Sequence[GroundSpec], traffic: TrafficParams,
                  rng: np.random.Generator, graph: RoadGraph | None = None,
                  motion: MotionParams | None = None, now_s: float = 0.0) -> None:
+        warm_up()  # the compiled drive, before the first (perhaps real-time) step
         self.traffic = traffic
         self.motion = motion or MotionParams()
         self.graph = graph
@@ -581,6 +538,8 @@ class Traffic:
     def speeds_m_s(self) -> np.ndarray:
         return np.array([s.speed_m_s for s in self.states], dtype=float)
 
-    def gps(self) -> GpsBatch:
-        """One GPS epoch of every vehicle at the current time."""
-        return sample_gps(self.truth_enu_m(), self.traffic, self.gps_rng)
+    def gps(self, truth_enu_m: np.ndarray | None = None) -> GpsBatch:
+        """One GPS epoch of every vehicle at the current time (``truth_enu_m``: the
+        current `truth_enu_m()`, if the caller has it already)."""
+        truth = self.truth_enu_m() if truth_enu_m is None else truth_enu_m
+        return sample_gps(truth, self.traffic, self.gps_rng)
