@@ -25,12 +25,11 @@ import argparse
 import logging
 import os
 import sys
-from pathlib import Path
 
 from protocol.links.cli import add_subcommand
 from protocol.params import HORIZON_PRESETS_S, METRICS
 from sitl_sim.harness.foxglove_sink import add_scene_arguments, with_scene
-from sitl_sim.harness.mission import add_common_arguments, default_out_dir
+from sitl_sim.harness.mission import add_common_arguments, check_out_dir, default_out_dir
 
 __all__ = ["add_parser", "run"]
 
@@ -90,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
         # default, a whole plan): 0.1 ms lets the threads interleave.
         sys.setswitchinterval(1e-4)
     scenario = load_scenario(args.scenario)
-    out = Path(args.out or default_out_dir("fast"))
+    out = check_out_dir(args.out or default_out_dir("fast"))
     result = with_scene(args, "fast", lambda on_period: run_fast(
         scenario, args.duration, args.seed, args.planner, metric=args.metric,
         horizon_s=args.horizon, speed_m_s=args.speed, max_turn_rate_rad_s=args.max_turn_rate,

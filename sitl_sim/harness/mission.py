@@ -34,6 +34,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from protocol.errors import ProtocolError
 from sitl_sim.harness.diagnostics import UavDiagnostics
 from sitl_sim.harness.recorder import CommandStats, PeriodRecord, command_stats, series_means
 from sitl_sim.scenarios import add_scenario_argument
@@ -240,6 +241,18 @@ def default_out_dir(mode: str, now: _dt.datetime | None = None) -> Path:
     """``runs/<YYYYmmdd-HHMMSS>-<mode>/`` under the working directory."""
     stamp = (now or _dt.datetime.now()).strftime("%Y%m%d-%H%M%S")
     return Path("runs") / f"{stamp}-{mode}"
+
+
+def check_out_dir(path: Path | str) -> Path:
+    """--out: a folder, or a path where one can be made; checked before a mission flies,
+    so that a file in the way costs a one-line error, not the mission."""
+    out = Path(path)
+    for p in (out, *out.parents):
+        if p.exists():
+            if not p.is_dir():
+                raise ProtocolError("--out", f"{p} exists and is not a folder")
+            break
+    return out
 
 
 def _positive_seconds(text: str) -> float:

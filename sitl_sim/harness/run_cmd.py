@@ -10,7 +10,7 @@ from pathlib import Path
 from protocol.links.cli import add_fleet, add_subcommand
 from sitl_sim.harness.foxglove_sink import add_scene_arguments, with_scene
 from sitl_sim.harness.live_mission import RunConfig, run_mission
-from sitl_sim.harness.mission import add_common_arguments, default_out_dir
+from sitl_sim.harness.mission import add_common_arguments, check_out_dir, default_out_dir
 
 __all__ = ["add_parser", "run"]
 
@@ -46,7 +46,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    out = args.out or default_out_dir("run")
+    out = check_out_dir(args.out or default_out_dir("run"))
     config = RunConfig(scenario_path=Path(args.scenario), out_dir=Path(out),
                        duration_s=args.duration, seed=args.seed, planner=args.planner,
                        autopilot=args.autopilot, fleet=args.fleet,

@@ -253,3 +253,8 @@ def test_cli(tmp_path):
     bad = subprocess.run([RELAY_SIM, "fast", "--plan-threads", "0", "--out", str(tmp_path / "c")],
                          capture_output=True, text=True, timeout=240)
     assert bad.returncode == 2 and "--plan-threads" in bad.stderr
+    (tmp_path / "a-file").write_text("")
+    bad = subprocess.run([RELAY_SIM, "fast", "--out", str(tmp_path / "a-file" / "x")],
+                         capture_output=True, text=True, timeout=240)
+    assert bad.returncode == 2 and "--out" in bad.stderr and "is not a folder" in bad.stderr
+    assert bad.stderr.count("\n") == 1
