@@ -143,6 +143,13 @@ class PlannerParams:
     # which has the right of way (companion/control/safety.py).
     separation_buffer_m: float = 20.0
     give_way_m: float = 15.0
+    # Plan consistency (ours; with an airspace and peers): a new plan's command stays
+    # within this many grid levels of the latest shared plan's at every time they both
+    # cover, while such a plan is safe, so that the track a peer plans around is the
+    # one flown. -1: no such preference. It applies while some candidate comes within
+    # replan_range_m of the separation it owes a peer; farther, no peer can be misled.
+    replan_levels: int = 1
+    replan_range_m: float = 300.0
 
     def __post_init__(self) -> None:
         _positive("control_period_s", self.control_period_s)
@@ -167,6 +174,10 @@ class PlannerParams:
         check(self.min_beta >= 0, "min_beta", self.min_beta, "must be >= 0")
         _non_negative("separation_buffer_m", self.separation_buffer_m)
         _non_negative("give_way_m", self.give_way_m)
+        check(isinstance(self.replan_levels, int) and not isinstance(self.replan_levels, bool)
+              and self.replan_levels >= -1, "replan_levels", self.replan_levels,
+              "must be an integer >= -1 (-1: off)")
+        _non_negative("replan_range_m", self.replan_range_m)
 
     @property
     def horizon_len(self) -> int:

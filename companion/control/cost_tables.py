@@ -31,6 +31,9 @@ over the safe leaves. `enforce` is what every planner's answer goes through: a s
 sequence passes, an unsafe one is replaced by the nearest safe one (fewest grid steps
 away, then the lowest J_d), and when no leaf is safe the least unsafe one is flown
 (largest separation slack, then smallest integrated area violation, then J_d).
+Near a peer, the leaves inconsistent with this UAV's latest shared plan
+(`companion.control.safety`, "Plan consistency") rank with the unsafe ones while a
+safe consistent leaf exists, and are passed over on a tie in the least unsafe choice.
 """
 
 from __future__ import annotations
@@ -43,6 +46,7 @@ import numpy as np
 from numba import njit
 
 from companion.control.fixed_wing import sequence_path, substep_offsets_s
+from companion.control.safety import consistent_leaves
 
 __all__ = ["SAFETY_STATES", "CostTerms", "CostTables"]
 
@@ -148,12 +152,21 @@ class CostTables:
             self.leaf_violation_m_s = self.node_violation_m_s[-1]
             self.leaf_slack_m = self.node_slack_m[-1]
             self.leaf_safe = (self.leaf_area_m >= 0.0) & (self.leaf_slack_m >= 0.0)
+        own = None if self.constraints is None else self.constraints.own_plan
+        if own is not None and not self.leaf_slack_m.min() < self.planner.replan_range_m:
+            own = None  # no candidate comes near a peer (companion.control.safety)
+        self.leaf_consistent = np.ones(n_leaves, dtype=np.bool_) if own is None else \
+            consistent_leaves(own, self.times_s, self.sequences, self.grid.step_rad_s,
+                              self.constraints.replan_levels)
+        # The leaves the planners choose among: safe and consistent, else safe.
+        preferred = self.leaf_safe & self.leaf_consistent
+        self.leaf_preferred = preferred if preferred.any() else self.leaf_safe
         safe_costs = self.leaf_costs[self.leaf_safe]
         self.worst_cost = float((safe_costs if safe_costs.size else self.leaf_costs).max())
         penalised = self.worst_cost + self.planner.constraint_penalty  # Eq. 35
         self.infeasible_penalised_cost = max(penalised, math.nextafter(self.worst_cost,
                                                                        math.inf))
-        self._penalised_leaf = np.where(self.leaf_safe, self.leaf_costs,
+        self._penalised_leaf = np.where(self.leaf_preferred, self.leaf_costs,
                                         self.infeasible_penalised_cost)
 
     # -- queries ------------------------------------------------------------------
@@ -207,14 +220,16 @@ class CostTables:
         if self.constraints is None:
             return seq, "unconstrained"
         leaf = int(self.leaf_index(seq)[0])
-        if leaf >= 0 and self.leaf_safe[leaf]:
+        if leaf >= 0 and self.leaf_preferred[leaf]:
             return seq, "ok"
         if self.any_safe:
-            safe = np.nonzero(self.leaf_safe)[0]
+            safe = np.nonzero(self.leaf_preferred)[0]
             steps = np.abs(self.sequences[safe] - seq[None]).sum(axis=1)
             pick = safe[np.lexsort((self.leaf_costs[safe], steps))[0]]
             return self.sequences[pick].copy(), "substituted"
-        order = np.lexsort((self.leaf_costs, self.leaf_violation_m_s,
+        # Least unsafe: the largest separation slack, then the smallest area violation,
+        # then a consistent leaf, then J_d.
+        order = np.lexsort((self.leaf_costs, ~self.leaf_consistent, self.leaf_violation_m_s,
                             -np.minimum(self.leaf_slack_m, 0.0)))
         return self.sequences[order[0]].copy(), "conflict"
 

@@ -36,6 +36,7 @@ from companion.control.nmpc_cost import PlanningProblem, horizon_offsets_s
 from companion.control.planners.base import Clock, Planner, PlanResult
 from companion.control.safety import (
     Constraints,
+    OwnPlan,
     PeerTrack,
     required_separation_m,
     turn_back_margin_m,
@@ -108,6 +109,7 @@ def build_constraints(
     fleet: FleetParams,
     planner: PlannerParams,
     wind_enu_m_s: Sequence[float] = (0.0, 0.0),
+    own_plan: OwnPlan | None = None,
 ) -> Constraints:
     """The airspace constraints of one UAV's problem (`companion.control.safety`)."""
     if len(other_ids) != len(other_tracks):
@@ -117,7 +119,8 @@ def build_constraints(
                        required_separation_m(airspace, planner, own_id, int(i)))
              for i, tr in zip(other_ids, other_tracks, strict=True)]
     return Constraints(airspace, altitude_m=altitude_m, peers=peers,
-                       margin_m=turn_back_margin_m(fleet, wind_enu_m_s))
+                       margin_m=turn_back_margin_m(fleet, wind_enu_m_s), own_plan=own_plan,
+                       replan_levels=planner.replan_levels)
 
 
 @dataclass(frozen=True, eq=False)
@@ -131,6 +134,8 @@ class PlanInputs:
     node order [this UAV, peers in ``peer_tracks`` order, ground vehicles]. With an
     ``airspace``, ``own_id`` and ``peer_ids`` (one per track; default: all with the right
     of way over us) set who gives way. ``wind_enu_m_s`` is the wind estimate.
+    ``own_plan`` is this UAV's latest shared plan, which a new one keeps consistent with
+    (`companion.control.safety`, "Plan consistency").
     """
 
     own_state_enu: np.ndarray  # (4,) x_m, y_m, psi_rad (ENU heading), omega_rad_s
@@ -151,6 +156,7 @@ class PlanInputs:
     airspace: Airspace | None = None
     own_id: int = 0
     wind_enu_m_s: Sequence[float] = (0.0, 0.0)
+    own_plan: OwnPlan | None = None
 
 
 def build_problem(inputs: PlanInputs) -> PlanningProblem:
@@ -172,7 +178,7 @@ def build_problem(inputs: PlanInputs) -> PlanningProblem:
         constraints = build_constraints(
             i.airspace, own_id=i.own_id, altitude_m=i.altitude_m, other_ids=ids,
             other_tracks=i.peer_tracks, fleet=i.fleet, planner=i.planner,
-            wind_enu_m_s=i.wind_enu_m_s)
+            wind_enu_m_s=i.wind_enu_m_s, own_plan=i.own_plan)
     wind = (float(i.wind_enu_m_s[0]), float(i.wind_enu_m_s[1]))
     return PlanningProblem(
         i.own_state_enu, i.previous_command_rad_s, fixed, is_uav, i.desired_weight,

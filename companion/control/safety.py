@@ -45,6 +45,25 @@ and its smallest slack are both >= 0. When no leaf is safe (a peer turns into us
 gust carried us over the margin), the least unsafe one is flown: the largest smallest
 separation slack (capped at 0, so that any separated sequence ties), then the smallest
 integrated area violation (so that a sequence that returns sooner wins), then J_d.
+
+Plan consistency. A peer keeps its separation from the track we shared with our latest
+plan, so that track must be the one we fly. A receding-horizon plan is free to change
+completely from one period to the next: with the link cost nearly flat between two
+turns, a UAV can alternate between a left and a right turn every period, so that the
+track its peers plan around is 60 m off 5 s ahead and 200 m off 10 s ahead, and two
+such UAVs can close on each other while each one's plan is separated from the other's
+previous one. So, with peers, a leaf is *consistent* when its command stays within
+``PlannerParams.replan_levels`` grid levels (one) of our latest shared plan's command
+at every time both cover (`consistent_leaves`; beyond that plan's last point its last
+command holds, as it does for the aircraft). It applies while some candidate comes
+within ``PlannerParams.replan_range_m`` (300 m) of the separation it owes a peer;
+farther, at a closing speed of 2 v, the two have 7 s or more of consistent plans
+before they could meet, and the link cost is left free. Consistency ranks below safety and above
+J_d: the planners choose among the safe consistent leaves; when none of those is
+safe, among the safe ones; when none is safe at all, it decides only between leaves
+that tie on separation slack and area violation. The latest plan's continuation
+(its commands shifted by one period) is always consistent, and a plan can still turn
+from one side to the other, one level per period.
 """
 
 from __future__ import annotations
@@ -60,6 +79,8 @@ from protocol.airspace import Airspace
 from protocol.params import FleetParams, PlannerParams
 
 __all__ = [
+    "OwnPlan",
+    "consistent_leaves",
     "PeerTrack",
     "EdgeChecks",
     "Constraints",
@@ -91,6 +112,47 @@ class PeerTrack:
     times_s: np.ndarray
     positions_m: np.ndarray
     required_m: float
+
+
+@dataclass(frozen=True)
+class OwnPlan:
+    """This UAV's latest shared plan: the horizon points ``times_s`` (N + 1,), UNIX, and
+    the commands ``commands_rad_s`` (N,) held between them (the last one beyond)."""
+
+    times_s: np.ndarray
+    commands_rad_s: np.ndarray
+
+    def __post_init__(self) -> None:
+        t = np.asarray(self.times_s, dtype=np.float64)
+        u = np.asarray(self.commands_rad_s, dtype=np.float64)
+        if t.ndim != 1 or u.ndim != 1 or len(t) != len(u) + 1 or len(u) < 1:
+            raise ValueError(f"OwnPlan: expected (N + 1,) times and (N,) commands, got "
+                             f"{t.shape} and {u.shape}")
+        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(u)) and np.all(np.diff(t) > 0)):
+            raise ValueError("OwnPlan: times must be finite and increasing, commands finite")
+        object.__setattr__(self, "times_s", t)
+        object.__setattr__(self, "commands_rad_s", u)
+
+
+def consistent_leaves(own: OwnPlan, times_s: np.ndarray, sequences: np.ndarray,
+                      step_rad_s: float, levels: int) -> np.ndarray:
+    """(L,) whether each leaf sequence (L, N) over the horizon points ``times_s`` (N + 1,)
+    keeps within ``levels`` grid levels of ``own``'s command wherever both hold one
+    (module docstring). Step k of a leaf, [t_k, t_{k+1}), meets every step of ``own``
+    that overlaps it, the last one extended to infinity."""
+    seq = np.asarray(sequences, dtype=np.int64)
+    t = np.asarray(times_s, dtype=np.float64)
+    old = np.rint(own.commands_rad_s / step_rad_s)
+    starts = own.times_s[:-1]
+    ends = np.append(own.times_s[1:-1], np.inf)
+    ok = np.ones(len(seq), dtype=np.bool_)
+    eps = 1e-6  # a shared boundary is no overlap
+    for k in range(seq.shape[1]):
+        meet = (starts < t[k + 1] - eps) & (ends > t[k] + eps)
+        if not meet.any():
+            continue
+        ok &= (seq[:, k] >= old[meet].max() - levels) & (seq[:, k] <= old[meet].min() + levels)
+    return ok
 
 
 @dataclass(frozen=True)
@@ -179,13 +241,17 @@ class Constraints:
     """
 
     def __init__(self, airspace: Airspace, *, margin_m: float, altitude_m: float,
-                 peers: Sequence[PeerTrack] = ()) -> None:
+                 peers: Sequence[PeerTrack] = (), own_plan: OwnPlan | None = None,
+                 replan_levels: int = -1) -> None:
         if not (math.isfinite(margin_m) and margin_m >= 0):
             raise ValueError(f"margin_m: must be finite and >= 0, got {margin_m!r}")
         self.airspace = airspace
         self.margin_m = float(margin_m)
         self.altitude_m = float(altitude_m)
         self.peers = tuple(peers)
+        # Consistency only matters to peers (module docstring).
+        self.own_plan = own_plan if self.peers and replan_levels >= 0 else None
+        self.replan_levels = int(replan_levels)
         keep = airspace.keep_in_m
         self._has_keep = keep is not None
         ring = np.asarray(keep if keep is not None else np.zeros((0, 2)), dtype=np.float64)

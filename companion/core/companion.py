@@ -46,6 +46,7 @@ from companion.comms.network import Obstructing
 from companion.control.command_grid import CommandGrid
 from companion.control.planners import Planner, make_planner
 from companion.control.planning import UavTrack, horizon_times_s
+from companion.control.safety import OwnPlan
 from companion.control.wind import WindEstimator
 from companion.core.admission import GroundAdmission
 from companion.core.commanding import Commanding, TickCommand
@@ -291,8 +292,21 @@ class CompanionCore:
             self.scenario, self.uav_id, own_state_enu=own, previous_command_rad_s=previous,
             altitude_m=float(t.pos_enu_m[2]), ground_enu_m=ground, peer_tracks=tracks,
             peer_ids=tuple(peers), plan_for_s=float(plan_for_s),
-            obstruction=self.obstruction, wind_enu_m_s=wind)
+            obstruction=self.obstruction, wind_enu_m_s=wind,
+            own_plan=self._shared_plan(plan_for_s) if obeyed else None)
         return PlanRequest(planner, inputs, float(now_s), prediction.vehicle_ids)
+
+    def _shared_plan(self, plan_for_s: float) -> OwnPlan | None:
+        """Our latest published plan while peers may still hold it (``peer_timeout_s``)
+        and it covers ``plan_for_s``: what the next plan keeps consistent with."""
+        latest = self.commanding.latest
+        if latest is None or latest.result is None or latest.plan is None:
+            return None
+        r = latest.result
+        if plan_for_s - latest.request.plan_for_s > self.policy.peer_timeout_s or \
+                r.times_s[-1] <= plan_for_s:
+            return None
+        return OwnPlan(r.times_s, r.commands_rad_s)
 
     def accept_plan(self, request: PlanRequest, outcome: PlanOutcome | BaseException,
                     now_s: float) -> PlanOutput:

@@ -54,3 +54,14 @@ def test_acceptance_missions_keep_the_airspace(scene, figures):
         outcomes.append(fly_mission(spec))
         _assert_safe(outcomes[-1])
     _record(figures, f"airspace.acceptance.{scene.replace('-', '_')}", outcomes)
+
+
+def test_crowded_layer_seed_9_keeps_its_separation(figures):
+    """Five UAVs in one layer, seed 9: two relays met head-on at 84 s while each one's
+    plan alternated between a left and a right turn every period, and closed to 14 m.
+    Plans kept consistent with the shared ones pass them separated."""
+    (spec,) = airspace_specs("crowded", [9], 120.0, True)
+    o = fly_mission(spec)
+    _assert_safe(o)
+    assert o.airspace["min_separation_m"] >= 50.0
+    _record(figures, "airspace.regression.crowded_9", [o])

@@ -614,3 +614,20 @@ def test_two_companions_plan_around_each_other():
                                    shared.times_s)
         np.testing.assert_allclose(request.inputs.peer_tracks[0].positions_m[:len(shared.times_s)],
                                    shared.positions_m)
+
+
+def test_each_plan_keeps_to_the_latest_published_one_while_peers_may_hold_it():
+    core = make_core()
+    ap = make_autopilot(core)
+    outs = run_loop(core, ap, 8)
+    latest = outs[-1].plan  # published, for tick 7
+    assert latest.status == "ok" and latest.payload is not None
+    t8 = T0 + 8 * core.period_s
+    request = core.prepare_plan(t8, t8 - 0.4)
+    own = request.inputs.own_plan
+    np.testing.assert_array_equal(own.times_s, latest.result.times_s)
+    np.testing.assert_array_equal(own.commands_rad_s, latest.result.commands_rad_s)
+    # Older than the peers' timeout, nobody holds it any more: nothing to keep to.
+    t_far = latest.request.plan_for_s + core.policy.peer_timeout_s + core.period_s
+    feed(core, ap, t_far - 0.4)
+    assert core.prepare_plan(t_far, t_far - 0.4).inputs.own_plan is None
