@@ -17,22 +17,24 @@ import sys
 
 from protocol.links.cli import Parser, add_verbosity, log_level, run_main, setup_logging
 
-# Subcommand modules, in the order --help lists them.
-SUBCOMMANDS: tuple[str, ...] = (
-    "sitl_sim.harness.evaluate",
-    "sitl_sim.harness.place",
-    "sitl_sim.harness.scenario_cmd",
-    "sitl_sim.harness.bench.cmd",
-    "sitl_sim.harness.run_cmd",
-    "sitl_sim.harness.fast_cmd",
-    "sitl_sim.harness.replay_cmd",
-    "sitl_sim.harness.router_cmd",
-    "sitl_sim.harness.experiment_cmd",
-    "sitl_sim.harness.safety_report",
+# Subcommands and their modules, in the order --help lists them.
+SUBCOMMANDS: tuple[tuple[str, str], ...] = (
+    ("evaluate", "sitl_sim.harness.evaluate"),
+    ("place", "sitl_sim.harness.place"),
+    ("scenario", "sitl_sim.harness.scenario_cmd"),
+    ("bench", "sitl_sim.harness.bench.cmd"),
+    ("run", "sitl_sim.harness.run_cmd"),
+    ("fast", "sitl_sim.harness.fast_cmd"),
+    ("replay", "sitl_sim.harness.replay_cmd"),
+    ("router", "sitl_sim.harness.router_cmd"),
+    ("experiment", "sitl_sim.harness.experiment_cmd"),
+    ("safety-report", "sitl_sim.harness.safety_report"),
 )
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The parser of every subcommand, or of ``command`` alone: then only its module is
+    imported (``relay-sim fast`` does not load the real-time harness)."""
     parser = Parser(
         prog="relay-sim",
         description=(
@@ -44,16 +46,28 @@ def build_parser() -> argparse.ArgumentParser:
     )
     add_verbosity(parser)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for module_name in SUBCOMMANDS:
+    for name, module_name in SUBCOMMANDS:
+        if command is not None and name != command:
+            continue
         module = importlib.import_module(module_name)
         p = module.add_parser(sub)
         p.set_defaults(_run=module.run)
     return parser
 
 
+def _command_of(argv: list[str]) -> str | None:
+    """The subcommand ``argv`` names (its first word that is no option), if it is one."""
+    names = {name for name, _ in SUBCOMMANDS}
+    for word in argv:
+        if not word.startswith("-"):
+            return word if word in names else None
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    words = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(_command_of(words))
+    args = parser.parse_args(words)
     setup_logging(log_level(args))
     if not getattr(args, "_run", None):
         parser.print_help()

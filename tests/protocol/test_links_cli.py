@@ -136,3 +136,17 @@ def test_every_console_script_is_built_on_the_shared_parser(module):
     for action in subs:  # relay-sim's subcommands
         for name, sub in action.choices.items():
             assert isinstance(sub, console.Parser) and sub.allow_abbrev is False, name
+
+
+def test_relay_sim_builds_only_the_subcommand_it_is_given():
+    cli = importlib.import_module("sitl_sim.harness.cli")
+    every = cli.build_parser()
+    (action,) = [a for a in every._actions if isinstance(a, argparse._SubParsersAction)]
+    # The name table matches what each module registers, in --help's order.
+    assert list(action.choices) == [name for name, _ in cli.SUBCOMMANDS]
+    for name, _ in cli.SUBCOMMANDS:
+        one = cli.build_parser(name)
+        (sub,) = [a for a in one._actions if isinstance(a, argparse._SubParsersAction)]
+        assert list(sub.choices) == [name]
+    assert cli._command_of(["-v", "fast", "--duration", "5"]) == "fast"
+    assert cli._command_of(["--help"]) is None and cli._command_of(["nope"]) is None

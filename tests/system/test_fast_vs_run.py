@@ -16,6 +16,8 @@ so the GA figure of one pair is printed, not asserted. Over 20 seeds (a slow tes
 means and medians of the two modes are asserted to agree within 15%.
 """
 
+import math
+
 import numpy as np
 import pytest
 
@@ -75,13 +77,17 @@ def test_loiter_mission_mean_mgmc_within_15_percent(scenario):
         fast.means()["mean_mgmc_ground_only"], rel=1e-9)
     # The aircraft fly the same circles (radius v / omega_max = 100 m), up to a tick of
     # difference in when the first command came (10 m of flight). The replay keeps the
-    # first command's phase within a control period, not whole periods of lateness (a
-    # loaded machine can hold a companion's first tick back): those shift the circle's
-    # centre by v per second of straight flight and its phase as much, and are measured
-    # from the run.
+    # first command's phase within a control period, not whole periods of lateness: when
+    # the companion's first tick after the boot sends no command yet (it comes tens of
+    # ms after the boot, on a loaded machine before the autopilot is heard), the aircraft
+    # flies a period on its own before the first command, which the fast replay cannot
+    # give it. Measured: 26-41 m apart by the end after a 0.50-0.54 s delay, at most
+    # 6 m after delays under 0.5 s. Those periods shift the circle's centre by v per
+    # second and its phase as much, and are measured from the run.
     uav1 = next(u for u in run.summary["uavs"] if u["id"] == 1)
-    late_s = max(0.0, uav1["first_command_s"] - run.summary["aircraft_start_s"]["1"]
-                 - run.summary["control_period_s"])
+    period_s = run.summary["control_period_s"]
+    delay_s = max(0.0, uav1["first_command_s"] - run.summary["aircraft_start_s"]["1"])
+    late_s = math.floor(delay_s / period_s + 1e-9) * period_s
     tolerance_m = 30.0 + 2.0 * scenario.fleet.speed_m_s * late_s
     for axis in ("x", "y"):
         run_c = _csv_column(run.out / "timeseries.csv", f"uav1_{axis}_m")
