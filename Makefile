@@ -15,11 +15,17 @@ $(STAMP): pyproject.toml
 
 venv: $(STAMP)
 
+# The editable install leaves the project's modules uncompiled; where bytecode is not
+# written (PYTHONDONTWRITEBYTECODE), every process would compile them again at start.
+BYTECODE := $(BIN)/python -m compileall -q companion protocol sitl_sim tests
+
 demo: $(STAMP)
+	$(BYTECODE)
 	$(BIN)/relay-sim run --out runs/demo
 
 test: $(STAMP)
 	$(BIN)/ruff check .
+	$(BYTECODE)
 	$(BIN)/python -m pytest -q --durations=40
 
 # docs/SAFETY.md: every test that records a figure for it (slow ones too) writes what it
