@@ -26,26 +26,25 @@ the same bits; tests/sitl_sim/test_traffic.py checks that across many routes and
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 from numba import njit
+
+from protocol.numba_cache import ensure_cache_dir
 
 __all__ = ["EPS_M", "drive", "warm_up"]
 
 EPS_M = 1e-6  # arc-length tolerance: "at" a vertex, a stop or the route's end
 
 
-def _compiled(fn):
-    """``fn`` compiled, its machine code cached beside the source or in the user's cache.
+# Before any kernel is defined: a read-only install still finds a cache for them.
+ensure_cache_dir(Path(__file__).resolve().parent)
 
-    Where numba finds no writable cache folder at all (a read-only install run by an
-    account without a home, which `companion.numba_cache` handles for the companion; a
-    stand-in for hardware may not import it), it compiles at every start instead.
-    """
-    try:
-        return njit(cache=True, nogil=True)(fn)
-    except RuntimeError:  # numba: "cannot cache function ...: no locator available"
-        return njit(nogil=True)(fn)
+
+def _compiled(fn):
+    """``fn`` compiled, its machine code cached (`protocol.numba_cache`)."""
+    return njit(cache=True, nogil=True)(fn)
 
 
 @_compiled

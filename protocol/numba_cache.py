@@ -6,8 +6,9 @@ folder beside the source (``__pycache__``), then in the user's cache folder
 (``$XDG_CACHE_HOME/numba``, ``~/.cache/numba``); when neither is writable, as in a
 read-only install run by an account without a home (a service, a container), it
 refuses to define a cached kernel at all: the import fails with "no locator
-available". `ensure_cache_dir`, run by ``companion/__init__.py`` before any kernel is
-defined, leaves numba's choice alone wherever numba has one, and otherwise points
+available". `ensure_cache_dir`, run before any kernel is defined by each package that
+has kernels (``companion/__init__.py``, ``sitl_sim/ground/drive.py``) with its own
+folder, leaves numba's choice alone wherever numba has one, and otherwise points
 ``NUMBA_CACHE_DIR`` at a private folder in the temporary directory
 (``relay-uav-numba-<uid>``, mode 0700, used only if this user owns it and nobody else
 may write it: a cache is machine code this process will run).
@@ -23,8 +24,6 @@ from collections.abc import Callable
 from pathlib import Path
 
 __all__ = ["ensure_cache_dir", "choose_cache_dir", "writable"]
-
-PACKAGE_DIR = Path(__file__).resolve().parent
 
 
 def writable(folder: Path) -> bool:
@@ -73,15 +72,16 @@ def choose_cache_dir(package_dir: Path, *, user_dir: Path,
     return temp_dir() or Path(tempfile.mkdtemp(prefix="relay-uav-numba-"))
 
 
-def ensure_cache_dir() -> None:
-    """Set NUMBA_CACHE_DIR where numba would find no cache folder (module docstring)."""
+def ensure_cache_dir(package_dir: Path) -> None:
+    """Set NUMBA_CACHE_DIR where numba would find no cache folder for the kernels of the
+    package in ``package_dir`` (module docstring)."""
     if os.environ.get("NUMBA_CACHE_DIR"):
         return
     try:
         user = _user_cache_dir()
     except RuntimeError:  # Path.home() without a home
         user = Path(tempfile.gettempdir()) / "nonexistent-home" / "numba"
-    folder = choose_cache_dir(PACKAGE_DIR, user_dir=user)
+    folder = choose_cache_dir(Path(package_dir), user_dir=user)
     if folder is None:
         return
     os.environ["NUMBA_CACHE_DIR"] = str(folder)
