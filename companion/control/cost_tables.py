@@ -31,9 +31,12 @@ over the safe leaves. `enforce` is what every planner's answer goes through: a s
 sequence passes, an unsafe one is replaced by the nearest safe one (fewest grid steps
 away, then the lowest J_d), and when no leaf is safe the least unsafe one is flown
 (largest separation slack, then smallest integrated area violation, then J_d).
-Near a peer, the leaves inconsistent with this UAV's latest shared plan
-(`companion.control.safety`, "Plan consistency") rank with the unsafe ones while a
-safe consistent leaf exists, and are passed over on a tie in the least unsafe choice.
+Near a peer, the safe leaves inconsistent with this UAV's latest shared plan
+(`companion.control.safety`, "Plan consistency") score J_e = A / 2 above the worst J_d
+while a safe consistent leaf exists, between the consistent and the unsafe ones; they
+are passed over on a tie in the least unsafe choice; a
+safe answer that is inconsistent is replaced by the nearest safe consistent leaf
+("realigned", not "substituted": no unsafe sequence was involved).
 """
 
 from __future__ import annotations
@@ -51,7 +54,7 @@ from companion.control.safety import consistent_leaves
 __all__ = ["SAFETY_STATES", "CostTerms", "CostTables"]
 
 # What `PlanningProblem.enforce` made of a planner's sequence.
-SAFETY_STATES = ("unconstrained", "ok", "substituted", "conflict")
+SAFETY_STATES = ("unconstrained", "ok", "realigned", "substituted", "conflict")
 
 # A shared ground track keeps a point every this many seconds (and the horizon points).
 _TRACK_SPACING_S = 1.0
@@ -166,8 +169,15 @@ class CostTables:
         penalised = self.worst_cost + self.planner.constraint_penalty  # Eq. 35
         self.infeasible_penalised_cost = max(penalised, math.nextafter(self.worst_cost,
                                                                        math.inf))
-        self._penalised_leaf = np.where(self.leaf_preferred, self.leaf_costs,
-                                        self.infeasible_penalised_cost)
+        # A safe leaf that strays from the shared plan ranks between the preferred ones
+        # and the unsafe ones, so that a search that meets no preferred leaf still
+        # returns a safe one: half of A above the worst J_d.
+        stray = max(self.worst_cost + 0.5 * self.planner.constraint_penalty,
+                    math.nextafter(self.worst_cost, math.inf))
+        self._penalised_leaf = np.where(
+            self.leaf_preferred, self.leaf_costs,
+            np.where(self.leaf_safe, min(stray, self.infeasible_penalised_cost),
+                     self.infeasible_penalised_cost))
 
     # -- queries ------------------------------------------------------------------
     def _levels(self, sequences: np.ndarray) -> np.ndarray:
@@ -226,7 +236,9 @@ class CostTables:
             safe = np.nonzero(self.leaf_preferred)[0]
             steps = np.abs(self.sequences[safe] - seq[None]).sum(axis=1)
             pick = safe[np.lexsort((self.leaf_costs[safe], steps))[0]]
-            return self.sequences[pick].copy(), "substituted"
+            # A safe answer only inconsistent with the shared plan is realigned.
+            kept_safe = leaf >= 0 and bool(self.leaf_safe[leaf])
+            return self.sequences[pick].copy(), "realigned" if kept_safe else "substituted"
         # Least unsafe: the largest separation slack, then the smallest area violation,
         # then a consistent leaf, then J_d.
         order = np.lexsort((self.leaf_costs, ~self.leaf_consistent, self.leaf_violation_m_s,

@@ -327,6 +327,8 @@ class CompanionCore:
                             result.separation_slack_m, result.area_margin_m)
         elif result.safety == "substituted":
             self.counters.plans_substituted += 1
+        elif result.safety == "realigned":
+            self.counters.plans_realigned += 1
         last_tick_s = self.commanding.last_tick_s
         if last_tick_s is not None and request.plan_for_s <= last_tick_s + 0.25 * self.period_s:
             self.counters.plans_late += 1

@@ -65,7 +65,8 @@ class Counters:
     plans_deadline: int = 0  # the planner stopped at its deadline
     plan_errors: int = 0
     plan_conflicts: int = 0  # no safe sequence: the least unsafe one was flown
-    plans_substituted: int = 0  # the answer was unsafe (or inconsistent): the nearest safe one
+    plans_substituted: int = 0  # the planner's answer was unsafe: the nearest safe one
+    plans_realigned: int = 0  # a safe answer off the shared plan: the nearest consistent one
     mode_requests: int = 0
     stream_requests: int = 0
     setpoints_streamed: int = 0  # px4: setpoints between ticks

@@ -209,3 +209,39 @@ def test_consistency_applies_only_within_replan_range_of_a_peer():
         near = prob.leaf_slack_m.min() < PLANNER.replan_range_m
         assert near == (x_m == 600.0)
         assert prob.leaf_consistent.all() == (not near)
+
+
+def test_a_safe_answer_off_the_shared_plan_is_realigned_an_unsafe_one_substituted():
+    rng = np.random.default_rng(21)
+    for _ in range(30):
+        prob = build_problem(_inputs(rng, own_plan=_old_plan(rng)))
+        good = prob.leaf_safe & prob.leaf_consistent
+        stray = np.nonzero(prob.leaf_safe & ~prob.leaf_consistent)[0]
+        unsafe = np.nonzero(~prob.leaf_safe)[0]
+        if not good.any() or not stray.size or not unsafe.size:
+            continue
+        for leaves, state in ((stray, "realigned"), (unsafe, "substituted")):
+            seq, got = prob.enforce(prob.sequences[leaves[0]])
+            assert got == state
+            leaf = prob.leaf_index(seq)[0]
+            assert good[leaf]
+        return
+    pytest.fail("no scene with safe consistent, safe stray and unsafe leaves")
+
+
+def test_penalised_costs_rank_consistent_then_stray_safe_then_unsafe():
+    rng = np.random.default_rng(21)
+    seen = 0
+    for _ in range(30):
+        prob = build_problem(_inputs(rng, own_plan=_old_plan(rng)))
+        cost = prob.penalised_cost(prob.sequences)
+        good = prob.leaf_safe & prob.leaf_consistent
+        stray = prob.leaf_safe & ~prob.leaf_consistent
+        if not (good.any() and stray.any() and (~prob.leaf_safe).any()):
+            continue
+        seen += 1
+        np.testing.assert_array_equal(cost[good], prob.leaf_costs[good])  # J_d itself
+        assert cost[good].max() < cost[stray].min()
+        assert cost[stray].max() < cost[~prob.leaf_safe].min()
+        assert cost[~prob.leaf_safe].min() == prob.infeasible_penalised_cost
+    assert seen >= 2

@@ -13,7 +13,8 @@ and why it stopped:
 
 Every answer goes through `PlanningProblem.enforce` in `make_result`: with an airspace
 (issue 11) an unsafe sequence is never flown while a safe one exists, whatever the
-planner (``safety``: "ok", "substituted" or "conflict"; "unconstrained" without one).
+planner (``safety``: "ok", "realigned", "substituted" or "conflict"; "unconstrained"
+without one).
 The result also carries the sequence's ground track, sampled about every second, which
 is what the UAV shares with its peers.
 
