@@ -69,7 +69,7 @@ def test_without_a_socket_nothing_is_sent_and_a_dead_socket_is_counted(tmp_path)
 
 
 @pytest.mark.system
-@pytest.mark.timeout(120)
+@pytest.mark.timeout(300)
 def test_relay_companion_notifies_ready_pings_the_watchdog_and_stops_when_its_planner_hangs(
         tmp_path):
     path = tmp_path / "notify.sock"
@@ -84,7 +84,10 @@ def test_relay_companion_notifies_ready_pings_the_watchdog_and_stops_when_its_pl
         ap = sitl(tmp_path, scenario, [f"udpout:127.0.0.1:{port}"])
         got: list[tuple[float, str]] = []
         try:
-            end = time.monotonic() + 60.0
+            # READY waits for the planner's warm-up, which compiles the kernels when
+            # numba's cache is cold (a fresh clone: this test took 62 s there, READY then
+            # coming some 45 s in; under load it did not come within 60 s).
+            end = time.monotonic() + 180.0
             while time.monotonic() < end and comp.alive():
                 try:
                     got.append((time.monotonic(), s.recv(4096).decode()))
