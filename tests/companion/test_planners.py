@@ -20,6 +20,7 @@ from companion.control.planners.ga import (
     _breed,
     _crossover_draws,
     _generation,
+    _generation_draws,
     _mutation_draws,
     _pairwise_sum,
     _roulette_draws,
@@ -187,6 +188,21 @@ def test_breed_is_roulette_crossover_and_mutation(m, n, prob, b, prev, seed):
     got = _breed(pop, wheel(cost, b), mu, x, y, c, hit, a, prev)
     assert np.array_equal(got, want)
     assert rng.bit_generator.state == ref_rng.bit_generator.state  # the same draws
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(2, 40), st.integers(1, 9), st.sampled_from([0.0, 0.17, 0.5, 1.0]),
+       st.integers(0, 2**32 - 1))
+def test_the_compiled_draws_are_numpys_bit_for_bit(m, n, prob, seed):
+    rng, ref_rng = np.random.default_rng(seed), np.random.default_rng(seed)
+    for _ in range(3):  # and the generator is left where numpy leaves it
+        got = _generation_draws(rng, m, n, prob)
+        want = (_roulette_draws(m, ref_rng), *_crossover_draws(m, n, ref_rng),
+                *_mutation_draws(m, n, prob, ref_rng))
+        for g, w in zip(got, want, strict=True):
+            assert g.dtype == w.dtype and g.shape == w.shape
+            assert np.array_equal(g, w)
+    assert rng.bit_generator.state == ref_rng.bit_generator.state
 
 
 def test_pairwise_sum_is_numpys_sum_bit_for_bit():

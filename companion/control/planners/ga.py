@@ -32,9 +32,10 @@ All randomness comes from the one np.random.Generator passed in, in a fixed orde
 so one seed gives one result, bit for bit.
 
 `roulette`, `crossover` and `mutate` are the operators as numpy functions. The
-planner draws the same random numbers in the same order and hands them to
-`_generation`, one compiled call that builds the wheel (`_wheel_kernel`, numpy's
-arithmetic in numpy's order, its pairwise sum included), breeds the generation
+planner draws the same random numbers in the same order (`_generation_draws`, one
+compiled call) and hands them to `_generation`, one compiled call that builds the
+wheel (`_wheel_kernel`, numpy's arithmetic in numpy's order, its pairwise sum
+included), breeds the generation
 (`_breed`: selection, crossover and mutation), puts the elite in and looks up the
 children's penalised costs (`PlanningProblem.penalty_tables`): on 15 x 5 arrays,
 numpy's per-call overhead would be most of a generation's cost. The tests check that
@@ -107,6 +108,25 @@ def _mutation_draws(m: int, n: int, prob: float, rng: np.random.Generator
     hit = rng.random(size=(m, n)) < prob
     a = MOVES[rng.integers(0, 3, size=(m, n))]
     return hit, a
+
+
+@njit(cache=True, nogil=True)
+def _generation_draws(rng, m, n, prob):
+    """The three operators' draws of one generation in one compiled call:
+    `_roulette_draws`, `_crossover_draws` then `_mutation_draws`, on the same generator in
+    the same order. numba's Generator methods run numpy's algorithms on the generator's
+    own bit stream, so the values and the state left behind are numpy's, bit for bit
+    (tests/companion/test_planners.py); this saves six numpy calls per generation."""
+    mu = rng.uniform(0.0, 100.0, m)
+    x = rng.integers(0, m, m)
+    y = (x + rng.integers(1, m, m)) % m
+    if n >= 2:
+        c = rng.integers(1, n, m)
+    else:
+        c = np.full(m, n, dtype=np.int64)
+    hit = rng.random((m, n)) < prob
+    a = rng.integers(0, 3, (m, n)) - 1  # MOVES[k] = k - 1
+    return mu, x, y, c, hit, a
 
 
 def roulette(penalised_cost: np.ndarray, b: float, rng: np.random.Generator) -> np.ndarray:
@@ -335,9 +355,7 @@ class GaPlanner(Planner):
             prob = p.final_mutation_prob if final else p.mutation_prob
             # roulette (Eqs. 34, 38-41), crossover and mutate (Eq. 42): their draws in
             # their order, then the generation they breed and its costs.
-            mu = _roulette_draws(m, rng)
-            x, y, c = _crossover_draws(m, problem.n_steps, rng)
-            hit, a = _mutation_draws(m, problem.n_steps, prob, rng)
+            mu, x, y, c, hit, a = _generation_draws(rng, m, problem.n_steps, float(prob))
             if tables is not None:
                 pop, cost, i = _generation(pop, cost, float(b), mu, x, y, c, hit, a, prev,
                                            best, bool(p.elitism), *tables)
