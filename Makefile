@@ -23,10 +23,21 @@ demo: $(STAMP)
 	$(BYTECODE)
 	$(BIN)/relay-sim run --out runs/demo
 
+# numba compiles each kernel once into its cache (about a minute for a mission's kernels),
+# and every later process loads it. A short fast-time mission fills the cache in one
+# process first, so that the tests' processes (and both workers) do not each compile the
+# same kernels at the same time.
+WARM_UP = $(BIN)/relay-sim fast --duration 5 --no-plots --quiet --out $(VENV)/warm-up
+
+# The tests off the real clock run on two workers (whole files per worker, so a module's
+# fixtures run once); then the real-clock ones (the `system` mark, tests/conftest.py) run
+# one at a time, so no other test's load shifts their cadences and deadlines.
 test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BYTECODE)
-	$(BIN)/python -m pytest -q --durations=40
+	$(WARM_UP)
+	$(BIN)/python -m pytest -q --durations=25 -n 2 --dist loadfile -m "not slow and not system"
+	$(BIN)/python -m pytest -q --durations=25 -m "system and not slow"
 
 # docs/SAFETY.md: every test that records a figure for it (slow ones too) writes what it
 # measured into docs/safety/figures.json, then relay-sim safety-report renders the document

@@ -1,4 +1,15 @@
-"""The ``figures`` fixture: tests record what they measured, for docs/SAFETY.md.
+"""The ``figures`` fixture, and which tests run on the real clock.
+
+Real-clock tests carry the ``system`` mark: every test under tests/hardening,
+tests/integration, tests/system and tests/companion/daemon (they start real processes,
+open real sockets and sessions, and check cadences and deadlines), and the few tests
+elsewhere that open real Zenoh sessions or time real processes, marked in their
+modules. A test that only waits for a process's output, with a generous timeout, may
+run off it (the Dask executors, the CLI runs).
+`make test` runs the other tests on two workers first, then these one at a time, so
+that no other test's load shifts their timing.
+
+The ``figures`` fixture: tests record what they measured, for docs/SAFETY.md.
 
 ``figures(name, value)`` records one measured figure under a dotted name (checked at
 once, so a bad record fails its test in every run). With ``--figures FILE`` the run
@@ -26,6 +37,18 @@ def pytest_addoption(parser: pytest.Parser) -> None:
 
 def pytest_configure(config: pytest.Config) -> None:
     config.stash[_RECORDED] = {}
+
+
+_TESTS = Path(__file__).resolve().parent
+_REAL_CLOCK_DIRS = tuple(_TESTS / d for d in ("hardening", "integration", "system",
+                                              "companion/daemon"))
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    for item in items:
+        path = Path(item.path).resolve()
+        if any(path.is_relative_to(d) for d in _REAL_CLOCK_DIRS):
+            item.add_marker(pytest.mark.system)
 
 
 class Figures:

@@ -13,6 +13,9 @@ from protocol import keys
 from protocol.links.bus import BusError, InMemoryNetwork, ZenohBus
 from protocol.links.zenoh_config import zenoh_config
 
+# Real Zenoh sessions (tests/conftest.py: real-clock tests run one at a time).
+pytestmark = pytest.mark.system
+
 
 def free_port() -> int:
     with socket.socket() as s:

@@ -22,6 +22,9 @@ from tests.processes import free_port
 from tests.scene_reader import watch
 from tests.system import RELAY_SIM
 
+# A real relay-sim and a WebSocket client (tests/conftest.py).
+pytestmark = pytest.mark.system
+
 MISSION_S = 6.0
 PERIOD_S = 0.5
 

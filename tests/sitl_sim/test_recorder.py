@@ -337,6 +337,7 @@ def _wait(pred, timeout_s=5.0):
         time.sleep(0.02)
 
 
+@pytest.mark.system  # real Zenoh / UDP on the real clock (tests/conftest.py)
 def test_truth_follower_assembles_epochs(zenoh_pair):
     from protocol import keys
     from sitl_sim.harness.live import TruthFollower
@@ -366,6 +367,7 @@ def test_truth_follower_assembles_epochs(zenoh_pair):
     follower.close()
 
 
+@pytest.mark.system  # real Zenoh / UDP on the real clock (tests/conftest.py)
 def test_aircraft_listener_positions_modes_and_boot(tmp_path):
     from protocol.mavlink_commands import PlaneMode, mavlink2, set_mode
     from protocol.scenario import load_scenario
