@@ -35,12 +35,12 @@ so one seed gives one result, bit for bit.
 planner draws the same random numbers in the same order (`_generation_draws`, one
 compiled call) and hands them to `_generation`, one compiled call that builds the
 wheel (`_wheel_kernel`, numpy's arithmetic in numpy's order, its pairwise sum
-included), breeds the generation
-(`_breed`: selection, crossover and mutation), puts the elite in and looks up the
-children's penalised costs (`PlanningProblem.penalty_tables`): on 15 x 5 arrays,
-numpy's per-call overhead would be most of a generation's cost. The tests check that
-it breeds exactly the children of the three operators, and that its wheel and costs
-are those of `wheel` and `PlanningProblem.penalised_cost`, bit for bit.
+included), breeds the generation (`_breed`: selection, crossover and mutation), puts
+the elite in and looks up the children's penalised costs
+(`PlanningProblem.penalty_tables`): on 15 x 5 arrays, numpy's per-call overhead would
+be most of a generation's cost. The tests check that it breeds exactly the children
+of the three operators, and that its wheel and costs are those of `wheel` and
+`PlanningProblem.penalised_cost`, bit for bit.
 """
 
 from __future__ import annotations
