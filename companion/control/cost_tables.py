@@ -34,9 +34,9 @@ away, then the lowest J_d), and when no leaf is safe the least unsafe one is flo
 Near a peer, the safe leaves inconsistent with this UAV's latest shared plan
 (`companion.control.safety`, "Plan consistency") score J_e = A / 2 above the worst J_d
 while a safe consistent leaf exists, between the consistent and the unsafe ones; they
-are passed over on a tie in the least unsafe choice; a
-safe answer that is inconsistent is replaced by the nearest safe consistent leaf
-("realigned", not "substituted": no unsafe sequence was involved).
+are passed over on a tie in the least unsafe choice; a safe answer that is
+inconsistent is replaced by the nearest safe consistent leaf ("realigned", not
+"substituted": no unsafe sequence was involved).
 """
 
 from __future__ import annotations
