@@ -24,6 +24,7 @@ from companion.control.planners.ga import (
     _mutation_draws,
     _pairwise_sum,
     _roulette_draws,
+    _search_draws,
     _wheel_kernel,
     crossover,
     mutate,
@@ -202,6 +203,22 @@ def test_the_compiled_draws_are_numpys_bit_for_bit(m, n, prob, seed):
         for g, w in zip(got, want, strict=True):
             assert g.dtype == w.dtype and g.shape == w.shape
             assert np.array_equal(g, w)
+    assert rng.bit_generator.state == ref_rng.bit_generator.state
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.integers(2, 30), st.integers(1, 8), st.lists(st.sampled_from([0.0, 0.17, 0.5, 1.0]),
+                                                       max_size=15),
+       st.integers(0, 2**32 - 1))
+def test_a_searchs_draws_are_its_generations_draws_in_turn(m, n, probs, seed):
+    rng, ref_rng = np.random.default_rng(seed), np.random.default_rng(seed)
+    got = _search_draws(rng, m, n, np.array(probs, dtype=np.float64))
+    for g, prob in enumerate(probs):
+        want = _generation_draws(ref_rng, m, n, prob)
+        for all_g, w in zip(got, want, strict=True):
+            assert all_g.dtype == w.dtype and all_g[g].shape == w.shape
+            assert np.array_equal(all_g[g], w)
+    assert all(len(d) == len(probs) for d in got)
     assert rng.bit_generator.state == ref_rng.bit_generator.state
 
 

@@ -32,11 +32,11 @@ All randomness comes from the one np.random.Generator passed in, in a fixed orde
 so one seed gives one result, bit for bit.
 
 `roulette`, `crossover` and `mutate` are the operators as numpy functions. The
-planner draws the same random numbers in the same order (`_generation_draws`, one
-compiled call) and hands them to `_generation`, one compiled call that builds the
-wheel (`_wheel_kernel`, numpy's arithmetic in numpy's order, its pairwise sum
-included), breeds the generation (`_breed`: selection, crossover and mutation), puts
-the elite in and looks up the children's penalised costs
+planner draws the same random numbers in the same order (`_generation_draws`; every
+generation's in one compiled call, `_search_draws`) and hands them to `_generation`,
+one compiled call that builds the wheel (`_wheel_kernel`, numpy's arithmetic in numpy's
+order, its pairwise sum included), breeds the generation (`_breed`: selection,
+crossover and mutation), puts the elite in and looks up the children's penalised costs
 (`PlanningProblem.penalty_tables`): on 15 x 5 arrays, numpy's per-call overhead would
 be most of a generation's cost. The tests check that it breeds exactly the children
 of the three operators, and that its wheel and costs are those of `wheel` and
@@ -126,6 +126,24 @@ def _generation_draws(rng, m, n, prob):
         c = np.full(m, n, dtype=np.int64)
     hit = rng.random((m, n)) < prob
     a = rng.integers(0, 3, (m, n)) - 1  # MOVES[k] = k - 1
+    return mu, x, y, c, hit, a
+
+
+@njit(cache=True, nogil=True)
+def _search_draws(rng, m, n, probs):
+    """`_generation_draws` of every generation of a search in turn, generation g + 1
+    with mutation probability probs[g], stacked on a first axis: the same draws in the
+    same order, in one call (each call's unboxing of the Generator alone costs about as
+    much as a generation's draws)."""
+    g_n = probs.shape[0]
+    mu = np.empty((g_n, m))
+    x = np.empty((g_n, m), dtype=np.int64)
+    y = np.empty((g_n, m), dtype=np.int64)
+    c = np.empty((g_n, m), dtype=np.int64)
+    hit = np.empty((g_n, m, n), dtype=np.bool_)
+    a = np.empty((g_n, m, n), dtype=np.int64)
+    for g in range(g_n):
+        mu[g], x[g], y[g], c[g], hit[g], a[g] = _generation_draws(rng, m, n, probs[g])
     return mu, x, y, c, hit, a
 
 
@@ -347,15 +365,17 @@ class GaPlanner(Planner):
         i = int(np.argmin(cost))
         best, best_cost = pop[i].copy(), float(cost[i])
         stop = "generations"
+        # roulette (Eqs. 34, 38-41), crossover and mutate (Eq. 42): the draws of every
+        # generation, in their order, up front; so a search the deadline stops leaves
+        # the generator where a whole search leaves it.
+        probs = np.array([p.final_mutation_prob if g >= n_g - p.final_generations
+                          else p.mutation_prob for g in range(1, n_g)], dtype=np.float64)
+        draws = _search_draws(rng, m, problem.n_steps, probs)
         for g in range(1, n_g):
             if budget.expired():
                 stop = "deadline"
                 break
-            final = g >= n_g - p.final_generations
-            prob = p.final_mutation_prob if final else p.mutation_prob
-            # roulette (Eqs. 34, 38-41), crossover and mutate (Eq. 42): their draws in
-            # their order, then the generation they breed and its costs.
-            mu, x, y, c, hit, a = _generation_draws(rng, m, problem.n_steps, float(prob))
+            mu, x, y, c, hit, a = (d[g - 1] for d in draws)
             if tables is not None:
                 pop, cost, i = _generation(pop, cost, float(b), mu, x, y, c, hit, a, prev,
                                            best, bool(p.elitism), *tables)
