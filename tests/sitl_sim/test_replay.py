@@ -148,8 +148,9 @@ def test_plans_cut_by_their_deadline_are_named_and_the_rest_reproduced(tmp_path)
             assert "cut by its deadline" in p.reason
             assert p.replayed["evaluations"] > p.recorded["evaluations"]
     assert {t.status for t in result.ticks} <= {"identical", "cut"}
-    # The generator was behind only after a cut plan, and set back to the record's.
-    assert result.rng_resynced and all(r["after"] == "cut" for r in result.rng_resynced)
+    # A cut GA plan had made every generation's draws before its first generation
+    # (companion.control.planners.ga), so the generator is never behind the record's.
+    assert result.rng_resynced == []
     assert result.exact and not result.counter_mismatches and not result.frame_mismatches
 
 
