@@ -386,8 +386,8 @@ class Replay:
             check.reason = self._why(check)
             use = self._known(request, recorded)
         # Should the generator be behind or ahead of the record's after a plan cut short
-        # or followed from the record (the GA's is not: it draws every generation's
-        # numbers before its first), the next plan's check sets it back.
+        # or followed from the record (the GA's is not when its generations fit in one
+        # block of draws, ga._DRAW_BLOCK), the next plan's check sets it back.
         self._after = "cut" if check.cut else ("followed" if check.status != "identical"
                                                 else None)
         if self.alternative is not None and not isinstance(own, BaseException) and \

@@ -363,6 +363,34 @@ def test_mutation_rate_is_per_gene():
         assert np.mean(out != pop, axis=0) == pytest.approx([prob] * 5, abs=0.015)
 
 
+def test_an_anytime_ga_draws_block_by_block_and_a_cut_leaves_the_generator_as_a_full_run(
+        monkeypatch):
+    import companion.control.planners.ga as ga
+
+    blocks = []
+    real = ga._search_draws
+    monkeypatch.setattr(ga, "_search_draws", lambda rng, m, n, probs: (
+        blocks.append(len(probs)), real(rng, m, n, probs))[1])
+    # A generation count only the deadline ends: the draws come a block at a time.
+    anytime, _ = scene_problem(32, PlannerParams(generations=10**9))
+    res = GaPlanner().plan(anytime, np.random.default_rng(0), budget_s=100.0,
+                           clock=StepClock(1.0))
+    assert res.stop_reason == "deadline" and 32 < (res.evaluations // 15) - 1 < 100
+    assert blocks and set(blocks) == {ga._DRAW_BLOCK}
+    # The paper's 15 generations are one block: cut anywhere, the generator is left where
+    # the whole search leaves it.
+    prob, _ = scene_problem(33)
+    blocks.clear()
+    full_rng = np.random.default_rng(1)
+    GaPlanner().plan(prob, full_rng)
+    assert blocks == [14]
+    for budget_s in (0.0, 1.0, 6.5):
+        cut_rng = np.random.default_rng(1)
+        cut = GaPlanner().plan(prob, cut_rng, budget_s=budget_s, clock=StepClock(1.0))
+        assert cut.stop_reason == "deadline"
+        assert cut_rng.bit_generator.state == full_rng.bit_generator.state
+
+
 def test_budget_stops_ga_and_exhaustive_with_best_so_far():
     prob, _ = scene_problem(31)
     clock = StepClock(1.0)

@@ -148,8 +148,8 @@ def test_plans_cut_by_their_deadline_are_named_and_the_rest_reproduced(tmp_path)
             assert "cut by its deadline" in p.reason
             assert p.replayed["evaluations"] > p.recorded["evaluations"]
     assert {t.status for t in result.ticks} <= {"identical", "cut"}
-    # A cut GA plan had made every generation's draws before its first generation
-    # (companion.control.planners.ga), so the generator is never behind the record's.
+    # A cut GA plan of 15 generations had made all its draws in one block before its
+    # first generation (companion.control.planners.ga), so the generator is never behind.
     assert result.rng_resynced == []
     assert result.exact and not result.counter_mismatches and not result.frame_mismatches
 

@@ -32,8 +32,8 @@ All randomness comes from the one np.random.Generator passed in, in a fixed orde
 so one seed gives one result, bit for bit.
 
 `roulette`, `crossover` and `mutate` are the operators as numpy functions. The
-planner draws the same random numbers in the same order (`_generation_draws`; every
-generation's in one compiled call, `_search_draws`) and hands them to `_generation`,
+planner draws the same random numbers in the same order (`_generation_draws`; up to
+32 generations' in one compiled call, `_search_draws`) and hands them to `_generation`,
 one compiled call that builds the wheel (`_wheel_kernel`, numpy's arithmetic in numpy's
 order, its pairwise sum included), breeds the generation (`_breed`: selection,
 crossover and mutation), puts the elite in and looks up the children's penalised costs
@@ -66,6 +66,11 @@ from protocol.params import PlannerParams
 __all__ = ["GaPlanner", "selection_percentages", "wheel", "roulette", "crossover", "mutate"]
 
 log = logging.getLogger(__name__)
+
+# Generations whose draws `GaPlanner.search` makes in one compiled call: the paper's 15
+# generations take one call, and an anytime search (a generation count only its
+# deadline ends) still starts at once and holds little memory.
+_DRAW_BLOCK = 32
 
 
 def selection_percentages(penalised_cost: np.ndarray, b: float) -> np.ndarray:
@@ -365,17 +370,22 @@ class GaPlanner(Planner):
         i = int(np.argmin(cost))
         best, best_cost = pop[i].copy(), float(cost[i])
         stop = "generations"
-        # roulette (Eqs. 34, 38-41), crossover and mutate (Eq. 42): the draws of every
-        # generation, in their order, up front; so a search the deadline stops leaves
-        # the generator where a whole search leaves it.
-        probs = np.array([p.final_mutation_prob if g >= n_g - p.final_generations
-                          else p.mutation_prob for g in range(1, n_g)], dtype=np.float64)
-        draws = _search_draws(rng, m, problem.n_steps, probs)
+        drawn, drawn_from = None, 1
         for g in range(1, n_g):
+            if drawn is None or g - drawn_from == len(drawn[0]):
+                # roulette (Eqs. 34, 38-41), crossover and mutate (Eq. 42): the draws of
+                # the next _DRAW_BLOCK generations, in their order, in one call, before
+                # the deadline is asked: a search cut within a block has made as many
+                # draws as one that runs it to its end.
+                drawn_from = g
+                probs = np.array([p.final_mutation_prob if h >= n_g - p.final_generations
+                                  else p.mutation_prob
+                                  for h in range(g, min(n_g, g + _DRAW_BLOCK))])
+                drawn = _search_draws(rng, m, problem.n_steps, probs)
             if budget.expired():
                 stop = "deadline"
                 break
-            mu, x, y, c, hit, a = (d[g - 1] for d in draws)
+            mu, x, y, c, hit, a = (d[g - drawn_from] for d in drawn)
             if tables is not None:
                 pop, cost, i = _generation(pop, cost, float(b), mu, x, y, c, hit, a, prev,
                                            best, bool(p.elitism), *tables)
