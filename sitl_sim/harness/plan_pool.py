@@ -11,8 +11,13 @@ run solve theirs, each on its companion's worker thread.
 until `settle`, which waits for every plan of the period and completes their futures
 in submission order. The world then collects them in UAV order, so what each
 companion accepts and publishes, and when, does not depend on which thread finished
-first: a seeded mission gives the same records with one thread or several. The kernels
-the planner spends its time in are compiled ``nogil``, so two threads use two cores.
+first: a seeded mission gives the same records with one thread or several. The
+planner's compiled kernels are ``nogil``, so two threads overlap while one of them is in
+a kernel; but about half of a plan is numpy glue that holds the GIL, and the rest of
+the period (ticks, aircraft, fixes) holds it too. Measured on the 2-core reference
+machine: the default mission's captured plans on two threads take 0.83-0.97 of their
+time on one, and a whole `relay-sim fast --duration 120 --no-plots` 7.47 s against
+7.65 s (medians of 5, interleaved), for 5 % more CPU time.
 
 A tick's report (every ``diag_every_ticks``) now comes before its plan is collected,
 as the daemon's does while its worker thread plans.
