@@ -136,10 +136,10 @@ def _generation_draws(rng, m, n, prob):
 
 @njit(cache=True, nogil=True)
 def _search_draws(rng, m, n, probs):
-    """`_generation_draws` of every generation of a search in turn, generation g + 1
-    with mutation probability probs[g], stacked on a first axis: the same draws in the
-    same order, in one call (each call's unboxing of the Generator alone costs about as
-    much as a generation's draws)."""
+    """`_generation_draws` of len(probs) consecutive generations in turn, the i-th with
+    mutation probability probs[i], stacked on a first axis: the same draws in the same
+    order, in one call (each call's unboxing of the Generator alone costs about as much
+    as a generation's draws)."""
     g_n = probs.shape[0]
     mu = np.empty((g_n, m))
     x = np.empty((g_n, m), dtype=np.int64)
