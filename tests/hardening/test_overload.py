@@ -6,9 +6,11 @@
   of |period - 0.5 s| within 50 ms, no missed tick, every tick commands a fresh plan)
   while the anytime planner degrades. The scenario sets the GA's generation count so
   high that only the deadline stops it (the paper's 15 generations take a few ms here
-  and would never feel the load), so the CPU the planner gets shows in its evaluation
-  count: lower under load than in the unloaded seconds before, every plan stopped by
-  "deadline".
+  and would never feel the load): every loaded plan must stop by "deadline" and still
+  be commanded. The CPU the planner gets shows in its evaluation count, unloaded and
+  loaded; the test prints and records both but does not compare them, because on a
+  shared host the unloaded count is itself a timing and swings by more than the load
+  takes away (a CI run saw 247,080-362,535 within six unloaded seconds).
 * 10 (CI) or 100 (slow) start/stop cycles of relay-companion against one relay-sitl:
   start, wait for its first command, SIGINT; it must exit 0 within 2 s every time.
 """
@@ -48,8 +50,8 @@ _TICK = r"tick \d+: u=\S+ rad/s \((\w+)\).* plan (\d+) ms \((\w+), (\d+) evaluat
 
 
 def _busy_cores(tmp_path, loaded_s: float, figures=None) -> None:
-    """Both cores spun for ``loaded_s`` after a baseline: cadence held, planner degraded
-    (figures recorded if ``figures`` is given)."""
+    """Both cores spun for ``loaded_s`` after a baseline: cadence held, every plan cut by
+    its deadline (figures recorded if ``figures`` is given)."""
     scenario = write_scenario(tmp_path, planner={"generations": 1_000_000})
     port = free_port()
     relay = Relay(port)
@@ -108,7 +110,6 @@ def _busy_cores(tmp_path, loaded_s: float, figures=None) -> None:
     assert {why for _, why, _ in loaded} == {"deadline"}
     assert all(int(m.group(1)) == 3 for t, m in log_lines(comp.log(), r"tracks (\d+),")
                if t_a <= t < t_b)  # it planned for the three ground vehicles throughout
-    assert np.median([e for *_, e in loaded]) < 0.8 * np.median(base)
     if figures is None:
         return
     for name, value in (("loaded_s", t_b - t_a), ("commands", int(cmds.size)),
