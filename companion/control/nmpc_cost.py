@@ -24,9 +24,11 @@ evaluates every node once, when it is built:
 1. the aircraft model (Eq. 18, `companion.control.fixed_wing`) is advanced level by level;
 2. every link that involves a tree node, and every link among the fixed nodes at
    every t_k, goes into ONE batched obstruction call (l_b of Eq. 6);
-3. W_t (Eq. 8) of every node's network is assembled from the fixed block of its
-   depth plus the node's own row and column, and ONE batched tree + metrics call
-   (`companion.comms.metrics.tree_metrics`) scores them all (Eqs. 9-16);
+3. W_t (Eq. 8) of every node's network is the fixed block of its depth plus the
+   node's own row and column, and ONE batched tree + metrics call scores them all
+   (Eqs. 9-16): `companion.comms.star_metrics`, which grows each node's tree from its
+   depth's fixed tree and gives the trees `companion.comms.metrics.tree_metrics` would
+   give for the assembled matrices, to the bit;
 4. a pass down the tree sums Eq. 31 along every path and adds Eq. 30 at the leaves
    (`companion.control.cost_tables`, the base class that also answers every query).
 
@@ -60,6 +62,7 @@ from companion.comms.radio import (
     undirected_weights,
     weight_matrix,
 )
+from companion.comms.star_metrics import star_tree_metrics
 from companion.control.candidate_tree import build_tree, tree_bound
 from companion.control.command_grid import CommandGrid
 from companion.control.cost_tables import CostTables
@@ -82,9 +85,6 @@ MAX_TREE_NODES = 300_000
 # 5-200 vehicles and 0-3,000 buildings is in sitl_sim/harness/bench/pruning.py.
 _PRUNE_MIN_WORK = 1200.0
 _PRUNE_NEIGHBOURS = 8
-# Graphs per tree + metrics call are capped so that the (K, n, n) weight batch stays
-# under this many float64 entries (64 MB).
-_MAX_BATCH_ENTRIES = 8_000_000
 
 
 def _tree_bottlenecks(order: np.ndarray, parent: np.ndarray, edge_w: np.ndarray) -> np.ndarray:
@@ -280,8 +280,7 @@ class PlanningProblem(CostTables):
         # Step 3: W_t (Eq. 8) per node = fixed block of its depth + its own links.
         w_ff = self._fixed_weights(lb_ff, sub)
         if self.radios is None:  # one radio: W_t is symmetric
-            w_out = w_in = fan_weights(own_m, True, fixed_at, self.is_uav[1:], lb_own,
-                                       self.radio)
+            w_own = fan_weights(own_m, True, fixed_at, self.is_uav[1:], lb_own, self.radio)
         else:
             config = np.empty((k_nodes, n, 3))
             config[:, 0] = own_m
@@ -290,28 +289,14 @@ class PlanningProblem(CostTables):
             jj = np.arange(1, n, dtype=np.intp)
             w_out = pair_weights(config, ii, jj, lb_own, self.is_uav, self.radio, self.radios)
             w_in = pair_weights(config, jj, ii, lb_own, self.is_uav, self.radio, self.radios)
-            w_out = w_in = np.maximum(w_out, w_in)
+            w_own = np.maximum(w_out, w_in)  # undirected, as undirected_weights
 
-        gmc = np.empty(k_nodes)
-        wcc = np.empty(k_nodes)
-        tree_w = np.empty((k_nodes, max(n - 1, 0)))
-        own_beta = 0
-        chunk = max(1, _MAX_BATCH_ENTRIES // (n * n))
-        first = np.concatenate([[0], np.cumsum(self.depth_sizes)])  # nodes sorted by depth
-        for start in range(0, k_nodes, chunk):
-            sl = slice(start, min(k_nodes, start + chunk))
-            w = np.empty((sl.stop - sl.start, n, n))
-            for d in range(n_steps + 1):  # broadcast each depth's fixed block once
-                lo, hi = max(first[d], sl.start), min(first[d + 1], sl.stop)
-                if lo < hi:
-                    w[lo - sl.start:hi - sl.start, 1:, 1:] = w_ff[d]
-            w[:, 0, 1:] = w_out[sl]
-            w[:, 1:, 0] = w_in[sl]
-            w[:, 0, 0] = 0.0
-            tm = tree_metrics(w, self.desired_weight)
-            gmc[sl], wcc[sl], tree_w[sl] = tm.gmc, tm.wcc, tm.tree_weights
-            if start == 0:
-                own_beta = int(tm.beta[0])  # the root: the current network
+        # The K node graphs share their depth's fixed block, so their trees come from
+        # that block's tree plus the node's own links (companion.comms.star_metrics), the
+        # same trees and metrics as the assembled (K, n, n) batch would give.
+        tm = star_tree_metrics(w_ff, depth, w_own, self.desired_weight)
+        gmc, wcc, tree_w = tm.gmc, tm.wcc, tm.tree_weights
+        own_beta = int(tm.beta[0])  # the root: the current network
         self.current_beta = own_beta
         # PlannerParams.min_beta (ours; 0 = the paper) keeps the worst links in J_mGMC
         # when the current network has none above W_d: with beta = 0 the cost is flat
