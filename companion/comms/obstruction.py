@@ -23,7 +23,9 @@ l_b = |b - a| * (total length of the merged intervals). Nothing is sampled.
 - Results are always finite, and clipped to [0, |b - a|].
 
 The spatial index (`companion.comms.spatial_index`) limits each segment to the buildings in
-the grid cells its xy projection crosses; each is tested once per segment (a stamp per
+the grid cells its xy projection crosses while the segment is within the buildings'
+height band (lowest floor to highest roof; a link between two UAVs above the roofs
+tests none); each is tested once per segment, on the whole segment (a stamp per
 building). Kernels are numba-compiled, single-threaded; `reference_lengths_m` in
 `companion.comms.obstruction_reference` is an independent slow implementation for tests.
 """
@@ -45,6 +47,9 @@ from protocol.fields import check
 __all__ = ["Obstruction"]
 
 KIND_BOX, KIND_PRISM, KIND_MESH = 0, 1, 2
+# Widening of the segment's part inside the buildings' height band, in its parameter t:
+# far beyond the rounding of the band's ends (1e-16), far below a metre on any link.
+_BAND_PAD = 1e-9
 
 
 @njit(cache=True, nogil=True)
@@ -68,7 +73,7 @@ def _lengths_kernel(
     kind, item, bb,
     prism_ring_start, ring_start, vx, vy,
     mesh_face_start, tri,
-    gx0, gy0, cell, nx, ny, cell_start, cell_items,
+    gx0, gy0, cell, nx, ny, cell_start, cell_items, z_lo, z_hi,
     max_iv, max_cross, max_hits,
     out_len, out_tests,
 ):
@@ -97,8 +102,27 @@ def _lengths_kernel(
         ix = 1.0 / dx if dx != 0.0 else 0.0
         iy = 1.0 / dy if dy != 0.0 else 0.0
         iz = 1.0 / dz if dz != 0.0 else 0.0
-        nr, by_rows = segment_cell_ranges(ax, ay, ax + dx, ay + dy, gx0, gy0, cell, nx, ny,
-                                          ranges)
+        # Every building lies within the height band (z_lo, z_hi), so the grid is walked
+        # only along the part of the segment inside it, widened by _BAND_PAD: a UAV's link
+        # above the roofs tests nothing. The buildings met are tested on the whole
+        # segment, so their intervals, and the length, are those of the full walk.
+        if dz != 0.0:
+            ta = (z_lo - az) / dz
+            tb = (z_hi - az) / dz
+            if ta > tb:
+                ta, tb = tb, ta
+            ta = max(ta - _BAND_PAD, 0.0)
+            tb = min(tb + _BAND_PAD, 1.0)
+            if not tb > ta:
+                out_len[k] = 0.0
+                continue
+        elif z_lo < az < z_hi:
+            ta, tb = 0.0, 1.0
+        else:
+            out_len[k] = 0.0
+            continue
+        nr, by_rows = segment_cell_ranges(ax + ta * dx, ay + ta * dy, ax + tb * dx,
+                                          ay + tb * dy, gx0, gy0, cell, nx, ny, ranges)
         n_iv = 0
         n_tests = 0
         for r in range(nr):
@@ -196,6 +220,9 @@ class Obstruction:
         self.tri = np.ascontiguousarray(np.concatenate(tris) if tris else np.zeros((0, 9)))
 
         self.grid = UniformGrid.build(bounds[:, [0, 1, 3, 4]], cell_size_m)
+        # The height band of all buildings (the kernel walks the grid only inside it).
+        self.z_lo_m = float(bounds[:, 2].min()) if len(bounds) else 0.0
+        self.z_hi_m = float(bounds[:, 5].max()) if len(bounds) else 0.0
 
         # Scratch sizes. One segment gets at most one interval per box, one per pair of
         # crossings of a prism's edges and one per pair of hits (or, on the winding-number
@@ -225,7 +252,7 @@ class Obstruction:
             self.prism_ring_start, self.ring_start, self.vx, self.vy,
             self.mesh_face_start, self.tri,
             g.x0_m, g.y0_m, g.cell_m, g.nx, g.ny, g.cell_start, g.items,
-            self.max_iv, self.max_cross, self.max_hits,
+            self.z_lo_m, self.z_hi_m, self.max_iv, self.max_cross, self.max_hits,
             out, tests,
         )
         return out, tests

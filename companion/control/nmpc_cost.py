@@ -293,8 +293,10 @@ class PlanningProblem(CostTables):
 
         # The K node graphs share their depth's fixed block, so their trees come from
         # that block's tree plus the node's own links (companion.comms.star_metrics), the
-        # same trees and metrics as the assembled (K, n, n) batch would give.
-        tm = star_tree_metrics(w_ff, depth, w_own, self.desired_weight)
+        # same trees and metrics as the assembled (K, n, n) batch would give. J_mGMC is
+        # scored below, at the beta of the current network, so the batch scores it at
+        # beta 0, which costs nothing.
+        tm = star_tree_metrics(w_ff, depth, w_own, self.desired_weight, beta=0)
         gmc, wcc, tree_w = tm.gmc, tm.wcc, tm.tree_weights
         own_beta = int(tm.beta[0])  # the root: the current network
         self.current_beta = own_beta

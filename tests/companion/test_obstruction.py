@@ -93,6 +93,48 @@ def test_matches_reference_on_random_scenes(seed):
     assert (want > 0).sum() > 40  # the scenes are not trivially empty
 
 
+def _full_walk(city, **kw):
+    """The same model walking the grid along the whole segment: an unbounded band."""
+    obs = Obstruction(city, **kw)
+    obs.z_lo_m, obs.z_hi_m = -math.inf, math.inf
+    return obs
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_the_height_band_walk_equals_the_full_walk_to_the_bit(seed):
+    # Segments from below the lowest floor to above the highest roof, shallow ones that
+    # enter the band near an end, level ones at the band's edges, and links above it.
+    city = random_city(seed)
+    band, full = Obstruction(city, cell_size_m=5.0), _full_walk(city, cell_size_m=5.0)
+    z_lo, z_hi = band.z_lo_m, band.z_hi_m
+    rng = np.random.default_rng(200 + seed)
+    a, b = random_segments(rng, 600, lo=(-60, -60, z_lo - 5), hi=(60, 60, z_hi + 40))
+    a[:50, 2], b[:50, 2] = z_hi + 30.0, z_hi - rng.uniform(0, 3, 50)  # shallow dips
+    a[50:60, 2] = b[50:60, 2] = z_hi  # level with the highest roof
+    a[60:70, 2] = b[60:70, 2] = z_lo  # level with the lowest floor
+    a[70:80, 2], b[70:80, 2] = z_hi + 1.0, z_hi + 50.0  # above every roof
+    got, want = band.lengths_m(a, b), full.lengths_m(a, b)
+    assert np.array_equal(got, want)
+    assert (want > 0).sum() > 50
+    tests, all_tests = band.candidate_counts(a, b), full.candidate_counts(a, b)
+    assert np.all(tests <= all_tests) and tests.sum() < all_tests.sum()
+    assert np.all(tests[70:80] == 0) and np.all(tests[50:60] == 0)
+
+
+def test_the_height_band_walk_on_the_delft_district():
+    city = load_city(load_scenario(DELFT_SCENARIO))
+    band, full = Obstruction(city), _full_walk(city)
+    rng = np.random.default_rng(11)
+    bounds = city.building_bounds_m
+    lo, hi = bounds[:, :3].min(axis=0), bounds[:, 3:].max(axis=0)
+    a = rng.uniform(lo, hi, (400, 3))
+    b = rng.uniform(lo, hi, (400, 3))
+    a[:, 2], b[:200, 2], b[200:, 2] = 100.0, 1.5, 100.0  # UAV to ground, UAV to UAV
+    got, want = band.lengths_m(a, b), full.lengths_m(a, b)
+    assert np.array_equal(got, want) and (want[:200] > 0).sum() > 20
+    assert np.all(band.candidate_counts(a[200:], b[200:]) == 0)
+
+
 def test_axis_parallel_vertical_and_zero_length_segments():
     rng = np.random.default_rng(5)
     a = rng.uniform((-45, -45, -1), (45, 45, 25), (120, 3))
