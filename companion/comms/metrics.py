@@ -117,14 +117,27 @@ def mgmc(tree_weights: np.ndarray, beta: int | np.ndarray) -> np.ndarray | float
 @njit(cache=True, nogil=True)
 def _mgmc_kernel(tree_w, beta, out):
     """Eqs. 15-16 per row: the non-zero part of vec(W_t A') sorted descending (each edge
-    twice), summed in that order over its first beta entries (all of them if fewer)."""
+    twice), summed in that order over its first beta entries (all of them if fewer).
+
+    Only the ceil(beta / 2) largest edges are needed, in descending order: a partial
+    selection sort of a scratch copy puts the r-th largest value at position r, the
+    value a full sort would put there, so the sum is the same float."""
     m = tree_w.shape[1]
+    buf = np.empty(m)
     for k in range(tree_w.shape[0]):
-        desc = np.sort(tree_w[k])[::-1]
         count = min(beta[k], 2 * m)
+        top = (count + 1) // 2
+        for i in range(m):
+            buf[i] = tree_w[k, i]
+        for r in range(top):
+            best = r
+            for i in range(r + 1, m):
+                if buf[i] > buf[best]:
+                    best = i
+            buf[r], buf[best] = buf[best], buf[r]
         total = 0.0
         for i in range(count):
-            total += desc[i // 2]
+            total += buf[i // 2]
         out[k] = total
 
 

@@ -169,3 +169,22 @@ def test_negative_weights_are_rejected():
         gmc(np.array([1.0, -1.0]))
     with pytest.raises(ValueError, match="beta"):
         mgmc(np.array([1.0]), -1)
+
+
+@settings(max_examples=300, deadline=None)
+@given(rows=st.integers(1, 6), m=st.integers(0, 16), levels=st.sampled_from([0, 3, 50]),
+       beta=st.integers(0, 40), seed=st.integers(0, 2**32 - 1))
+def test_mgmc_is_the_sorted_sum_bit_for_bit(rows, m, levels, beta, seed):
+    # Eq. 16 as written: vec(W_t A') sorted descending, its first beta entries summed in
+    # that order (ties and zeros included, by quantising the weights).
+    t = np.random.default_rng(seed).random((rows, m)) * 10.0
+    if levels:
+        t = np.round(t * levels / 10.0)
+    want = []
+    for row in t:
+        desc = sorted(row.tolist(), reverse=True)
+        total = 0.0
+        for i in range(min(beta, 2 * m)):
+            total += desc[i // 2]
+        want.append(total)
+    assert mgmc(t, beta).tolist() == want
