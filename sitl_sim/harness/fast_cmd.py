@@ -16,7 +16,8 @@ it (paced: --live-pace) over Foxglove's WebSocket server (docs/FOXGLOVE.md). --r
 each companion keeps a flight record in DIR (companion-<N>.mcap), which `relay-sim
 replay` re-runs exactly. --plan-threads N solves each period's plans on N threads
 (default: the machine's cores, at most 2); the records do not depend on it
-(`sitl_sim.harness.plan_pool`).
+(`sitl_sim.harness.plan_pool`). Unless --no-plots, the plots are drawn by two worker
+processes that warm up while the mission flies (`sitl_sim.harness.plot_workers`).
 """
 
 from __future__ import annotations
@@ -79,8 +80,7 @@ def plan_threads(value: int | None) -> int:
 
 def run(args: argparse.Namespace) -> int:
     from protocol.scenario import load_scenario
-    from sitl_sim.harness.fast_mission import run_fast
-    from sitl_sim.harness.mission import format_summary, write_outputs
+    from sitl_sim.harness.plot_workers import start_plot_workers
 
     threads = plan_threads(args.plan_threads)
     if threads > 1:
@@ -90,13 +90,26 @@ def run(args: argparse.Namespace) -> int:
         sys.setswitchinterval(1e-4)
     scenario = load_scenario(args.scenario)
     out = check_out_dir(args.out or default_out_dir("fast"))
+    # The plots' processes import matplotlib on the idle core while the mission flies.
+    plotter = None if args.no_plots else start_plot_workers()
+    try:
+        return _fly(args, scenario, out, threads, plotter)
+    finally:
+        if plotter is not None:
+            plotter.close()
+
+
+def _fly(args, scenario, out, threads: int, plotter) -> int:
+    from sitl_sim.harness.fast_mission import run_fast
+    from sitl_sim.harness.mission import format_summary, write_outputs
+
     result = with_scene(args, "fast", lambda on_period: run_fast(
         scenario, args.duration, args.seed, args.planner, metric=args.metric,
         horizon_s=args.horizon, speed_m_s=args.speed, max_turn_rate_rad_s=args.max_turn_rate,
         n_uavs=args.uavs, aircraft_start_s=args.aircraft_start, progress=not args.quiet,
         autopilot=args.autopilot, on_period=on_period,
         record_dir=out if args.record else None, plan_threads=threads), scenario)
-    summ = write_outputs(result, out, plots=not args.no_plots)
+    summ = write_outputs(result, out, plots=not args.no_plots, plotter=plotter)
     if not args.quiet:
         print(format_summary(summ, out), file=sys.stderr)
         print(f"  wall time {result.extras['wall_time_s']:.2f} s", file=sys.stderr)

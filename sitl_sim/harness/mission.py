@@ -43,6 +43,7 @@ if TYPE_CHECKING:
     from companion.comms.network import NetworkEval
     from protocol.buildings import City
     from protocol.scenario import Scenario
+    from sitl_sim.harness.plot_workers import PlotWorkers
 
 __all__ = [
     "AUTOPILOT_CHOICES",
@@ -179,22 +180,30 @@ def write_timeseries_csv(result: MissionResult, path: Path | str) -> Path:
 
 
 def write_outputs(result: MissionResult, out_dir: Path | str, city: City | None = None,
-                  *, plots: bool = True) -> dict[str, Any]:
-    """Write summary.json, timeseries.csv and (``plots``) map.png and metrics.png."""
+                  *, plots: bool = True, plotter: PlotWorkers | None = None
+                  ) -> dict[str, Any]:
+    """Write summary.json, timeseries.csv and (``plots``) map.png and metrics.png, drawn
+    by ``plotter``'s warm worker processes if given, else inline."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    summ = summary(result)
-    (out / "summary.json").write_text(json.dumps(summ, indent=2) + "\n", encoding="utf-8")
-    write_timeseries_csv(result, out / "timeseries.csv")
     if plots:
-        from sitl_sim.harness.plots import plot_map, plot_metrics
-
         if city is None:
             from protocol.buildings import load_city
 
             city = load_city(result.scenario)
-        plot_map(result, city, out / "map.png")
-        plot_metrics(result, out / "metrics.png")
+        if plotter is not None:
+            drawing = plotter.draw_async(result, city, out)
+    summ = summary(result)
+    (out / "summary.json").write_text(json.dumps(summ, indent=2) + "\n", encoding="utf-8")
+    write_timeseries_csv(result, out / "timeseries.csv")
+    if plots:
+        if plotter is not None:
+            drawing.result()
+        else:
+            from sitl_sim.harness.plots import plot_map, plot_metrics
+
+            plot_map(result, city, out / "map.png")
+            plot_metrics(result, out / "metrics.png")
     log.info("mission outputs written to %s", out)
     return summ
 

@@ -20,7 +20,7 @@ if TYPE_CHECKING:
     from protocol.buildings import City
     from sitl_sim.harness.mission import MissionResult
 
-__all__ = ["plot_map", "plot_metrics"]
+__all__ = ["footprint_rings", "plot_map", "plot_map_rings", "plot_metrics", "warm_up"]
 
 log = logging.getLogger(__name__)
 
@@ -75,14 +75,23 @@ def _draw_airspace(ax, result: MissionResult) -> None:
                   f"{best['uavs'][0]}-{best['uavs'][1]}, t = {best['at_s']:.1f} s)")
 
 
+def footprint_rings(city: City) -> list[np.ndarray]:
+    """The buildings' footprint rings, (n, 2) each: all `plot_map` needs of ``city``."""
+    return [ring[:, :2] for geom in city.footprints() for ring in _polygons(geom)]
+
+
 def plot_map(result: MissionResult, city: City, path: Path | str) -> Path:
     """Draw the map of ``result`` over ``city`` into ``path`` (PNG)."""
+    return plot_map_rings(result, footprint_rings(city), path)
+
+
+def plot_map_rings(result: MissionResult, rings: list[np.ndarray], path: Path | str) -> Path:
+    """`plot_map` over the footprint rings of `footprint_rings`."""
     from matplotlib import colormaps
     from matplotlib.collections import PolyCollection
 
     fig = _figure(figsize=(8, 8), dpi=110)
     ax = fig.subplots()
-    rings = [ring[:, :2] for geom in city.footprints() for ring in _polygons(geom)]
     if rings:  # one collection: a patch per building is most of the drawing time
         ax.add_collection(PolyCollection(rings, facecolors="0.75", edgecolors="0.45",
                                          linewidths=0.6, zorder=1))
@@ -154,3 +163,16 @@ def plot_metrics(result: MissionResult, path: Path | str) -> Path:
     fig.tight_layout()
     fig.savefig(out)
     return out
+
+
+def warm_up() -> None:
+    """Import the drawing stack and render one labelled figure into memory, so that the
+    fonts and the Agg renderer are loaded before the first real plot."""
+    import io
+
+    fig = _figure(figsize=(1, 1), dpi=20)
+    ax = fig.subplots()
+    ax.plot([0, 1], [0, 1], label="x")
+    ax.set_title("x")
+    ax.legend()
+    fig.savefig(io.BytesIO(), format="png")

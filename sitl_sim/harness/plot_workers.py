@@ -1,0 +1,144 @@
+"""map.png and metrics.png drawn by worker processes, started before the mission flies.
+
+Theory of operation. Drawing a mission's two plots inline costs about 1.3 s of one core
+on the 2-core reference machine: 0.66 s to import matplotlib and load its fonts, then
+0.2-0.3 s per figure. A fast-time mission holds the GIL, so it runs on one core and the
+other is mostly idle. `PlotWorkers` starts its processes before the mission ("spawn": a
+fresh interpreter, with none of the parent's threads or locks), and each imports the
+drawing stack and renders a small figure meanwhile (`sitl_sim.harness.plots.warm_up`).
+When the mission ends, each worker draws one figure, both at the same time, with the
+functions `write_outputs` calls inline (`plot_map_rings`, `plot_metrics`). So the files
+are byte for byte those drawn inline (tests/sitl_sim/test_plot_workers.py).
+
+A worker's error (a bad path, a failed draw) is raised from `PlotWorkers.draw`, as inline.
+Where processes cannot be started (no semaphores, a sandbox), `start_plot_workers` returns
+None and the caller draws inline.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from protocol.buildings import City
+    from sitl_sim.harness.mission import MissionResult
+
+__all__ = ["Drawing", "PlotWorkers", "start_plot_workers"]
+
+log = logging.getLogger(__name__)
+
+_NICENESS = 19  # the workers run on what the mission leaves of the machine
+
+
+def _warm_up() -> None:
+    import os
+
+    os.nice(_NICENESS)  # the mission's threads come first
+    import sitl_sim.harness.mission  # noqa: F401  (what unpickling a MissionResult imports)
+    from sitl_sim.harness.plots import warm_up
+
+    warm_up()
+
+
+def _draw_map(result, rings, path) -> Path:
+    from sitl_sim.harness.plots import plot_map_rings
+
+    return plot_map_rings(result, rings, path)
+
+
+def _draw_metrics(result, path) -> Path:
+    from sitl_sim.harness.plots import plot_metrics
+
+    return plot_metrics(result, path)
+
+
+def _serve(conn) -> None:
+    """A worker: warm up, then draw each (function, args) received and send back
+    ("ok", path) or ("error", exception)."""
+    _warm_up()
+    while True:
+        try:
+            fn, args = conn.recv()
+        except EOFError:
+            return
+        try:
+            reply = ("ok", fn(*args))
+        except Exception as exc:  # noqa: BLE001 - raised again by Drawing.result
+            reply = ("error", exc)
+        conn.send(reply)
+
+
+@dataclass(frozen=True, eq=False)
+class Drawing:
+    """The figures being drawn; `result` waits for them (and raises a worker's error)."""
+
+    conns: tuple
+
+    def result(self) -> tuple[Path, ...]:
+        replies = [conn.recv() for conn in self.conns]  # every reply, so none is left over
+        for kind, value in replies:
+            if kind == "error":
+                raise value
+        return tuple(value for _, value in replies)
+
+
+class PlotWorkers:
+    """Two warm plotting processes (module docstring); a context manager. Each is a
+    process and a pipe, with no thread in the caller, so that the caller may still fork
+    (`sitl_sim.harness.plan_pool.ProcessRunner`)."""
+
+    def __init__(self) -> None:
+        ctx = multiprocessing.get_context("spawn")
+        self._conns, self._procs = [], []
+        for _ in range(2):
+            ours, theirs = ctx.Pipe()
+            proc = ctx.Process(target=_serve, args=(theirs,), daemon=True,
+                               name="relay-sim-plot")
+            proc.start()
+            theirs.close()
+            self._conns.append(ours)
+            self._procs.append(proc)
+
+    def draw_async(self, result: MissionResult, city: City, out_dir: Path | str
+                   ) -> Drawing:
+        """Start drawing map.png and metrics.png of ``result`` into ``out_dir``."""
+        from sitl_sim.harness.plots import footprint_rings
+
+        out = Path(out_dir)
+        self._conns[0].send((_draw_map, (result, footprint_rings(city), out / "map.png")))
+        self._conns[1].send((_draw_metrics, (result, out / "metrics.png")))
+        return Drawing(tuple(self._conns))
+
+    def draw(self, result: MissionResult, city: City, out_dir: Path | str
+             ) -> tuple[Path, ...]:
+        """`draw_async`, waited for: the paths of map.png and metrics.png."""
+        return self.draw_async(result, city, out_dir).result()
+
+    def close(self) -> None:
+        """Stop the workers at once: they hold nothing to save (a drawing waited for is
+        on disk), and letting two interpreters wind down would cost more than a plot."""
+        for proc in self._procs:
+            proc.terminate()
+        for proc in self._procs:
+            proc.join()
+        for conn in self._conns:
+            conn.close()
+
+    def __enter__(self) -> PlotWorkers:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def start_plot_workers() -> PlotWorkers | None:
+    """`PlotWorkers`, or None (draw inline) where worker processes cannot be started."""
+    try:
+        return PlotWorkers()
+    except (OSError, NotImplementedError) as exc:
+        log.warning("plot workers unavailable (%s): the plots are drawn inline", exc)
+        return None

@@ -1,0 +1,44 @@
+"""The plots drawn by `PlotWorkers` are the inline plots, byte for byte, and a worker's
+error reaches the caller."""
+
+from __future__ import annotations
+
+import pytest
+
+from protocol.buildings import load_city
+from protocol.scenario import load_scenario
+from sitl_sim.harness.fast_mission import run_fast
+from sitl_sim.harness.mission import write_outputs
+from sitl_sim.harness.plot_workers import PlotWorkers
+from sitl_sim.scenarios import DEFAULT_SCENARIO
+
+
+@pytest.fixture(scope="module")
+def mission():
+    scenario = load_scenario(DEFAULT_SCENARIO)
+    city = load_city(scenario)
+    return run_fast(scenario, 3.0, seed=2, planner="ga", city=city), city
+
+
+def test_the_workers_draw_the_inline_plots_byte_for_byte(mission, tmp_path):
+    result, city = mission
+    inline, pooled = tmp_path / "inline", tmp_path / "pooled"
+    write_outputs(result, inline, city)
+    with PlotWorkers() as workers:
+        write_outputs(result, pooled, city, plotter=workers)
+        again = workers.draw(result, city, tmp_path)  # the workers take a second job
+    for name in ("map.png", "metrics.png", "summary.json", "timeseries.csv"):
+        assert (pooled / name).read_bytes() == (inline / name).read_bytes(), name
+    assert [p.name for p in again] == ["map.png", "metrics.png"]
+    assert (tmp_path / "map.png").read_bytes() == (inline / "map.png").read_bytes()
+
+
+def test_a_workers_error_is_raised_by_draw(mission, tmp_path):
+    result, city = mission
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    with PlotWorkers() as workers:
+        with pytest.raises(OSError):
+            workers.draw(result, city, blocker)  # nothing can be written under a file
+        assert [p.name for p in workers.draw(result, city, tmp_path)] == ["map.png",
+                                                                        "metrics.png"]
