@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import logging
 import multiprocessing
+import signal
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -59,6 +60,7 @@ def _draw_metrics(result, path) -> Path:
 def _serve(conn) -> None:
     """A worker: warm up, then draw each (function, args) received and send back
     ("ok", path) or ("error", exception)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
     _warm_up()
     while True:
         try:
@@ -74,22 +76,32 @@ def _serve(conn) -> None:
 
 @dataclass(frozen=True, eq=False)
 class Drawing:
-    """The figures being drawn; `result` waits for them (and raises a worker's error)."""
+    """The figures being drawn: (worker pipe or None, function, args) each. `result`
+    waits for them and raises a worker's error; a figure whose worker is gone (killed,
+    crashed, never started) is drawn inline, with a warning."""
 
-    conns: tuple
+    jobs: tuple
 
     def result(self) -> tuple[Path, ...]:
-        replies = [conn.recv() for conn in self.conns]  # every reply, so none is left over
+        replies = []
+        for conn, fn, args in self.jobs:  # every reply, so none is left in a pipe
+            try:
+                if conn is None:
+                    raise EOFError
+                replies.append(conn.recv())
+            except (EOFError, OSError):
+                log.warning("plot worker gone: %s drawn inline", args[-1].name)
+                replies.append(("inline", (fn, args)))
         for kind, value in replies:
             if kind == "error":
                 raise value
-        return tuple(value for _, value in replies)
+        return tuple(value[0](*value[1]) if kind == "inline" else value
+                     for kind, value in replies)
 
 
 class PlotWorkers:
     """Two warm plotting processes (module docstring); a context manager. Each is a
-    process and a pipe, with no thread in the caller, so that the caller may still fork
-    (`sitl_sim.harness.plan_pool.ProcessRunner`)."""
+    process and a pipe, with no thread in the caller."""
 
     def __init__(self) -> None:
         ctx = multiprocessing.get_context("spawn")
@@ -109,9 +121,16 @@ class PlotWorkers:
         from sitl_sim.harness.plots import footprint_rings
 
         out = Path(out_dir)
-        self._conns[0].send((_draw_map, (result, footprint_rings(city), out / "map.png")))
-        self._conns[1].send((_draw_metrics, (result, out / "metrics.png")))
-        return Drawing(tuple(self._conns))
+        jobs = []
+        for conn, fn, args in zip(self._conns, (_draw_map, _draw_metrics), (
+                (result, footprint_rings(city), out / "map.png"),
+                (result, out / "metrics.png")), strict=True):
+            try:
+                conn.send((fn, args))
+            except OSError:  # the worker is gone: Drawing.result draws it inline
+                conn = None
+            jobs.append((conn, fn, args))
+        return Drawing(tuple(jobs))
 
     def draw(self, result: MissionResult, city: City, out_dir: Path | str
              ) -> tuple[Path, ...]:

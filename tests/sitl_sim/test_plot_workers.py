@@ -42,3 +42,17 @@ def test_a_workers_error_is_raised_by_draw(mission, tmp_path):
             workers.draw(result, city, blocker)  # nothing can be written under a file
         assert [p.name for p in workers.draw(result, city, tmp_path)] == ["map.png",
                                                                         "metrics.png"]
+
+
+def test_a_figure_whose_worker_is_gone_is_drawn_inline(mission, tmp_path, caplog):
+    result, city = mission
+    inline = tmp_path / "inline"
+    write_outputs(result, inline, city)
+    with PlotWorkers() as workers:
+        workers._procs[0].kill()  # the map's worker
+        workers._procs[0].join()
+        paths = workers.draw(result, city, tmp_path)
+    assert [p.name for p in paths] == ["map.png", "metrics.png"]
+    for name in ("map.png", "metrics.png"):
+        assert (tmp_path / name).read_bytes() == (inline / name).read_bytes(), name
+    assert "plot worker gone: map.png drawn inline" in caplog.text
