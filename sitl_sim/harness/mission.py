@@ -186,24 +186,24 @@ def write_outputs(result: MissionResult, out_dir: Path | str, city: City | None 
     by ``plotter``'s warm worker processes if given, else inline."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    drawing = None
     if plots:
         if city is None:
             from protocol.buildings import load_city
 
             city = load_city(result.scenario)
-        if plotter is not None:
+        if plotter is not None:  # the workers draw while the files below are written
             drawing = plotter.draw_async(result, city, out)
     summ = summary(result)
     (out / "summary.json").write_text(json.dumps(summ, indent=2) + "\n", encoding="utf-8")
     write_timeseries_csv(result, out / "timeseries.csv")
-    if plots:
-        if plotter is not None:
-            drawing.result()
-        else:
-            from sitl_sim.harness.plots import plot_map, plot_metrics
+    if drawing is not None:
+        drawing.result()
+    elif plots:
+        from sitl_sim.harness.plots import plot_map, plot_metrics
 
-            plot_map(result, city, out / "map.png")
-            plot_metrics(result, out / "metrics.png")
+        plot_map(result, city, out / "map.png")
+        plot_metrics(result, out / "metrics.png")
     log.info("mission outputs written to %s", out)
     return summ
 

@@ -45,18 +45,6 @@ def _warm_up() -> None:
     warm_up()
 
 
-def _draw_map(result, rings, path) -> Path:
-    from sitl_sim.harness.plots import plot_map_rings
-
-    return plot_map_rings(result, rings, path)
-
-
-def _draw_metrics(result, path) -> Path:
-    from sitl_sim.harness.plots import plot_metrics
-
-    return plot_metrics(result, path)
-
-
 def _serve(conn) -> None:
     """A worker: warm up, then draw each (function, args) received and send back
     ("ok", path) or ("error", exception)."""
@@ -83,20 +71,23 @@ class Drawing:
     jobs: tuple
 
     def result(self) -> tuple[Path, ...]:
-        replies = []
-        for conn, fn, args in self.jobs:  # every reply, so none is left in a pipe
-            try:
-                if conn is None:
-                    raise EOFError
-                replies.append(conn.recv())
-            except (EOFError, OSError):
-                log.warning("plot worker gone: %s drawn inline", args[-1].name)
-                replies.append(("inline", (fn, args)))
+        replies = [_reply(conn, args[-1]) for conn, _, args in self.jobs]  # none left over
         for kind, value in replies:
             if kind == "error":
                 raise value
-        return tuple(value[0](*value[1]) if kind == "inline" else value
-                     for kind, value in replies)
+        return tuple(fn(*args) if kind == "gone" else value
+                     for (kind, value), (_, fn, args) in zip(replies, self.jobs, strict=True))
+
+
+def _reply(conn, path: Path) -> tuple[str, object]:
+    """A worker's reply, or ("gone", None) if it cannot answer."""
+    try:
+        if conn is not None:
+            return conn.recv()
+    except (EOFError, OSError):
+        pass
+    log.warning("plot worker gone: %s drawn inline", path.name)
+    return "gone", None
 
 
 class PlotWorkers:
@@ -118,11 +109,11 @@ class PlotWorkers:
     def draw_async(self, result: MissionResult, city: City, out_dir: Path | str
                    ) -> Drawing:
         """Start drawing map.png and metrics.png of ``result`` into ``out_dir``."""
-        from sitl_sim.harness.plots import footprint_rings
+        from sitl_sim.harness.plots import footprint_rings, plot_map_rings, plot_metrics
 
         out = Path(out_dir)
         jobs = []
-        for conn, fn, args in zip(self._conns, (_draw_map, _draw_metrics), (
+        for conn, fn, args in zip(self._conns, (plot_map_rings, plot_metrics), (
                 (result, footprint_rings(city), out / "map.png"),
                 (result, out / "metrics.png")), strict=True):
             try:

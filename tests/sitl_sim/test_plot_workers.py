@@ -56,3 +56,16 @@ def test_a_figure_whose_worker_is_gone_is_drawn_inline(mission, tmp_path, caplog
     for name in ("map.png", "metrics.png"):
         assert (tmp_path / name).read_bytes() == (inline / name).read_bytes(), name
     assert "plot worker gone: map.png drawn inline" in caplog.text
+
+
+def test_without_worker_processes_the_caller_draws_inline(monkeypatch, caplog):
+    import multiprocessing
+
+    from sitl_sim.harness import plot_workers
+
+    def no_processes(method):
+        raise OSError("no semaphores here")
+
+    monkeypatch.setattr(multiprocessing, "get_context", no_processes)
+    assert plot_workers.start_plot_workers() is None
+    assert "plot workers unavailable (no semaphores here)" in caplog.text
