@@ -200,10 +200,10 @@ def write_outputs(result: MissionResult, out_dir: Path | str, city: City | None 
     if drawing is not None:
         drawing.result()
     elif plots:
-        from sitl_sim.harness.plots import plot_map, plot_metrics
+        from sitl_sim.harness.plots import figure_jobs
 
-        plot_map(result, city, out / "map.png")
-        plot_metrics(result, out / "metrics.png")
+        for fn, args in figure_jobs(result, city, out):
+            fn(*args)
     log.info("mission outputs written to %s", out)
     return summ
 

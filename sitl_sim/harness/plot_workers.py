@@ -7,7 +7,7 @@ other is mostly idle. `PlotWorkers` starts its processes before the mission ("sp
 fresh interpreter, with none of the parent's threads or locks), and each imports the
 drawing stack and renders a small figure meanwhile (`sitl_sim.harness.plots.warm_up`).
 When the mission ends, each worker draws one figure, both at the same time, with the
-functions `write_outputs` calls inline (`plot_map_rings`, `plot_metrics`). So the files
+jobs `write_outputs` runs inline (`sitl_sim.harness.plots.figure_jobs`). So the files
 are byte for byte those drawn inline (tests/sitl_sim/test_plot_workers.py).
 
 A worker's error (a bad path, a failed draw) is raised from `PlotWorkers.draw`, as inline.
@@ -109,13 +109,11 @@ class PlotWorkers:
     def draw_async(self, result: MissionResult, city: City, out_dir: Path | str
                    ) -> Drawing:
         """Start drawing map.png and metrics.png of ``result`` into ``out_dir``."""
-        from sitl_sim.harness.plots import footprint_rings, plot_map_rings, plot_metrics
+        from sitl_sim.harness.plots import figure_jobs
 
-        out = Path(out_dir)
         jobs = []
-        for conn, fn, args in zip(self._conns, (plot_map_rings, plot_metrics), (
-                (result, footprint_rings(city), out / "map.png"),
-                (result, out / "metrics.png")), strict=True):
+        for conn, (fn, args) in zip(self._conns, figure_jobs(result, city, out_dir),
+                                    strict=True):
             try:
                 conn.send((fn, args))
             except OSError:  # the worker is gone: Drawing.result draws it inline

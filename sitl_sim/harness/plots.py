@@ -20,7 +20,8 @@ if TYPE_CHECKING:
     from protocol.buildings import City
     from sitl_sim.harness.mission import MissionResult
 
-__all__ = ["footprint_rings", "plot_map", "plot_map_rings", "plot_metrics", "warm_up"]
+__all__ = ["figure_jobs", "footprint_rings", "plot_map", "plot_map_rings", "plot_metrics",
+           "warm_up"]
 
 log = logging.getLogger(__name__)
 
@@ -163,6 +164,14 @@ def plot_metrics(result: MissionResult, path: Path | str) -> Path:
     fig.tight_layout()
     fig.savefig(out)
     return out
+
+
+def figure_jobs(result: MissionResult, city: City, out_dir: Path | str) -> tuple:
+    """The mission's figures as (function, args) pairs, map.png then metrics.png: drawn
+    in order inline, or one per worker process (`sitl_sim.harness.plot_workers`)."""
+    out = Path(out_dir)
+    return ((plot_map_rings, (result, footprint_rings(city), out / "map.png")),
+            (plot_metrics, (result, out / "metrics.png")))
 
 
 def warm_up() -> None:
