@@ -64,8 +64,8 @@ def _np_minimum(a, b):
 
 @njit(cache=True, nogil=True)
 def _tree_kernel(own_state, previous_level, max_level, step_rad_s, steps_s, n_sub, h_s,
-                 speed_m_s, tau_s, wind_x, wind_y, check, has_keep, keep_x, keep_y, zone_x,
-                 zone_y, zone_start, zone_box, margin_m, peer_xy, peer_active, sub_start,
+                 speed_m_s, tau_s, wind_x, wind_y, check, has_keep, keep_x, keep_y, keep_lines,
+                 zone_x, zone_y, zone_start, zone_box, margin_m, peer_xy, peer_active, sub_start,
                  required_m, first, level, parent, state, area, violation, slack):
     """Fill the node arrays (nodes sorted by depth; first[d] is depth d's first node)."""
     level[0] = previous_level
@@ -107,10 +107,13 @@ def _tree_kernel(own_state, previous_level, max_level, step_rad_s, steps_s, n_su
         e_area = np.empty(n_child)
         e_viol = np.empty(n_child)
         e_slack = np.empty(n_child)
+        floor = np.empty(n_child)
+        for i in range(n_child):
+            floor[i] = area[lo + parent[hi + i]]
         s0, s1 = sub_start[d], sub_start[d + 1]
-        _edge_kernel(path, h_s[d], has_keep, keep_x, keep_y, zone_x, zone_y, zone_start,
-                     zone_box, margin_m, peer_xy[s0:s1], peer_active[s0:s1], required_m,
-                     e_area, e_viol, e_slack)
+        _edge_kernel(path, h_s[d], has_keep, keep_x, keep_y, keep_lines, zone_x, zone_y,
+                     zone_start, zone_box, margin_m, peer_xy[s0:s1], peer_active[s0:s1], required_m,
+                     floor, e_area, e_viol, e_slack)
         for i in range(n_child):
             q = lo + parent[hi + i]
             area[hi + i] = _np_minimum(area[q], e_area[i])
@@ -146,8 +149,8 @@ def build_tree(own_state: np.ndarray, previous_level: int, *, max_level: int,
         required = c.required_m
     else:
         empty = np.zeros(0)
-        keep = (False, empty, empty, empty, empty, np.zeros(1, dtype=np.int64),
-                np.zeros((0, 4)), 0.0, _NO_XY, _NO_ACTIVE)
+        keep = (False, empty, empty, np.zeros((0, 3)), empty, empty,
+                np.zeros(1, dtype=np.int64), np.zeros((0, 4)), 0.0, _NO_XY, _NO_ACTIVE)
         required = empty
     total = tree_bound(max_level, n)
     first = np.empty(n + 2, dtype=np.int64)

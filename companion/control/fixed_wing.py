@@ -23,6 +23,12 @@ per sub-step is h^5 / 2880 * max |d^4/ds^4 (v cos psi)|: at h = 0.1 s, v = 20 m/
 tau = 1/3 s about 5e-7 m in the sharpest lag transient (omega jumping by 0.4 rad/s),
 and below 1e-10 m in a steady turn.
 
+The cos and sin of the heading at each sub-step's middle and end are the previous ones
+rotated by the heading's increment (angle addition, with short Taylor polynomials of the
+small increment), so that the sub-step loop calls no library trigonometry and runs over
+all candidates at once in vector instructions (`_advance_kernel`); the integration
+matches the library's cos and sin to about 1e-12 m over a 5 s step.
+
 Wind. psi is the heading through the air mass, v the airspeed; a steady wind w (ENU,
 m/s) adds its drift, so the ground track is
 
@@ -78,46 +84,116 @@ def substep_counts(steps_s: np.ndarray, substep_s: float) -> np.ndarray:
 _NO_WIND = (0.0, 0.0)
 
 
+# Largest heading increment per sub-step rotated by the Taylor polynomials of
+# `_advance_kernel`: their truncation error, |d|^12 / 12! for the cosine, is below 1e-17
+# there. The grid's increments are ten times smaller (|u| h + |omega - u| tau (1 - e^{-h/tau})
+# <= 0.055 rad at 0.2 rad/s and h = 0.1 s).
+ROTATION_MAX_RAD = 0.2
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _cos_sin_small(d):
+    """cos d and sin d for |d| <= ROTATION_MAX_RAD: Taylor polynomials through d^10, d^11."""
+    d2 = d * d
+    c = 1.0 + d2 * (-1.0 / 2 + d2 * (1.0 / 24 + d2 * (-1.0 / 720 + d2 * (
+        1.0 / 40320 + d2 * (-1.0 / 3628800)))))
+    s = d * (1.0 + d2 * (-1.0 / 6 + d2 * (1.0 / 120 + d2 * (-1.0 / 5040 + d2 * (
+        1.0 / 362880 + d2 * (-1.0 / 39916800))))))
+    return c, s
+
+
 @njit(cache=True, nogil=True)
-def _advance_kernel(state, u, dt_s, n_sub, speed_m_s, tau_s, wind_x, wind_y, out, path):
-    """Hold command u[k] for dt_s on start state[k]; write the end state to out[k] and,
-    when ``path`` has K rows, the (x, y) ground position after each sub-step to
-    path[k, :n_sub]."""
+def _advance_one(state, u, dt_s, n_sub, speed_m_s, tau_s, wind_x, wind_y, out, path, k):
+    """Row k of `_advance_kernel` with the library's cos and sin at every sub-step: the
+    path of an increment beyond ROTATION_MAX_RAD (an omega or u far off the grid)."""
     record = path.shape[0] == state.shape[0]
     h = dt_s / n_sub
     decay = math.exp(-h / tau_s)
     half_decay = math.exp(-0.5 * h / tau_s)
-    for k in range(state.shape[0]):
-        x = state[k, 0]
-        y = state[k, 1]
-        psi = state[k, 2]
-        omega = state[k, 3]
-        uk = u[k]
-        cos0 = math.cos(psi)
-        sin0 = math.sin(psi)
-        for j in range(n_sub):
-            lag = omega - uk
-            # Exact heading at the sub-step's middle and end (solution of Eq. 18).
-            psi_mid = psi + uk * 0.5 * h + lag * tau_s * (1.0 - half_decay)
-            psi_end = psi + uk * h + lag * tau_s * (1.0 - decay)
-            cos_mid = math.cos(psi_mid)
-            sin_mid = math.sin(psi_mid)
-            cos1 = math.cos(psi_end)
-            sin1 = math.sin(psi_end)
+    x, y, psi, omega = state[k, 0], state[k, 1], state[k, 2], state[k, 3]
+    uk = u[k]
+    cos0 = math.cos(psi)
+    sin0 = math.sin(psi)
+    for j in range(n_sub):
+        lag = omega - uk
+        psi_mid = psi + uk * 0.5 * h + lag * tau_s * (1.0 - half_decay)
+        psi_end = psi + uk * h + lag * tau_s * (1.0 - decay)
+        cos_mid, sin_mid = math.cos(psi_mid), math.sin(psi_mid)
+        cos1, sin1 = math.cos(psi_end), math.sin(psi_end)
+        x += speed_m_s * h / 6.0 * (cos0 + 4.0 * cos_mid + cos1) + wind_x * h
+        y += speed_m_s * h / 6.0 * (sin0 + 4.0 * sin_mid + sin1) + wind_y * h
+        if record:
+            path[k, j, 0] = x
+            path[k, j, 1] = y
+        psi = psi_end
+        omega = uk + lag * decay
+        cos0, sin0 = cos1, sin1
+    out[k, 0], out[k, 1], out[k, 2], out[k, 3] = x, y, psi, omega
+
+
+@njit(cache=True, nogil=True)
+def _advance_kernel(state, u, dt_s, n_sub, speed_m_s, tau_s, wind_x, wind_y, out, path):
+    """Hold command u[k] for dt_s on start state[k]; write the end state to out[k] and,
+    when ``path`` has K rows, the (x, y) ground position after each sub-step to
+    path[k, :n_sub].
+
+    The heading at a sub-step's middle and end is its start's plus an increment d
+    (solution of Eq. 18), so their cos and sin are the start's rotated by d
+    (cos(psi + d) = cos psi cos d - sin psi sin d, and so on), with cos d and sin d from
+    `_cos_sin_small`: no library trigonometry inside the loop, and the loop over the
+    K rows (innermost) compiles to vector instructions. The rotation is anchored by the
+    library's cos and sin of the start heading; over the <= 50 sub-steps of a horizon step
+    its rounding stays below 1e-13. A row whose increments can exceed ROTATION_MAX_RAD
+    (|d| <= |u| h + |omega_0 - u| tau (1 - e^{-h/tau}): the lag only decays) is
+    integrated by `_advance_one` instead."""
+    record = path.shape[0] == state.shape[0]
+    n_rows = state.shape[0]
+    h = dt_s / n_sub
+    decay = math.exp(-h / tau_s)
+    half_decay = math.exp(-0.5 * h / tau_s)
+    lag_mid = tau_s * (1.0 - half_decay)
+    lag_end = tau_s * (1.0 - decay)
+    simpson = speed_m_s * h / 6.0
+    drift_x, drift_y = wind_x * h, wind_y * h
+    x = np.empty(n_rows)
+    y = np.empty(n_rows)
+    psi = np.empty(n_rows)
+    omega = np.empty(n_rows)
+    cos0 = np.empty(n_rows)
+    sin0 = np.empty(n_rows)
+    for k in range(n_rows):
+        x[k], y[k], psi[k], omega[k] = state[k, 0], state[k, 1], state[k, 2], state[k, 3]
+        cos0[k] = math.cos(psi[k])
+        sin0[k] = math.sin(psi[k])
+    for j in range(n_sub):
+        for k in range(n_rows):
+            uk = u[k]
+            lag = omega[k] - uk
+            d_mid = uk * 0.5 * h + lag * lag_mid
+            d_end = uk * h + lag * lag_end
+            c_mid, s_mid = _cos_sin_small(d_mid)
+            c_end, s_end = _cos_sin_small(d_end)
+            c, s = cos0[k], sin0[k]
+            cos_mid = c * c_mid - s * s_mid
+            sin_mid = s * c_mid + c * s_mid
+            cos1 = c * c_end - s * s_end
+            sin1 = s * c_end + c * s_end
             # Simpson's rule (= RK4 for a right-hand side in time only).
-            x += speed_m_s * h / 6.0 * (cos0 + 4.0 * cos_mid + cos1) + wind_x * h
-            y += speed_m_s * h / 6.0 * (sin0 + 4.0 * sin_mid + sin1) + wind_y * h
-            if record:
-                path[k, j, 0] = x
-                path[k, j, 1] = y
-            psi = psi_end
-            omega = uk + lag * decay
-            cos0 = cos1
-            sin0 = sin1
-        out[k, 0] = x
-        out[k, 1] = y
-        out[k, 2] = psi
-        out[k, 3] = omega
+            x[k] += simpson * (c + 4.0 * cos_mid + cos1) + drift_x
+            y[k] += simpson * (s + 4.0 * sin_mid + sin1) + drift_y
+            psi[k] += d_end
+            omega[k] = uk + lag * decay
+            cos0[k] = cos1
+            sin0[k] = sin1
+        if record:
+            for k in range(n_rows):
+                path[k, j, 0] = x[k]
+                path[k, j, 1] = y[k]
+    for k in range(n_rows):
+        out[k, 0], out[k, 1], out[k, 2], out[k, 3] = x[k], y[k], psi[k], omega[k]
+        lag0 = abs(state[k, 3] - u[k])
+        if abs(u[k]) * h + lag0 * lag_end > ROTATION_MAX_RAD:
+            _advance_one(state, u, dt_s, n_sub, speed_m_s, tau_s, wind_x, wind_y, out, path, k)
 
 
 def _check_state(state: object) -> np.ndarray:

@@ -68,6 +68,7 @@ from one side to the other, one level per period.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -190,9 +191,67 @@ def _signed_distance(px, py, xs, ys, lo, hi):
     return best if inside else -best
 
 
+def convex_lines(ring: np.ndarray) -> np.ndarray | None:
+    """(n, 3) rows (n_x, n_y, c) of a convex ring's edges, n the inward unit normal and
+    c = n . a for the edge's first vertex a, so that n . q - c is q's distance to the
+    edge's line, positive inwards; None when the ring is not convex (or is degenerate).
+
+    Inside a convex polygon the nearest boundary point lies on the supporting line of
+    its nearest edge, so the signed distance there is min_i (n_i . q - c_i): four
+    multiply-adds for a rectangle, where `_signed_distance` divides twice per edge."""
+    a = np.asarray(ring, dtype=np.float64).reshape(-1, 2)
+    if len(a) >= 2 and np.array_equal(a[0], a[-1]):
+        a = a[:-1]
+    if len(a) < 3:
+        return None
+    e = np.roll(a, -1, axis=0) - a
+    length = np.hypot(e[:, 0], e[:, 1])
+    if np.any(length <= 0.0):
+        return None
+    turn = e[:, 0] * np.roll(e[:, 1], -1) - e[:, 1] * np.roll(e[:, 0], -1)
+    if not (np.all(turn >= 0.0) or np.all(turn <= 0.0)) or not np.any(turn != 0.0):
+        return None
+    # Counter-clockwise (left turns): the interior lies to the left of each edge.
+    sign = 1.0 if turn.sum() > 0.0 else -1.0
+    n = sign * np.column_stack([-e[:, 1], e[:, 0]]) / length[:, None]
+    return np.ascontiguousarray(np.column_stack([n, (n * a).sum(axis=1)]))
+
+
 @njit(cache=True, nogil=True)
-def _edge_kernel(path, h_s, has_keep, keep_x, keep_y, zone_x, zone_y, zone_start, zone_box,
-                 margin_m, peer_xy, peer_active, required_m, area_min, violation, slack):
+def _keep_in_distance(px, py, keep_x, keep_y, keep_lines):
+    """s(q) of the keep-in ring: the convex shortcut (`convex_lines`) where it applies
+    (q inside a convex ring), `_signed_distance` everywhere else."""
+    if keep_lines.shape[0] > 0:
+        best = np.inf
+        for i in range(keep_lines.shape[0]):
+            v = keep_lines[i, 0] * px + keep_lines[i, 1] * py - keep_lines[i, 2]
+            if v < best:
+                best = v
+        if best >= 0.0:
+            return best
+    return _signed_distance(px, py, keep_x, keep_y, 0, keep_x.shape[0])
+
+
+# How far below a sub-step's Lipschitz bound its area margin may be computed: the
+# rounding of `_signed_distance` at city coordinates is below 1e-9 m.
+_SKIP_SLACK_M = 1e-6
+
+
+@njit(cache=True, nogil=True)
+def _edge_kernel(path, h_s, has_keep, keep_x, keep_y, keep_lines, zone_x, zone_y, zone_start,
+                 zone_box, margin_m, peer_xy, peer_active, required_m, floor_m, area_min, violation,
+                 slack):
+    """Per edge k: the smallest area margin a(q) - m over its sub-steps, the integrated
+    violation and the smallest separation slack (module docstring).
+
+    ``floor_m[k]`` lets the smallest margin skip sub-steps that cannot matter: a(q) is
+    1-Lipschitz (a minimum of signed distances), so a(q) >= a(q') - |q - q'| from the last
+    sub-step q' where it was computed, and when that bound is above both floor_m[k] and 0
+    the sub-step can neither add a violation nor bring the margin below floor_m[k]. The
+    area margin returned is then min over the computed sub-steps, and
+    min(floor_m[k], area_min[k]) is exactly what computing them all gives. +inf computes
+    every sub-step (`Constraints.check_edges`); the candidate tree passes each parent's
+    smallest margin along its path."""
     k_edges, n_sub = path.shape[0], path.shape[1]
     n_zones = zone_start.shape[0] - 1
     n_peers = required_m.shape[0]
@@ -200,27 +259,33 @@ def _edge_kernel(path, h_s, has_keep, keep_x, keep_y, zone_x, zone_y, zone_start
         a_min = np.inf
         viol = 0.0
         s_min = np.inf
+        skip_above = max(floor_m[k], 0.0) + _SKIP_SLACK_M
+        a_last, qx, qy = -np.inf, 0.0, 0.0
         for j in range(n_sub):
             px, py = path[k, j, 0], path[k, j, 1]
-            a = np.inf
-            if has_keep:
-                a = _signed_distance(px, py, keep_x, keep_y, 0, keep_x.shape[0])
-            for z in range(n_zones):
-                # The distance to a zone's bounding box bounds its distance from below:
-                # a zone farther than the smallest distance so far cannot be the minimum.
-                gx = max(zone_box[z, 0] - px, 0.0, px - zone_box[z, 2])
-                gy = max(zone_box[z, 1] - py, 0.0, py - zone_box[z, 3])
-                bd2 = gx * gx + gy * gy
-                if bd2 > 0.0 and (a <= 0.0 or bd2 >= a * a):
-                    continue
-                d = -_signed_distance(px, py, zone_x, zone_y, zone_start[z], zone_start[z + 1])
-                if d < a:
-                    a = d
-            a -= margin_m
-            if a < a_min:
-                a_min = a
-            if a < 0.0:
-                viol -= a * h_s
+            if a_last - math.sqrt((px - qx) ** 2 + (py - qy) ** 2) <= skip_above:
+                a = np.inf
+                if has_keep:
+                    a = _keep_in_distance(px, py, keep_x, keep_y, keep_lines)
+                for z in range(n_zones):
+                    # The distance to a zone's bounding box bounds its distance from
+                    # below: a zone farther than the smallest distance so far cannot be
+                    # the minimum.
+                    gx = max(zone_box[z, 0] - px, 0.0, px - zone_box[z, 2])
+                    gy = max(zone_box[z, 1] - py, 0.0, py - zone_box[z, 3])
+                    bd2 = gx * gx + gy * gy
+                    if bd2 > 0.0 and (a <= 0.0 or bd2 >= a * a):
+                        continue
+                    d = -_signed_distance(px, py, zone_x, zone_y, zone_start[z],
+                                          zone_start[z + 1])
+                    if d < a:
+                        a = d
+                a -= margin_m
+                if a < a_min:
+                    a_min = a
+                if a < 0.0:
+                    viol -= a * h_s
+                a_last, qx, qy = a, px, py
             for p in range(n_peers):
                 if peer_active[j, p]:
                     dx = px - peer_xy[j, p, 0]
@@ -231,6 +296,36 @@ def _edge_kernel(path, h_s, has_keep, keep_x, keep_y, zone_x, zone_y, zone_start
         area_min[k] = a_min
         violation[k] = viol
         slack[k] = s_min
+
+
+def _build_airspace_arrays(airspace: Airspace) -> tuple:
+    """The keep-in and no-fly arrays of `_edge_kernel` (`Constraints.area_arrays`, without
+    the margin)."""
+    keep = airspace.keep_in_m
+    ring = np.asarray(keep if keep is not None else np.zeros((0, 2)), dtype=np.float64)
+    keep_x = np.ascontiguousarray(ring[:, 0]) if len(ring) else np.zeros(0)
+    keep_y = np.ascontiguousarray(ring[:, 1]) if len(ring) else np.zeros(0)
+    lines = convex_lines(ring) if keep is not None else None
+    zones = [np.asarray(z, dtype=np.float64) for z in airspace.no_fly_m]
+    allz = np.concatenate(zones) if zones else np.zeros((0, 2))
+    zone_start = np.concatenate([[0], np.cumsum([len(z) for z in zones])]).astype(np.int64)
+    zone_box = np.array([[z[:, 0].min(), z[:, 1].min(), z[:, 0].max(), z[:, 1].max()]
+                         for z in zones]).reshape(-1, 4)
+    return (keep is not None, keep_x, keep_y, lines if lines is not None else np.zeros((0, 3)),
+            np.ascontiguousarray(allz[:, 0]), np.ascontiguousarray(allz[:, 1]), zone_start,
+            zone_box)
+
+
+_cached_airspace_arrays = functools.lru_cache(maxsize=16)(_build_airspace_arrays)
+
+
+def _airspace_arrays(airspace: Airspace) -> tuple:
+    """`_build_airspace_arrays`, once per airspace: every plan of a mission builds its
+    `Constraints` from the same one. The arrays are shared, and nothing writes them."""
+    try:
+        return _cached_airspace_arrays(airspace)
+    except TypeError:  # an airspace built from lists is not hashable
+        return _build_airspace_arrays(airspace)
 
 
 class Constraints:
@@ -252,19 +347,8 @@ class Constraints:
         # Consistency only matters to peers (module docstring).
         self.own_plan = own_plan if self.peers and replan_levels >= 0 else None
         self.replan_levels = int(replan_levels)
-        keep = airspace.keep_in_m
-        self._has_keep = keep is not None
-        ring = np.asarray(keep if keep is not None else np.zeros((0, 2)), dtype=np.float64)
-        self._keep_x = np.ascontiguousarray(ring[:, 0]) if len(ring) else np.zeros(0)
-        self._keep_y = np.ascontiguousarray(ring[:, 1]) if len(ring) else np.zeros(0)
-        zones = [np.asarray(z, dtype=np.float64) for z in airspace.no_fly_m]
-        allz = np.concatenate(zones) if zones else np.zeros((0, 2))
-        self._zone_x = np.ascontiguousarray(allz[:, 0])
-        self._zone_y = np.ascontiguousarray(allz[:, 1])
-        self._zone_start = np.concatenate([[0], np.cumsum([len(z) for z in zones])]
-                                          ).astype(np.int64)
-        self._zone_box = np.array([[z[:, 0].min(), z[:, 1].min(), z[:, 0].max(), z[:, 1].max()]
-                                   for z in zones]).reshape(-1, 4)
+        (self._has_keep, self._keep_x, self._keep_y, self._keep_lines, self._zone_x,
+         self._zone_y, self._zone_start, self._zone_box) = _airspace_arrays(airspace)
         self._required = np.array([p.required_m for p in self.peers], dtype=np.float64)
 
     @property
@@ -274,9 +358,9 @@ class Constraints:
 
     def area_arrays(self) -> tuple:
         """The keep-in and no-fly arguments of `_edge_kernel`, in its order: has_keep,
-        keep_x, keep_y, zone_x, zone_y, zone_start, zone_box, margin_m."""
-        return (self._has_keep, self._keep_x, self._keep_y, self._zone_x, self._zone_y,
-                self._zone_start, self._zone_box, self.margin_m)
+        keep_x, keep_y, keep_lines, zone_x, zone_y, zone_start, zone_box, margin_m."""
+        return (self._has_keep, self._keep_x, self._keep_y, self._keep_lines, self._zone_x,
+                self._zone_y, self._zone_start, self._zone_box, self.margin_m)
 
     def peer_positions_m(self, times_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(T, P, 2) peer positions at ``times_s`` (held beyond a track's ends) and (T, P)
@@ -300,6 +384,6 @@ class Constraints:
         h = float(dt_s) / n
         xy, active = self.peer_positions_m(start_s + h * np.arange(1, n + 1))
         area, viol, slack = np.empty(k), np.empty(k), np.empty(k)
-        _edge_kernel(path, h, *self.area_arrays(), xy, active, self._required, area, viol,
-                     slack)
+        _edge_kernel(path, h, *self.area_arrays(), xy, active, self._required,
+                     np.full(k, np.inf), area, viol, slack)
         return EdgeChecks(area, viol, slack)

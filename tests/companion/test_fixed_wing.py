@@ -176,3 +176,45 @@ def test_bad_fleet_params_rejected():
         FleetParams(max_turn_rate_rad_s=0.0)
     with pytest.raises(ValueError, match="dt_s"):
         advance(np.zeros(4), 0.1, 0.0, FLEET)
+
+
+def test_rotated_trigonometry_matches_the_library_at_every_sub_step():
+    """`_advance_kernel` rotates cos/sin by each sub-step's heading increment;
+    `_advance_one` calls the library's cos and sin: the paths agree to far below a mm."""
+    from companion.control.fixed_wing import _advance_kernel, _advance_one
+
+    rng = np.random.default_rng(11)
+    k = 60
+    state = np.column_stack([rng.uniform(-900, 900, (k, 2)), rng.uniform(-20, 20, k),
+                             rng.uniform(-0.2, 0.2, k)])
+    u = rng.choice([-0.2, -0.1, 0.0, 0.1, 0.2], size=k)
+    out_fast, path_fast = np.empty((k, 4)), np.empty((k, 50, 2))
+    out_lib, path_lib = np.empty((k, 4)), np.empty((k, 50, 2))
+    _advance_kernel(state, u, 5.0, 50, 20.0, 1 / 3, 3.0, -1.0, out_fast, path_fast)
+    for i in range(k):
+        _advance_one(state, u, 5.0, 50, 20.0, 1 / 3, 3.0, -1.0, out_lib, path_lib, i)
+    assert np.abs(path_fast - path_lib).max() < 1e-9
+    assert np.abs(out_fast - out_lib).max() < 1e-9
+
+
+def test_heading_increments_beyond_the_rotation_bound_use_the_library():
+    """A turn rate far off the grid (3 rad/s: over 0.2 rad per 0.1 s sub-step) is
+    integrated by `_advance_one`, bit for bit, in a batch whose grid rows are not."""
+    from companion.control.fixed_wing import ROTATION_MAX_RAD, _advance_kernel, _advance_one
+
+    state = np.array([[0.0, 0.0, 0.3, 0.1], [10.0, -5.0, 1.0, 3.0]])
+    u = np.array([0.2, -0.2])
+    assert 0.2 * 0.1 + 3.2 * (1 / 3) * (1 - math.exp(-0.3)) > ROTATION_MAX_RAD
+    out, path = np.empty((2, 4)), np.empty((2, 20, 2))
+    _advance_kernel(state, u, 2.0, 20, 20.0, 1 / 3, 0.0, 0.0, out, path)
+    lib_out, lib_path = np.empty((2, 4)), np.empty((2, 20, 2))
+    for i in range(2):
+        _advance_one(state, u, 2.0, 20, 20.0, 1 / 3, 0.0, 0.0, lib_out, lib_path, i)
+    assert np.array_equal(out[1], lib_out[1]) and np.array_equal(path[1], lib_path[1])
+    assert not np.array_equal(path[0], lib_path[0])  # the grid row is rotated
+    assert np.abs(path[0] - lib_path[0]).max() < 1e-9
+    sol = solve_ivp(lambda t, x: [FLEET.speed_m_s * math.cos(x[2]),
+                                  FLEET.speed_m_s * math.sin(x[2]), x[3],
+                                  (u[1] - x[3]) / FLEET.tau_s],
+                    (0.0, 2.0), state[1], method="DOP853", rtol=1e-12, atol=1e-12)
+    assert np.allclose(out[1], sol.y[:, -1], rtol=0, atol=1e-3)

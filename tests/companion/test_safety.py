@@ -256,3 +256,70 @@ def test_keep_in_violations_are_integrated_over_time():
     assert prob.leaf_violation_m_s[leaf] == prob.leaf_violation_m_s.min()
     assert math.isfinite(prob.leaf_violation_m_s[leaf])
 
+
+
+def _convex_ring(rng, n):
+    from scipy.spatial import ConvexHull
+
+    pts = rng.uniform(-500, 500, (n, 2))
+    return pts[ConvexHull(pts).vertices]
+
+
+def test_the_convex_keep_in_shortcut_is_the_signed_distance_inside():
+    from companion.control.safety import _keep_in_distance, convex_lines
+
+    rng = np.random.default_rng(5)
+    rings = [np.array([(-700.0, -600.0), (800.0, -600.0), (800.0, 650.0), (-700.0, 650.0)])]
+    rings += [_convex_ring(rng, int(rng.integers(3, 20))) for _ in range(30)]
+    for ring in rings:
+        for oriented in (ring, ring[::-1]):
+            lines = convex_lines(oriented)
+            assert lines is not None
+            xs, ys = np.ascontiguousarray(oriented[:, 0]), np.ascontiguousarray(oriented[:, 1])
+            for p in rng.uniform(-900, 900, (80, 2)):
+                want = _signed_distance(p[0], p[1], xs, ys, 0, len(xs))
+                got = _keep_in_distance(p[0], p[1], xs, ys, lines)
+                assert got == pytest.approx(want, abs=1e-9)
+
+
+def test_a_concave_or_degenerate_ring_has_no_convex_shortcut():
+    from companion.control.safety import convex_lines
+
+    l_shape = np.array([(0.0, 0.0), (200.0, 0.0), (200.0, 100.0), (100.0, 100.0),
+                        (100.0, 200.0), (0.0, 200.0)])
+    assert convex_lines(l_shape) is None
+    assert convex_lines(np.array([(0.0, 0.0), (1.0, 1.0), (2.0, 2.0)])) is None
+    assert convex_lines(np.array([(0.0, 0.0), (1.0, 0.0)])) is None
+
+
+def test_skipped_sub_steps_never_change_the_path_minimum_or_the_violation():
+    """`_edge_kernel` with a floor skips sub-steps by the Lipschitz bound; the path's
+    smallest margin min(floor, edge) and the violation are those of computing them all."""
+    from companion.control.safety import Constraints
+
+    rng = np.random.default_rng(9)
+    keep = ((-600.0, -500.0), (650.0, -500.0), (650.0, 550.0), (-600.0, 550.0))
+    zone = ((50.0, 40.0), (220.0, 60.0), (180.0, 230.0), (30.0, 170.0))
+    airspace = Airspace(keep_in_m=keep, no_fly_m=(zone,))
+    c = Constraints(airspace, margin_m=107.0, altitude_m=100.0)
+    k, n = 400, 40
+    start = rng.uniform(-700, 700, (k, 1, 2))
+    heading = rng.uniform(0, 2 * math.pi, (k, 1))
+    turn = rng.uniform(-0.04, 0.04, (k, 1))
+    psi = heading + turn * np.arange(n)
+    path = start + np.cumsum(2.0 * np.stack([np.cos(psi), np.sin(psi)], axis=-1), axis=1)
+    path = np.ascontiguousarray(path)
+    floors = np.concatenate([rng.uniform(-150, 500, k - 40), np.full(20, np.inf),
+                             np.full(20, -np.inf)])
+    args = (path, 0.1, *c.area_arrays(), np.zeros((n, 0, 2)), np.zeros((n, 0), np.bool_),
+            np.zeros(0))
+    from companion.control.safety import _edge_kernel
+
+    full = [np.empty(k) for _ in range(3)]
+    skip = [np.empty(k) for _ in range(3)]
+    _edge_kernel(*args, np.full(k, np.inf), *full)
+    _edge_kernel(*args, floors, *skip)
+    assert np.array_equal(np.minimum(floors, full[0]), np.minimum(floors, skip[0]))
+    assert np.array_equal(full[1], skip[1])
+    assert np.array_equal(full[2], skip[2])
+    assert np.any(full[1] > 0) and np.any(full[0] < 0)  # the paths do cross the area
