@@ -45,7 +45,7 @@ import numpy as np
 
 from companion.comms.metrics import TreeMetrics, tree_metrics
 from companion.comms.network import NetworkEval, Obstructing, evaluate_network, inside_lengths_m
-from companion.comms.radio import NodeRadios, undirected_weights, weight_matrix
+from companion.comms.radio import NodeRadios, undirected_weights, weight_matrix, weight_rows
 from companion.placement.multistart import MultistartParams, MultistartResult, multistart_minimize
 from companion.placement.pso import Clock, Progress, PsoParams, PsoResult, pso_minimize
 from protocol.params import METRICS, RadioParams
@@ -128,6 +128,12 @@ class PlacementObjective:
         self._pi = np.array([p[0] for p in pairs], dtype=np.intp)
         self._pj = np.array([p[1] for p in pairs], dtype=np.intp)
         self.segments_per_placement = len(pairs)
+        # With one radio, W_t is symmetric and its ground block is fixed: computed once
+        # here, and each batch computes only the UAVs' rows (`weights`).
+        self._w_ground = None
+        if radios is None:
+            self._w_ground = weight_matrix(self.ground_m, np.zeros(len(self.ground_m), bool),
+                                           self.ground_inside_m, radio)
 
     @property
     def dimensions(self) -> int:
@@ -156,8 +162,8 @@ class PlacementObjective:
         if uav.ndim != 3 or uav.shape[1:] != (self.n_uavs, 3):
             raise ValueError(f"uav_m: expected shape (K, {self.n_uavs}, 3), got {uav.shape}")
         pos = self.node_positions(uav)
-        k, n = len(pos), self.n_nodes
-        lb = np.zeros((k, n, n))
+        k, n, m = len(pos), self.n_nodes, self.n_uavs
+        seg = np.zeros((k, len(self._pi)))
         if self.obstruction is not None and k and len(self._pi):
             a = pos[:, self._pi].reshape(-1, 3)
             b = pos[:, self._pj].reshape(-1, 3)
@@ -166,10 +172,25 @@ class PlacementObjective:
                 raise ValueError(f"obstruction: lengths_m must return {len(a)} finite "
                                  f"lengths >= 0, got shape {seg.shape}")
             seg = seg.reshape(k, -1)
+        if self._w_ground is None:
+            lb = np.zeros((k, n, n))
             lb[:, self._pi, self._pj] = seg
             lb[:, self._pj, self._pi] = seg
-        lb[:, self.n_uavs:, self.n_uavs:] = self.ground_inside_m
-        return weight_matrix(pos, self.is_uav, lb, self.radio, self.radios)
+            lb[:, m:, m:] = self.ground_inside_m
+            return weight_matrix(pos, self.is_uav, lb, self.radio, self.radios)
+        # The UAVs' rows, their transpose (W_t is exactly symmetric with one radio,
+        # `companion.comms.radio`) and the fixed ground block: the matrix weight_matrix
+        # gives, value for value.
+        lb_rows = np.zeros((k, m, n))
+        lb_rows[:, self._pi, self._pj] = seg
+        uu = self._pj < m
+        lb_rows[:, self._pj[uu], self._pi[uu]] = seg[:, uu]
+        rows = weight_rows(pos, m, self.is_uav, lb_rows, self.radio)
+        w = np.empty((k, n, n))
+        w[:, :m] = rows
+        w[:, m:, :m] = np.swapaxes(rows[:, :, m:], 1, 2)
+        w[:, m:, m:] = self._w_ground
+        return w
 
     def evaluate(self, uav_m: np.ndarray) -> TreeMetrics:
         """Trees and metrics (Eqs. 9-16, J_mGMC at the fixed beta) of K placements."""

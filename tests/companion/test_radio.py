@@ -15,6 +15,7 @@ from companion.comms.radio import (
     pair_weights,
     undirected_weights,
     weight_matrix,
+    weight_rows,
 )
 from protocol.errors import ProtocolError
 from protocol.params import RadioParams
@@ -248,3 +249,27 @@ def test_bad_arrays_are_named():
                       NodeRadios.uniform(TABLE1, 3))
     with pytest.raises(ValueError, match="i, j"):
         pair_weights(pos, [0], [2], [0.0], np.zeros(2, bool), TABLE1)
+
+
+def test_weight_rows_are_the_rows_of_the_matrix():
+    rng = np.random.default_rng(12)
+    k, n = 5, 9
+    pos = rng.uniform(-400, 400, (k, n, 3))
+    pos[..., 2] = rng.uniform(0, 120, (k, n))
+    is_uav = np.arange(n) < 3
+    lb = rng.uniform(0, 30, (k, n, n))
+    lb = np.triu(lb, 1) + np.swapaxes(np.triu(lb, 1), 1, 2)
+    for radio in (RadioParams(), RadioParams(range_policy="cut", max_range_m=250.0)):
+        full = weight_matrix(pos, is_uav, lb, radio)
+        for rows in (0, 1, 3, n):
+            np.testing.assert_array_equal(
+                weight_rows(pos, rows, is_uav, lb[:, :rows], radio), full[:, :rows])
+    with pytest.raises(ValueError, match="n_rows"):
+        weight_rows(pos, n + 1, is_uav, lb, RadioParams())
+
+
+def test_distances_are_the_sum_of_squares_over_the_axis_bit_for_bit():
+    rng = np.random.default_rng(13)
+    pos = rng.uniform(-1000, 1000, (50, 11, 3)) * rng.choice([1e-3, 1.0, 1e3], (50, 11, 3))
+    diff = pos[:, :, None, :] - pos[:, None, :, :]
+    np.testing.assert_array_equal(distances_m(pos), np.sqrt(np.sum(diff * diff, axis=-1)))
