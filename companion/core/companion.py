@@ -282,7 +282,7 @@ class CompanionCore:
             previous = float(self.grid.to_rad_s(self.grid.snap(float(t.turn_rate_rad_s))))
         times = horizon_times_s(self.scenario.planner, plan_for_s)
         self.tracker.prune(now_s)
-        prediction = self.tracker.predict(times)
+        prediction = self.tracker.predict(times, covariance=False)
         ground = prediction.positions_by_time_m()
         peers = self.peers.active(now_s, float(times[-1]))
         self._peers_used = tuple(peers)

@@ -140,9 +140,11 @@ def _transition_and_noise(model: MotionModel, dt_s: float) -> tuple[np.ndarray, 
 
 
 def predict_positions(
-    states: Sequence[FilterState], model: MotionModel, times_s: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """H x and H P H' of each posterior's prior at each time: (V, T, 2) and (V, T, 2, 2).
+    states: Sequence[FilterState], model: MotionModel, times_s: np.ndarray,
+    covariance: bool = True,
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """H x and H P H' of each posterior's prior at each time: (V, T, 2) and (V, T, 2, 2);
+    None for the second with ``covariance=False`` (the planner needs positions only).
 
     The prior of posterior v at time t is `propagate`'s, x = F x and P = F P F' + Q with
     dt = t - stamp_v clipped at 0 (Eq. 22), for all (v, t) pairs as stacked products;
@@ -152,17 +154,19 @@ def predict_positions(
     times = np.asarray(times_s, dtype=float)
     n_v, n_t = len(states), times.size
     if n_v == 0 or n_t == 0:
-        return np.empty((n_v, n_t, 2)), np.empty((n_v, n_t, 2, 2))
+        return np.empty((n_v, n_t, 2)), np.empty((n_v, n_t, 2, 2)) if covariance else None
     stamps = np.array([state.stamp_s for state in states])
     dt = np.maximum(0.0, times[None, :] - stamps[:, None])
     dts, which = np.unique(dt.ravel(), return_inverse=True)
     which = which.reshape(n_v, n_t)
     F_Q = [_transition_and_noise(model, float(d)) for d in dts]
     F = np.stack([f for f, _ in F_Q])[which]  # (V, T, 6, 6)
-    Q = np.stack([q for _, q in F_Q])[which]
     x = np.stack([state.x for state in states])[:, None, :, None]  # (V, 1, 6, 1)
-    P = np.stack([state.P for state in states])[:, None]  # (V, 1, 6, 6)
     x_prior = (F @ x)[..., 0]  # x = F x
+    if not covariance:
+        return x_prior[..., _POS], None
+    Q = np.stack([q for _, q in F_Q])[which]
+    P = np.stack([state.P for state in states])[:, None]  # (V, 1, 6, 6)
     P_prior = F @ P @ np.swapaxes(F, -1, -2) + Q  # P = F P F' + Q
     return x_prior[..., _POS], P_prior[..., _POS[:, None], _POS]
 

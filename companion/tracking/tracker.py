@@ -72,13 +72,14 @@ class Prediction:
     """Predicted positions of every held track at ``times_s``.
 
     ``pos_enu_m`` (V, T, 2) and ``cov_m2`` (V, T, 2, 2) are H x and H P H' propagated
-    from each track's last posterior; ``alt_m`` (V,) is the last measured height.
+    from each track's last posterior (``cov_m2`` None when predicted without it);
+    ``alt_m`` (V,) is the last measured height.
     """
 
     vehicle_ids: tuple[str, ...]
     times_s: np.ndarray
     pos_enu_m: np.ndarray
-    cov_m2: np.ndarray
+    cov_m2: np.ndarray | None
     alt_m: np.ndarray
     stale: np.ndarray  # (V,) bool, as flagged by the last prune()
     last_fix_s: np.ndarray  # (V,)
@@ -153,15 +154,18 @@ class Tracker:
             self._tracks[vehicle_id] = track
         return result
 
-    def predict(self, times_s: Sequence[float] | np.ndarray) -> Prediction:
+    def predict(self, times_s: Sequence[float] | np.ndarray, covariance: bool = True
+                ) -> Prediction:
         """Every held track at ``times_s`` (any times, e.g. now + cumsum of the horizon).
 
-        Tracks are in sorted id order. The filters are not changed.
+        Tracks are in sorted id order. The filters are not changed. ``covariance=False``
+        skips the covariances (``cov_m2`` is None): the planner uses the positions.
         """
         times = _check_times(times_s)
         ids = self.vehicle_ids
         tracks = [self._tracks[v] for v in ids]
-        pos, cov = predict_positions([t.state for t in tracks], self.model, times)
+        pos, cov = predict_positions([t.state for t in tracks], self.model, times,
+                                     covariance)
         return Prediction(
             ids,
             times,

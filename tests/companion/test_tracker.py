@@ -638,6 +638,8 @@ def test_batched_predictions_equal_propagate_pair_by_pair(motion_model, seed, n_
                 assert np.array_equal(cov[v, j], state.P[np.ix_([0, 3], [0, 3])])
     empty = predict_positions([], model, times)
     assert empty[0].shape == (0, n_times, 2) and empty[1].shape == (0, n_times, 2, 2)
+    only, none = predict_positions(states, model, times, covariance=False)
+    assert none is None and np.array_equal(only, pos)  # the same positions, to the bit
 
 
 def test_shared_transition_and_noise_are_the_models_and_read_only() -> None:
