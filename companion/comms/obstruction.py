@@ -94,7 +94,9 @@ def _lengths_kernel(
         dx = b[k, 0] - ax
         dy = b[k, 1] - ay
         dz = b[k, 2] - az
-        seg = _norm3(dx, dy, dz)
+        sq = dx * dx + dy * dy + dz * dz
+        # |d| directly where the squares can neither overflow nor underflow.
+        seg = math.sqrt(sq) if 1e-280 < sq < 1e280 else _norm3(dx, dy, dz)
         out_tests[k] = 0
         if seg == 0.0 or n_build == 0:
             out_len[k] = 0.0
@@ -107,8 +109,11 @@ def _lengths_kernel(
         # above the roofs tests nothing. The buildings met are tested on the whole
         # segment, so their intervals, and the length, are those of the full walk.
         if dz != 0.0:
-            ta = (z_lo - az) / dz
-            tb = (z_hi - az) / dz
+            # The band only picks cells: _BAND_PAD covers the product's rounding, and a
+            # tiny dz (an infinite 1 / dz) keeps the division.
+            big = abs(dz) > 1e-200
+            ta = (z_lo - az) * iz if big else (z_lo - az) / dz
+            tb = (z_hi - az) * iz if big else (z_hi - az) / dz
             if ta > tb:
                 ta, tb = tb, ta
             ta = max(ta - _BAND_PAD, 0.0)

@@ -162,6 +162,19 @@ def link_constant(radio: RadioParams, radios: NodeRadios | None, n: int) -> np.n
     return sigma2_j * radio.snr_threshold / (c_ij * p_i)
 
 
+def _power(d_m: np.ndarray, alpha: float) -> np.ndarray:
+    """D^alpha of Eq. 3. The integer exponents 2, 3 and 4 (Table 1 has 3) are repeated
+    products, within 2 ulp of pow's and about twenty times faster than numpy's pow."""
+    if alpha == 3.0:
+        return d_m * d_m * d_m
+    if alpha == 2.0:
+        return d_m * d_m
+    if alpha == 4.0:
+        sq = d_m * d_m
+        return sq * sq
+    return d_m**alpha
+
+
 def _total_weight(
     d_m: np.ndarray,
     inside_m: np.ndarray,
@@ -172,7 +185,7 @@ def _total_weight(
     # Eqs. 3-4, directly: W_o = sigma_j^2 gamma D^alpha / (C_ij P_i). An overflow is
     # reported below as an error naming the link length.
     with np.errstate(over="ignore"):
-        w = coef * d_m**radio.path_loss_exponent
+        w = coef * _power(d_m, radio.path_loss_exponent)
     # Eq. 6: W_b = W_pb * l_b.
     w = w + radio.building_penalty_per_m * inside_m
     # Eq. 7: W_h = W_ph, once per link with a low UAV at either end.

@@ -128,11 +128,13 @@ def segment_cell_ranges(
     False: slab = column i and first..last are rows j (cell id j * nx + i, j in range).
     ``out`` needs max(nx, ny) + 1 rows. Returns (number of ranges, by_rows).
     """
-    # Coordinates in cells, relative to the grid corner.
-    u0 = (x0 - gx0) / cell
-    v0 = (y0 - gy0) / cell
-    u1 = (x1 - gx0) / cell
-    v1 = (y1 - gy0) / cell
+    # Coordinates in cells, relative to the grid corner (by one division: a product's
+    # rounding is far inside SLACK_CELLS).
+    inv_cell = 1.0 / cell
+    u0 = (x0 - gx0) * inv_cell
+    v0 = (y0 - gy0) * inv_cell
+    u1 = (x1 - gx0) * inv_cell
+    v1 = (y1 - gy0) * inv_cell
     by_rows = abs(u1 - u0) >= abs(v1 - v0)
     if not by_rows:
         # Iterate columns: swap the roles of u and v.
@@ -147,13 +149,22 @@ def segment_cell_ranges(
     n = 0
     dv = v1 - v0
     du = u1 - u0
+    # The reciprocal where it is finite; a tiny dv keeps the division, which cannot
+    # overflow to inf * 0.
+    recip = abs(dv) > 1e-200
+    inv_dv = 1.0 / dv if recip else 0.0
     for s in range(s_first, s_last + 1):
-        # Part of the segment with v in [s, s + 1] (widened), as a range of u. The segment
-        # parameters come by division, then clamping: no overflow to inf * 0 even when dv
-        # is subnormal.
+        # Part of the segment with v in [s, s + 1] (widened), as a range of u: segment
+        # parameters, then clamping.
         a = max(vlo, s - SLACK_CELLS)
         b = min(vhi, s + 1.0 + SLACK_CELLS)
-        if dv != 0.0:
+        if recip:
+            ta = min(max((a - v0) * inv_dv, 0.0), 1.0)
+            tb = min(max((b - v0) * inv_dv, 0.0), 1.0)
+            ua = u0 + ta * du
+            ub = u0 + tb * du
+            ulo, uhi = min(ua, ub), max(ua, ub)
+        elif dv != 0.0:
             ta = min(max((a - v0) / dv, 0.0), 1.0)
             tb = min(max((b - v0) / dv, 0.0), 1.0)
             ua = u0 + ta * du

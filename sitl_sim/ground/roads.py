@@ -16,8 +16,10 @@ Dijkstra. `RoadParams` (`sitl_sim.ground.road_params`) holds the settings.
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import time
+from collections import OrderedDict
 from collections.abc import Sequence
 
 import numpy as np
@@ -191,6 +193,13 @@ def _densify_for_split(pts: np.ndarray) -> np.ndarray:
     return pts
 
 
+# The last few graphs built, by their exact inputs: a generated city's graph places its
+# vehicles (sitl_sim.citygen) and then drives them (Traffic), and the missions of one
+# scene share it. RoadGraph is frozen and nothing writes its arrays.
+_RECENT_GRAPHS: OrderedDict[tuple, RoadGraph] = OrderedDict()
+_RECENT_MAX = 4
+
+
 def build_road_graph(footprints: Sequence[BaseGeometry],
                      area_m: Sequence[float] | None = None,
                      params: RoadParams | None = None) -> RoadGraph:
@@ -198,9 +207,29 @@ def build_road_graph(footprints: Sequence[BaseGeometry],
 
     ``footprints`` are shapely polygons (ENU metres); ``area_m`` is
     ``[xmin, ymin, xmax, ymax]``, by default the footprints' bounds grown by
-    ``params.margin_m``. Raises ValueError when no road is left.
+    ``params.margin_m``. Raises ValueError when no road is left. A call with the same
+    footprints (to the bit), area and parameters as one of the last few returns that
+    call's graph.
     """
     params = params or RoadParams()
+    wkb = shapely.to_wkb(np.asarray(list(footprints), dtype=object)) if len(footprints) else []
+    key = (hashlib.blake2b(b"".join(wkb), digest_size=20).digest(), len(wkb),
+           None if area_m is None else tuple(float(x) for x in area_m), params)
+    graph = _RECENT_GRAPHS.get(key)
+    if graph is None:
+        graph = _build_road_graph(footprints, area_m, params)
+        for arr in (graph.nodes_m, graph.edge_nodes, *graph.polylines_m):
+            arr.flags.writeable = False  # shared from now on
+        _RECENT_GRAPHS[key] = graph
+        while len(_RECENT_GRAPHS) > _RECENT_MAX:
+            _RECENT_GRAPHS.popitem(last=False)
+    else:
+        _RECENT_GRAPHS.move_to_end(key)
+    return graph
+
+
+def _build_road_graph(footprints: Sequence[BaseGeometry], area_m: Sequence[float] | None,
+                      params: RoadParams) -> RoadGraph:
     t0 = time.perf_counter()
     if area_m is None:
         if not len(footprints):

@@ -215,3 +215,29 @@ def test_scenario_without_streets_is_a_scenario_error(tmp_path):
     path.write_text(json.dumps(obj))
     with pytest.raises(ScenarioError, match="buildings"):
         road_graph_for_scenario(load_scenario(path))
+
+
+def test_the_same_inputs_give_the_same_graph_once_built():
+    """build_road_graph keeps its last graphs by their exact inputs: the generated city's
+    graph and its scenario's are one build, and a shared graph cannot be written."""
+    from sitl_sim.ground import roads
+
+    blocks = [shapely.box(x, y, x + 80.0, y + 60.0) for x in (-200.0, 0.0, 150.0)
+              for y in (-150.0, 50.0)]
+    area = (-320.0, -300.0, 320.0, 300.0)
+    built = []
+    real = roads._build_road_graph
+    roads._build_road_graph = lambda *a: built.append(a) or real(*a)
+    try:
+        first = build_road_graph(blocks, area, RoadParams())
+        again = build_road_graph([shapely.box(*b.bounds) for b in blocks], list(area),
+                                 RoadParams())
+        other = build_road_graph(blocks, area, RoadParams(clearance_m=12.0))
+        moved = build_road_graph(blocks[:-1] + [shapely.box(150.0, 50.0, 230.0, 110.5)],
+                                 area, RoadParams())
+    finally:
+        roads._build_road_graph = real
+    assert again is first and len(built) == 3
+    assert other is not first and moved is not first
+    with pytest.raises(ValueError, match="read-only"):
+        first.nodes_m[0, 0] = 1.0
