@@ -263,16 +263,20 @@ class PlanningProblem(CostTables):
         else:
             ask = np.ones((n_steps + 1, len(iu)), dtype=np.bool_)
         dd, pp = np.nonzero(ask)
-        ff_a = fixed[dd, iu[pp]]
-        ff_b = fixed[dd, ju[pp]]
         fixed_at = fixed[depth]  # (K, n_f, 3): the fixed nodes at each tree node's t_k
-        own_a = np.repeat(own_m, n_f, axis=0)
-        own_b = fixed_at.reshape(-1, 3)
-        lb = self._lengths(obstruction, np.concatenate([own_a, ff_a]),
-                           np.concatenate([own_b, ff_b]))
-        lb_own = lb[: len(own_a)].reshape(k_nodes, n_f)
+        # The segments' ends, filled in place: every node to each fixed node (node k's
+        # rows k n_f .. k n_f + n_f - 1), then the fixed-fixed pairs.
+        n_own = k_nodes * n_f
+        seg_a = np.empty((n_own + len(dd), 3))
+        seg_b = np.empty((n_own + len(dd), 3))
+        seg_a[:n_own].reshape(k_nodes, n_f, 3)[:] = own_m[:, None, :]
+        seg_b[:n_own] = fixed_at.reshape(-1, 3)
+        seg_a[n_own:] = fixed[dd, iu[pp]]
+        seg_b[n_own:] = fixed[dd, ju[pp]]
+        lb = self._lengths(obstruction, seg_a, seg_b)
+        lb_own = lb[:n_own].reshape(k_nodes, n_f)
         lb_ff = np.zeros((n_steps + 1, n_f, n_f))
-        lb_ff[dd, iu[pp], ju[pp]] = lb[len(own_a):]
+        lb_ff[dd, iu[pp], ju[pp]] = lb[n_own:]
         if prune:
             self._prune_fixed(obstruction, w_free, ask, lb_ff, sub)
         lb_ff[:, ju, iu] = lb_ff[:, iu, ju]
