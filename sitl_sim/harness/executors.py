@@ -17,8 +17,12 @@ for bit, whichever executor runs them and in whatever order the tasks finish.
             'relay-uav[cluster]'``.
 
 ``fn`` must be a module-level function and every item picklable (Dask and the process
-pool both send them by pickle). A pool or a LocalCluster lives only while its call
-runs, so a timing experiment never measures beside idle workers.
+pool both send them by pickle). A LocalCluster lives only while its call runs. The local
+pool does too, unless the caller keeps a `LocalPool` for many calls (an invocation of
+several experiments does): its workers then start once and keep what they loaded (the
+kernels, a scene's road graph) from one call to the next. Between calls they wait on
+their queue and use no CPU, so a timing experiment measured between two calls runs
+beside no busy worker.
 """
 
 from __future__ import annotations
@@ -32,7 +36,8 @@ from typing import Any
 
 from protocol.errors import ProtocolError
 
-__all__ = ["EXECUTORS", "CONNECT_TIMEOUT_S", "check_executor", "connect", "completions"]
+__all__ = ["EXECUTORS", "CONNECT_TIMEOUT_S", "LocalPool", "check_executor", "connect",
+           "completions"]
 
 log = logging.getLogger(__name__)
 
@@ -119,17 +124,60 @@ def _dask_client(jobs: int, scheduler: str | None):
         yield client
 
 
-def _local(fn: Callable[[Any], Any], items: Sequence[Any], jobs: int
-           ) -> Iterator[tuple[int, Any]]:
+def _spawned_pool(jobs: int) -> ProcessPoolExecutor:
+    # Spawned, so that a worker never inherits a half-initialised numba or thread state.
+    return ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"))
+
+
+class LocalPool:
+    """``jobs`` worker processes kept for many `completions` calls (module docstring),
+    started at the first one; `close` (or the end of a ``with`` block) stops them."""
+
+    def __init__(self, jobs: int) -> None:
+        if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
+            raise ValueError(f"jobs: must be an integer >= 1, got {jobs!r}")
+        self.jobs = jobs
+        self._pool: ProcessPoolExecutor | None = None
+
+    def executor(self) -> ProcessPoolExecutor:
+        if self._pool is None:
+            self._pool = _spawned_pool(self.jobs)
+        return self._pool
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+    def __enter__(self) -> LocalPool:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _local(fn: Callable[[Any], Any], items: Sequence[Any], jobs: int,
+           pool: LocalPool | None = None) -> Iterator[tuple[int, Any]]:
     if jobs == 1:
         for i, x in enumerate(items):
             yield i, fn(x)
         return
-    ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
-        futures = {pool.submit(fn, x): i for i, x in enumerate(items)}
+    if pool is None:
+        with _spawned_pool(jobs) as own:
+            yield from _run_on(own, fn, items)
+        return
+    yield from _run_on(pool.executor(), fn, items)
+
+
+def _run_on(pool: ProcessPoolExecutor, fn: Callable[[Any], Any], items: Sequence[Any]
+            ) -> Iterator[tuple[int, Any]]:
+    futures = {pool.submit(fn, x): i for i, x in enumerate(items)}
+    try:
         for fut in as_completed(futures):
             yield futures[fut], fut.result()
+    finally:  # an error or an interrupt: the runs not started are dropped
+        for fut in futures:
+            fut.cancel()
 
 
 def _dask(fn: Callable[[Any], Any], items: Sequence[Any], jobs: int, scheduler: str | None
@@ -150,12 +198,14 @@ def _dask(fn: Callable[[Any], Any], items: Sequence[Any], jobs: int, scheduler: 
 
 
 def completions(fn: Callable[[Any], Any], items: Sequence[Any], *, executor: str = "local",
-                jobs: int = 1, scheduler: str | None = None) -> Iterator[tuple[int, Any]]:
-    """``(i, fn(items[i]))`` for every item, in the order they finish (module docstring)."""
+                jobs: int = 1, scheduler: str | None = None, pool: LocalPool | None = None
+                ) -> Iterator[tuple[int, Any]]:
+    """``(i, fn(items[i]))`` for every item, in the order they finish (module docstring).
+    ``pool``: the local executor's kept workers (at most its ``jobs`` are used)."""
     check_executor(executor, scheduler)
     items = list(items)
     if not items:
         return iter(())
     jobs = min(jobs, len(items))
     return _dask(fn, items, jobs, scheduler) if executor == "dask" else \
-        _local(fn, items, jobs)
+        _local(fn, items, jobs, pool)

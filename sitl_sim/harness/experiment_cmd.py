@@ -147,8 +147,8 @@ def run(args: argparse.Namespace) -> int:
                      len(client.scheduler_info().get("workers", {})))
     argv = ["relay-sim", *sys.argv[1:]] if sys.argv and Path(sys.argv[0]).name == \
         "relay-sim" else []
-    ctx = Context(settings, argv_command=shlex.join(argv) if argv else "")
-    reports = run_experiments(experiment_names(args.name), ctx, results_md=args.results_md)
+    with Context(settings, argv_command=shlex.join(argv) if argv else "") as ctx:
+        reports = run_experiments(experiment_names(args.name), ctx, results_md=args.results_md)
     for r in reports:
         verdicts = ", ".join(f"{c.id} {c.holds}" for c in r.claims)
         print(f"{r.name}: {r.wall_time_s:.0f} s; {verdicts}; {r.out_dir / 'claim.md'}")

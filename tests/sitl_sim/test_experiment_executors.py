@@ -139,3 +139,29 @@ def _square(x: int) -> int:
 def test_completions_yield_every_index_once(executor, jobs):
     got = dict(completions(_square, list(range(7)), executor=executor, jobs=jobs))
     assert got == {i: i * i for i in range(7)}
+
+
+def _worker_pid(x: int) -> tuple[int, int]:
+    time.sleep(0.05)  # both workers take a share
+    return x, os.getpid()
+
+
+def _fail_on_three(x: int) -> int:
+    if x == 3:
+        raise ValueError("run 3 failed")
+    return x
+
+
+def test_a_kept_pool_serves_every_call_with_the_same_workers():
+    from sitl_sim.harness.executors import LocalPool
+
+    with LocalPool(2) as pool:
+        first = dict(completions(_worker_pid, list(range(6)), jobs=2, pool=pool))
+        with pytest.raises(ValueError, match="run 3 failed"):
+            dict(completions(_fail_on_three, list(range(6)), jobs=2, pool=pool))
+        second = dict(completions(_worker_pid, list(range(6)), jobs=2, pool=pool))
+        assert sorted(first) == sorted(second) == list(range(6))
+        pids = {pid for _, pid in first.values()}
+        assert pids == {pid for _, pid in second.values()}  # an error stops no worker
+        assert os.getpid() not in pids and len(pids) <= 2
+    assert pool._pool is None

@@ -289,7 +289,11 @@ def test_message_loss_drops_the_requested_share():
 def test_results_do_not_depend_on_the_number_of_workers(tmp_path):
     tasks = [PlaceTask(0, n, "mgmc", 0, 20.0, 6, 8, 4) for n in (1, 2)]
     one = Context(Settings(out_dir=tmp_path, jobs=1, progress=False)).map(run_place, tasks, "x")
-    two = Context(Settings(out_dir=tmp_path, jobs=2, progress=False)).map(run_place, tasks, "x")
+    with Context(Settings(out_dir=tmp_path, jobs=2, progress=False)) as ctx:
+        two = ctx.map(run_place, tasks, "x")
+        again = ctx.map(run_place, tasks, "x")  # on the workers the first map started
+    for a, b in zip(two, again, strict=True):
+        assert a.value == b.value and np.array_equal(a.uav_m, b.uav_m)
     for a, b in zip(one, two, strict=True):
         assert a.value == b.value and np.array_equal(a.uav_m, b.uav_m)
 

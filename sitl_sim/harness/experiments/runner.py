@@ -91,6 +91,21 @@ class Context:
     settings: Settings
     argv_command: str = ""  # the command as typed, for RESULTS.md
     cache: dict[Hashable, Any] = field(default_factory=dict)
+    # The local executor's workers, kept from the first map to `close`
+    # (sitl_sim.harness.executors.LocalPool).
+    _pool: Any = field(default=None, init=False, repr=False)
+
+    def close(self) -> None:
+        """Stop the kept worker processes (a later map starts new ones)."""
+        if self._pool is not None:
+            self._pool.close()
+            self._pool = None
+
+    def __enter__(self) -> Context:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
     def exp_dir(self, name: str) -> Path:
         d = Path(self.settings.out_dir) / name
@@ -121,13 +136,17 @@ class Context:
         items = list(items)
         if not items:
             return []
+        from sitl_sim.harness.executors import LocalPool
+
         s = self.settings
+        if s.executor == "local" and s.jobs > 1 and self._pool is None:
+            self._pool = LocalPool(s.jobs)
         results: list[Any] = [None] * len(items)
         bar = tqdm(total=len(items), desc=desc, unit="run", file=sys.stderr,
                    disable=not s.progress, leave=False)
         try:
             for i, result in completions(fn, items, executor=s.executor, jobs=s.jobs,
-                                         scheduler=s.scheduler):
+                                         scheduler=s.scheduler, pool=self._pool):
                 results[i] = result
                 bar.update(1)
         finally:
