@@ -152,8 +152,10 @@ class CommandGrid:
         a = rng.integers(-1, 2, size=(size, n_steps))
         seq = np.empty((size, n_steps), dtype=np.int64)
         cur = np.full(size, int(previous_level), dtype=np.int64)
+        lo, hi = -self.max_level, self.max_level
         for k in range(n_steps):
-            cur = np.clip(cur + a[:, k], -self.max_level, self.max_level)
+            # np.clip's, at a third of its call overhead (it runs every plan).
+            cur = np.minimum(np.maximum(cur + a[:, k], lo), hi)
             seq[:, k] = cur
         return seq
 

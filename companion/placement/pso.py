@@ -179,7 +179,7 @@ def neighbourhood_best(x_ib: np.ndarray, f_ib: np.ndarray) -> np.ndarray:
 
 def clamp_velocity(v: np.ndarray, v_max: np.ndarray) -> np.ndarray:
     """|v_d| <= v_max_d, componentwise."""
-    return np.clip(v, -v_max, v_max)
+    return np.minimum(np.maximum(v, -v_max), v_max)  # np.clip, without its overhead
 
 
 def apply_bounds(
@@ -198,7 +198,7 @@ def apply_bounds(
     else:
         raise ValueError(f"mode: must be one of {list(BOUNDARY_MODES)}, got {mode!r}")
     # Rounding (or an overshoot beyond one box width) must never leave the box.
-    return np.clip(x, lower, upper), v
+    return np.minimum(np.maximum(x, lower), upper), v
 
 
 def _bounds(lower: object, upper: object) -> tuple[np.ndarray, np.ndarray]:
