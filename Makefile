@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test venv clean safety
+.PHONY: demo test venv clean clean-kernels safety
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -53,5 +53,11 @@ safety: $(STAMP)
 		--figures docs/safety/figures.json
 	$(BIN)/relay-sim safety-report --prune
 
-clean:
+# numba's kernel cache (cache=True) is keyed on each kernel's own source file, so it
+# misses a change to a kernel in another module that a cached kernel calls (numba issue
+# 1833): after editing a kernel, drop them all and let the next run compile afresh.
+clean-kernels:
+	find companion sitl_sim protocol -name '*.nbi' -delete -o -name '*.nbc' -delete
+
+clean: clean-kernels
 	rm -rf $(VENV) build *.egg-info
