@@ -127,14 +127,18 @@ def test_uniform_radios_reproduce_the_scalar_model():
     np.testing.assert_allclose(a, b, rtol=1e-12)
 
 
+def _configurations(rng, k, n, spread_m):
+    """k random configurations of n nodes (the first 3 UAVs), symmetric l_b."""
+    pos = rng.uniform(-spread_m, spread_m, (k, n, 3))
+    pos[..., 2] = rng.uniform(0, 120, (k, n))
+    lb = rng.uniform(0, 30, (k, n, n))
+    return pos, np.arange(n) < 3, np.triu(lb, 1) + np.swapaxes(np.triu(lb, 1), 1, 2)
+
+
 def test_pair_weights_agree_with_the_matrix_and_batch():
     rng = np.random.default_rng(7)
     k, n = 4, 7
-    pos = rng.uniform(-300, 300, (k, n, 3))
-    pos[..., 2] = rng.uniform(0, 120, (k, n))
-    is_uav = np.arange(n) < 3
-    lb = rng.uniform(0, 30, (k, n, n))
-    lb = np.triu(lb, 1) + np.swapaxes(np.triu(lb, 1), 1, 2)
+    pos, is_uav, lb = _configurations(rng, k, n, 300)
     radio = RadioParams(range_policy="cut")
     radios = NodeRadios(rng.uniform(0.005, 0.05, n), rng.uniform(1e-10, 1e-8, n),
                         rng.uniform(0.5, 2, n))
@@ -254,11 +258,7 @@ def test_bad_arrays_are_named():
 def test_weight_rows_are_the_rows_of_the_matrix():
     rng = np.random.default_rng(12)
     k, n = 5, 9
-    pos = rng.uniform(-400, 400, (k, n, 3))
-    pos[..., 2] = rng.uniform(0, 120, (k, n))
-    is_uav = np.arange(n) < 3
-    lb = rng.uniform(0, 30, (k, n, n))
-    lb = np.triu(lb, 1) + np.swapaxes(np.triu(lb, 1), 1, 2)
+    pos, is_uav, lb = _configurations(rng, k, n, 400)
     for radio in (RadioParams(), RadioParams(range_policy="cut", max_range_m=250.0)):
         full = weight_matrix(pos, is_uav, lb, radio)
         for rows in (0, 1, 3, n):
