@@ -44,6 +44,7 @@ import logging
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from protocol.fields import check
 from protocol.params import RadioParams
@@ -256,7 +257,68 @@ def fan_weights(
     planner's K candidate positions of its UAV against the n_f fixed nodes at each one's
     time. ``hub_m`` (K, 3), ``spokes_m`` (K, n_f, 3), ``inside_m`` (K, n_f) l_b; returns
     (K, n_f), the same values `pair_weights` gives for node 0 -> 1..n_f of the (K, n, 3)
-    configurations, without assembling them."""
+    configurations, without assembling them.
+
+    The compiled `_fan_kernel` computes them in one pass, with the operations of
+    `_total_weight` in its order (the same bits). Input it cannot take (an exponent
+    other than 2, 3 or 4, a non-finite coordinate or length, a negative length, an
+    overflowing weight) goes through the numpy path, which gives the value or the
+    error."""
+    try:
+        hub = np.asarray(hub_m, dtype=np.float64)
+        spokes = np.asarray(spokes_m, dtype=np.float64)
+        lb = np.asarray(inside_m, dtype=np.float64)
+    except (TypeError, ValueError):
+        hub = spokes = lb = np.empty(0)  # the numpy path names the bad input
+    flags = np.asarray(spokes_is_uav)
+    alpha = radio.path_loss_exponent
+    if (alpha in (2.0, 3.0, 4.0) and hub.ndim == 2 and hub.shape[1] == 3
+            and spokes.ndim == 3 and spokes.shape[0] == hub.shape[0] and spokes.shape[2] == 3
+            and flags.dtype == np.bool_ and flags.shape == spokes.shape[1:2]
+            and lb.shape == spokes.shape[:2]):
+        out = np.empty(lb.shape)
+        if _fan_kernel(hub, bool(hub_is_uav), spokes, flags, lb,
+                       float(link_constant(radio, None, 1)), int(alpha),
+                       radio.min_uav_altitude_m, radio.building_penalty_per_m,
+                       radio.height_penalty, radio.range_policy == "cut", radio.max_range_m,
+                       radio.range_cut_weight, out):
+            return out
+    return _fan_weights_numpy(hub_m, hub_is_uav, spokes_m, spokes_is_uav, inside_m, radio)
+
+
+@njit(cache=True, nogil=True)
+def _fan_kernel(hub, hub_is_uav, spokes, spokes_is_uav, lb, coef, alpha, floor, w_pb,
+                w_ph, cut, max_range_m, cut_w, out):
+    """`fan_weights` in one pass (`_link_weight` per link); False (out unfinished) at
+    the first input the numpy path must judge."""
+    k_n, j_n = lb.shape
+    for k in range(k_n):
+        hx = hub[k, 0]
+        hy = hub[k, 1]
+        hz = hub[k, 2]
+        if not (np.isfinite(hx) and np.isfinite(hy) and np.isfinite(hz)):
+            return False
+        hub_low = hub_is_uav and hz < floor
+        for j in range(j_n):
+            sx = spokes[k, j, 0]
+            sy = spokes[k, j, 1]
+            sz = spokes[k, j, 2]
+            lbj = lb[k, j]
+            if not (np.isfinite(sx) and np.isfinite(sy) and np.isfinite(sz)
+                    and np.isfinite(lbj) and lbj >= 0.0):
+                return False
+            w = _link_weight(hx - sx, hy - sy, hz - sz, lbj,
+                             hub_low or (spokes_is_uav[j] and sz < floor), coef, alpha,
+                             w_pb, w_ph, cut, max_range_m, cut_w)
+            if not np.isfinite(w):
+                return False
+            out[k, j] = w
+    return True
+
+
+def _fan_weights_numpy(hub_m, hub_is_uav, spokes_m, spokes_is_uav, inside_m,
+                       radio: RadioParams) -> np.ndarray:
+    """`fan_weights` in numpy: the reference of `_fan_kernel`, and its errors."""
     hub = _positions(hub_m, "hub_m")
     spokes = _positions(spokes_m, "spokes_m")
     d = _distance_m(hub[:, None, :], spokes)
@@ -279,6 +341,10 @@ def weight_matrix(
     ``pos_m`` is (..., n, 3) and ``inside_m`` the matching (..., n, n) l_b matrix
     (its diagonal is ignored). Symmetric exactly when ``radios`` is None.
     """
+    if radios is None:
+        w = _rows_compiled(pos_m, None, is_uav, inside_m, radio)
+        if w is not None:
+            return w
     pos = _positions(pos_m)
     n = pos.shape[-2]
     flags = _node_flags(is_uav, n)
@@ -302,6 +368,9 @@ def weight_rows(
     """Rows 0..n_rows - 1 of `weight_matrix` with one radio for all nodes, (..., n_rows, n),
     the same values: the links out of the first n_rows nodes (a placement's UAVs), when
     the block among the others does not change. ``inside_m`` is their (..., n_rows, n) l_b."""
+    w = _rows_compiled(pos_m, n_rows, is_uav, inside_m, radio)
+    if w is not None:
+        return w
     pos = _positions(pos_m)
     n = pos.shape[-2]
     if isinstance(n_rows, bool) or not isinstance(n_rows, int | np.integer) \
@@ -316,6 +385,87 @@ def weight_rows(
     diag = np.arange(n_rows)
     w[..., diag, diag] = 0.0
     return w
+
+
+def _rows_compiled(pos_m, n_rows, is_uav, inside_m, radio: RadioParams) -> np.ndarray | None:
+    """Rows 0..n_rows - 1 (None: all) of the one-radio `weight_matrix` by `_rows_kernel`,
+    or None for input it cannot take (other shapes, dtypes or exponents; a non-finite or
+    negative value; an overflow): the numpy path then gives the value or the error."""
+    try:
+        pos = np.asarray(pos_m, dtype=np.float64)
+        lb = np.asarray(inside_m, dtype=np.float64)
+    except (TypeError, ValueError):
+        return None
+    flags = np.asarray(is_uav)
+    alpha = radio.path_loss_exponent
+    if pos.ndim < 2 or pos.shape[-1] != 3 or alpha not in (2.0, 3.0, 4.0):
+        return None
+    n = pos.shape[-2]
+    rows = n if n_rows is None else n_rows
+    if isinstance(rows, bool) or not isinstance(rows, int | np.integer) or not 0 <= rows <= n:
+        return None
+    if flags.dtype != np.bool_ or flags.shape != (n,) or lb.shape != pos.shape[:-2] + (rows, n) \
+            or lb.size == 0:
+        return None
+    out = np.empty(lb.shape)
+    ok = _rows_kernel(pos.reshape(-1, n, 3), flags, lb.reshape(-1, rows, n),
+                      float(link_constant(radio, None, n)), int(alpha),
+                      radio.min_uav_altitude_m, radio.building_penalty_per_m,
+                      radio.height_penalty, radio.range_policy == "cut", radio.max_range_m,
+                      radio.range_cut_weight, out.reshape(-1, rows, n))
+    return out if ok else None
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _link_weight(dx, dy, dz, lb, low_link, coef, alpha, w_pb, w_ph, cut, max_range_m,
+                 cut_w):
+    """W_t (Eq. 8) of one link with `_distance_m`'s and `_total_weight`'s operations in
+    their order (the same bits): D = sqrt(dx dx + dy dy + dz dz), coef D^alpha (repeated
+    products, as `_power`), + W_pb l_b (Eq. 6), + W_ph or 0 (Eq. 7), + the cut or 0."""
+    d = np.sqrt(dx * dx + dy * dy + dz * dz)
+    if alpha == 3:
+        p = d * d * d
+    elif alpha == 2:
+        p = d * d
+    else:
+        sq = d * d
+        p = sq * sq
+    w = coef * p
+    w = w + w_pb * lb
+    w = w + (w_ph if low_link else 0.0)
+    if cut:
+        w = w + (cut_w if d > max_range_m else 0.0)
+    return w
+
+
+@njit(cache=True, nogil=True)
+def _rows_kernel(pos, is_uav, lb, coef, alpha, floor, w_pb, w_ph, cut, max_range_m, cut_w,
+                 out):
+    """`_rows_compiled`'s pass over (B, n, 3) positions and (B, rows, n) l_b; False
+    (out unfinished) at the first input the numpy path must judge."""
+    n_b, rows, n = lb.shape
+    for b in range(n_b):
+        for i in range(n):
+            if not (np.isfinite(pos[b, i, 0]) and np.isfinite(pos[b, i, 1])
+                    and np.isfinite(pos[b, i, 2])):
+                return False
+        for i in range(rows):
+            low_i = is_uav[i] and pos[b, i, 2] < floor
+            for j in range(n):
+                lbj = lb[b, i, j]
+                if not (np.isfinite(lbj) and lbj >= 0.0):
+                    return False
+                if i == j:
+                    out[b, i, j] = 0.0
+                    continue
+                w = _link_weight(pos[b, i, 0] - pos[b, j, 0], pos[b, i, 1] - pos[b, j, 1],
+                                 pos[b, i, 2] - pos[b, j, 2], lbj,
+                                 low_i or (is_uav[j] and pos[b, j, 2] < floor), coef, alpha,
+                                 w_pb, w_ph, cut, max_range_m, cut_w)
+                if not np.isfinite(w):
+                    return False
+                out[b, i, j] = w
+    return True
 
 
 def undirected_weights(weights: np.ndarray) -> np.ndarray:

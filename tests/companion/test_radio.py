@@ -7,9 +7,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from companion.comms import radio as radio_module
 from companion.comms.radio import (
     NodeRadios,
     distances_m,
+    fan_weights,
     link_constant,
     low_uav_mask,
     pair_weights,
@@ -273,3 +275,66 @@ def test_distances_are_the_sum_of_squares_over_the_axis_bit_for_bit():
     pos = rng.uniform(-1000, 1000, (50, 11, 3)) * rng.choice([1e-3, 1.0, 1e3], (50, 11, 3))
     diff = pos[:, :, None, :] - pos[:, None, :, :]
     np.testing.assert_array_equal(distances_m(pos), np.sqrt(np.sum(diff * diff, axis=-1)))
+
+
+def _low_configurations(rng, lead, n):
+    """Positions around the 60 m floor (low UAVs draw Eq. 7), l_b with zeros."""
+    pos = rng.uniform(-500, 500, lead + (n, 3))
+    pos[..., 2] = rng.choice([1.5, 40.0, 59.0, 60.0, 100.0], lead + (n,))
+    lb = rng.uniform(0, 40, lead + (n, n)) * (rng.random(lead + (n, n)) < 0.7)
+    return pos, rng.random(n) < 0.4, lb
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**31), alpha=st.sampled_from([2.0, 3.0, 4.0, 2.5]),
+       policy=st.sampled_from(["none", "cut"]), lead=st.sampled_from([(), (1,), (4,), (2, 3)]),
+       n=st.integers(1, 9))
+def test_compiled_weights_are_the_numpy_weights_bit_for_bit(seed, alpha, policy, lead, n):
+    """The compiled one-radio passes (`_rows_kernel`, `_fan_kernel`) against the numpy
+    path they stand in for, on every entry, for the exponents they take and one they
+    hand back."""
+    rng = np.random.default_rng(seed)
+    radio = RadioParams(path_loss_exponent=alpha, range_policy=policy)
+    pos, is_uav, lb = _low_configurations(rng, lead, n)
+    rows = int(rng.integers(0, n + 1))
+    compiled = (weight_matrix(pos, is_uav, lb, radio),
+                weight_rows(pos, rows, is_uav, lb[..., :rows, :], radio))
+    mp = pytest.MonkeyPatch()
+    mp.setattr(radio_module, "_rows_compiled", lambda *args: None)
+    try:
+        reference = (weight_matrix(pos, is_uav, lb, radio),
+                     weight_rows(pos, rows, is_uav, lb[..., :rows, :], radio))
+    finally:
+        mp.undo()
+    for a, b in zip(compiled, reference, strict=True):
+        assert a.shape == b.shape
+        np.testing.assert_array_equal(a, b)
+    k = int(rng.integers(0, 30))
+    hub = rng.uniform(-500, 500, (k, 3))
+    hub[:, 2] = rng.choice([50.0, 100.0], k)
+    spokes, flags, _ = _low_configurations(rng, (k,), n)
+    inside = lb.reshape(-1, n, n)[0, :1].repeat(k, axis=0) if k else np.zeros((0, n))
+    for hub_is_uav in (True, False):
+        got = fan_weights(hub, hub_is_uav, spokes, flags, inside, radio)
+        want = radio_module._fan_weights_numpy(hub, hub_is_uav, spokes, flags, inside, radio)
+        assert got.shape == want.shape == (k, n)
+        np.testing.assert_array_equal(got, want)
+
+
+def test_fan_weights_name_bad_input():
+    """What the compiled pass cannot take goes to the numpy path, which names it."""
+    hub = np.array([[0.0, 0.0, 100.0]])
+    spokes = np.array([[[10.0, 0.0, 1.5], [20.0, 0.0, 1.5]]])
+    flags = np.zeros(2, bool)
+    with pytest.raises(ValueError, match="hub_m"):
+        fan_weights(np.array([[np.nan, 0.0, 100.0]]), True, spokes, flags, np.zeros((1, 2)),
+                    TABLE1)
+    with pytest.raises(ValueError, match="spokes_m"):
+        fan_weights(hub, True, spokes[..., :2], flags, np.zeros((1, 2)), TABLE1)
+    with pytest.raises(ValueError, match="inside_m"):
+        fan_weights(hub, True, spokes, flags, -np.ones((1, 2)), TABLE1)
+    with pytest.raises(ValueError, match="inside_m"):
+        fan_weights(hub, True, spokes, flags, np.zeros((1, 3)), TABLE1)
+    with pytest.raises(ValueError, match="overflows"):
+        fan_weights(np.array([[1e120, 0.0, 100.0]]), True, spokes, flags, np.zeros((1, 2)),
+                    TABLE1)
