@@ -52,6 +52,7 @@ import logging
 import math
 
 import numpy as np
+from numba import njit
 
 from companion.comms.metrics import mgmc, tree_metrics
 from companion.comms.network import Obstructing
@@ -117,6 +118,20 @@ def _finite_array(value: object, name: str, shape: tuple[int | None, ...]) -> np
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name}: every value must be finite (no NaN or inf)")
     return arr
+
+
+@njit(cache=True, nogil=True)
+def _own_segments(own_m, fixed, depth, seg_a, seg_b):
+    """Rows k n_f + j of ``seg_a`` / ``seg_b``: tree node k's position (``own_m[k]``) and
+    fixed node j at that node's horizon time (``fixed[depth[k], j]``), copied as they are."""
+    n_f = fixed.shape[1]
+    for k in range(own_m.shape[0]):
+        d = depth[k]
+        for j in range(n_f):
+            r = k * n_f + j
+            for c in range(3):
+                seg_a[r, c] = own_m[k, c]
+                seg_b[r, c] = fixed[d, j, c]
 
 
 class PlanningProblem(CostTables):
@@ -263,14 +278,13 @@ class PlanningProblem(CostTables):
         else:
             ask = np.ones((n_steps + 1, len(iu)), dtype=np.bool_)
         dd, pp = np.nonzero(ask)
-        fixed_at = fixed[depth]  # (K, n_f, 3): the fixed nodes at each tree node's t_k
         # The segments' ends, filled in place: every node to each fixed node (node k's
         # rows k n_f .. k n_f + n_f - 1), then the fixed-fixed pairs.
         n_own = k_nodes * n_f
         seg_a = np.empty((n_own + len(dd), 3))
         seg_b = np.empty((n_own + len(dd), 3))
-        seg_a[:n_own].reshape(k_nodes, n_f, 3)[:] = own_m[:, None, :]
-        seg_b[:n_own] = fixed_at.reshape(-1, 3)
+        _own_segments(own_m, fixed, depth, seg_a, seg_b)
+        fixed_at = seg_b[:n_own].reshape(k_nodes, n_f, 3)  # the fixed nodes at each t_k
         seg_a[n_own:] = fixed[dd, iu[pp]]
         seg_b[n_own:] = fixed[dd, ju[pp]]
         lb = self._lengths(obstruction, seg_a, seg_b)
