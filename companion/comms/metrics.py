@@ -64,7 +64,7 @@ def _check_beta(beta: object, k_graphs: int) -> np.ndarray:
     if arr.dtype == np.bool_ or not np.issubdtype(arr.dtype, np.integer):
         raise ValueError(f"beta: expected a non-negative integer (or one per graph), "
                          f"got {beta!r}")
-    if np.any(arr < 0):
+    if (arr < 0).any():
         raise ValueError(f"beta: must be >= 0, got {beta!r}")
     try:
         return np.ascontiguousarray(np.broadcast_to(arr, (k_graphs,)), dtype=np.int64)
@@ -75,7 +75,7 @@ def _check_beta(beta: object, k_graphs: int) -> np.ndarray:
 
 def _tree_weights(tree_weights: object) -> np.ndarray:
     t = np.asarray(tree_weights, dtype=np.float64)
-    if not np.all(np.isfinite(t) & (t >= 0)):
+    if not (np.isfinite(t) & (t >= 0)).all():
         raise ValueError("tree_weights: every edge weight must be finite and >= 0")
     return t
 
@@ -104,7 +104,7 @@ def mgmc(tree_weights: np.ndarray, beta: int | np.ndarray) -> np.ndarray | float
     """
     t = _tree_weights(tree_weights)
     b = np.asarray(beta)
-    if b.dtype == np.bool_ or not np.issubdtype(b.dtype, np.integer) or np.any(b < 0):
+    if b.dtype == np.bool_ or not np.issubdtype(b.dtype, np.integer) or (b < 0).any():
         raise ValueError(f"beta: expected non-negative integer(s), got {beta!r}")
     lead = t.shape[:-1]
     flat = np.ascontiguousarray(t.reshape(math.prod(lead), t.shape[-1]))

@@ -59,7 +59,7 @@ def _segment_lengths(
         obstruction.lengths_m(np.ascontiguousarray(a_m), np.ascontiguousarray(b_m)),
         dtype=np.float64,
     )
-    if lb.shape != (len(a_m),) or not np.all(np.isfinite(lb) & (lb >= 0)):
+    if lb.shape != (len(a_m),) or not (np.isfinite(lb) & (lb >= 0)).all():
         raise ValueError(f"obstruction: lengths_m must return {len(a_m)} finite lengths "
                          f">= 0, got shape {lb.shape}")
     return lb
@@ -69,7 +69,7 @@ def _check_positions(pos_m: object) -> np.ndarray:
     pos = np.asarray(pos_m, dtype=np.float64)
     if pos.ndim != 2 or pos.shape[1] != 3:
         raise ValueError(f"pos_m: expected shape (n, 3), got {pos.shape}")
-    if not np.all(np.isfinite(pos)):
+    if not np.isfinite(pos).all():
         raise ValueError("pos_m: every coordinate must be finite")
     return pos
 
@@ -205,7 +205,7 @@ def candidate_weights(
     cand = np.asarray(candidates_m, dtype=np.float64)
     if cand.ndim != 2 or cand.shape[1] != 3:
         raise ValueError(f"candidates_m: expected shape (K, 3), got {cand.shape}")
-    if not np.all(np.isfinite(cand)):
+    if not np.isfinite(cand).all():
         raise ValueError("candidates_m: every coordinate must be finite")
     k_cand = len(cand)
     others = np.array([j for j in range(n) if j != node], dtype=np.intp)

@@ -67,7 +67,7 @@ log = logging.getLogger(__name__)
 def _positive_vector(name: str, value: object) -> np.ndarray:
     arr = np.array(value, dtype=np.float64)
     check(arr.ndim == 1, name, value, "must be a 1-D array, one value per node")
-    check(bool(np.all(np.isfinite(arr) & (arr > 0))), name, value,
+    check(bool((np.isfinite(arr) & (arr > 0)).all()), name, value,
           "every entry must be a finite number > 0")
     arr.setflags(write=False)
     return arr
@@ -115,7 +115,7 @@ def _positions(pos_m: object, name: str = "pos_m") -> np.ndarray:
     pos = np.asarray(pos_m, dtype=np.float64)
     if pos.ndim < 2 or pos.shape[-1] != 3:
         raise ValueError(f"{name}: expected shape (..., n, 3), got {pos.shape}")
-    if not np.all(np.isfinite(pos)):
+    if not np.isfinite(pos).all():
         raise ValueError(f"{name}: every coordinate must be finite")
     return pos
 
@@ -193,7 +193,7 @@ def _total_weight(
     w = w + np.where(low_link, radio.height_penalty, 0.0)
     if radio.range_policy == "cut":
         w = w + np.where(d_m > radio.max_range_m, radio.range_cut_weight, 0.0)
-    if not np.all(np.isfinite(w)):
+    if not np.isfinite(w).all():
         worst = float(np.max(d_m))
         raise ValueError(f"pos_m: a link weight overflows float64 (longest link {worst:.3g} m)")
     return w
@@ -205,7 +205,7 @@ def _inside(inside_m: object, shape: tuple[int, ...], name: str = "inside_m") ->
         arr = np.broadcast_to(arr, shape)
     except ValueError:
         raise ValueError(f"{name}: shape {arr.shape} does not match {shape}") from None
-    if not np.all(np.isfinite(arr) & (arr >= 0)):
+    if not (np.isfinite(arr) & (arr >= 0)).all():
         raise ValueError(f"{name}: in-building lengths must be finite and >= 0")
     return arr
 

@@ -194,7 +194,7 @@ def star_tree_metrics(
     k_graphs = len(dep)
     if s.shape != (k_graphs, m):
         raise ValueError(f"star_weights: expected shape ({k_graphs}, {m}), got {s.shape}")
-    if not np.all(np.isfinite(s) & (s >= 0)):
+    if not (np.isfinite(s) & (s >= 0)).all():
         k, j = map(int, np.argwhere(~(np.isfinite(s) & (s >= 0)))[0])
         raise ValueError(f"star_weights[{k}, {j}] = {float(s[k, j])!r}: every weight must be "
                          "finite and >= 0")

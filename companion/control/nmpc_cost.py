@@ -115,7 +115,7 @@ def _finite_array(value: object, name: str, shape: tuple[int | None, ...]) -> np
     if arr.ndim != len(shape) or any(s is not None and s != a
                                      for s, a in zip(shape, arr.shape, strict=True)):
         raise ValueError(f"{name}: expected shape {want}, got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise ValueError(f"{name}: every value must be finite (no NaN or inf)")
     return arr
 
@@ -391,7 +391,7 @@ class PlanningProblem(CostTables):
             return np.zeros(len(a_m))
         lb = np.asarray(obstruction.lengths_m(np.ascontiguousarray(a_m),
                                               np.ascontiguousarray(b_m)), dtype=np.float64)
-        if lb.shape != (len(a_m),) or not np.all(np.isfinite(lb) & (lb >= 0)):
+        if lb.shape != (len(a_m),) or not (np.isfinite(lb) & (lb >= 0)).all():
             raise ValueError(f"obstruction: lengths_m must return {len(a_m)} finite lengths "
                              f">= 0, got shape {lb.shape}")
         return lb

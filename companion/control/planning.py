@@ -61,12 +61,13 @@ class UavTrack:
     def __post_init__(self) -> None:
         t = np.asarray(self.times_s, dtype=np.float64)
         p = np.asarray(self.positions_m, dtype=np.float64)
-        if t.ndim != 1 or t.size == 0 or not np.all(np.isfinite(t)):
+        # Array methods, not np.all / np.diff: a track is checked at every plan.
+        if t.ndim != 1 or t.size == 0 or not np.isfinite(t).all():
             raise ValueError(f"times_s: expected a non-empty 1-D array of finite times, got "
                              f"shape {t.shape}")
-        if np.any(np.diff(t) <= 0):
+        if (t[1:] <= t[:-1]).any():  # finite times: t_{i+1} - t_i <= 0 exactly when this
             raise ValueError("times_s: must be strictly increasing")
-        if p.shape != (t.size, 3) or not np.all(np.isfinite(p)):
+        if p.shape != (t.size, 3) or not np.isfinite(p).all():
             raise ValueError(f"positions_m: expected ({t.size}, 3) finite positions, got "
                              f"shape {p.shape}")
         object.__setattr__(self, "times_s", t)
@@ -94,7 +95,7 @@ def _ground(ground_enu_m: object, n_points: int, ground_height_m: float | None) 
         if ground_height_m is None:
             raise ValueError("ground_height_m: needed when ground_enu_m has no z column")
         g = np.concatenate([g, np.full(g.shape[:2] + (1,), float(ground_height_m))], axis=2)
-    if not np.all(np.isfinite(g)):
+    if not np.isfinite(g).all():
         raise ValueError("ground_enu_m: every coordinate must be finite (no NaN or inf)")
     return g
 

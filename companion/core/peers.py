@@ -145,10 +145,7 @@ class PeerTable:
             self._warn.warn("plan-replay", now_s, "plan of UAV %d seq %d is not newer than "
                             "the last one: dropped", plan.uav_id, plan.seq)
             return "replayed"
-            self._warn.warn("plan-replay", now_s, "plan of UAV %d seq %d is not newer than "
-                            "the last one: dropped", plan.uav_id, plan.seq)
-            return "replayed"
-        peer = self._peers.setdefault(plan.uav_id, _Peer(plan.uav_id))
+        peer = self._peer(plan.uav_id)
         if peer.withdrawn:
             c.plans_dropped += 1
             return "dropped"
@@ -163,6 +160,13 @@ class PeerTable:
         peer.dropped = False
         c.plans_used += 1
         return "used"
+
+    def _peer(self, uav_id: int) -> _Peer:
+        """The record of ``uav_id``, made on first sight."""
+        peer = self._peers.get(uav_id)
+        if peer is None:
+            peer = self._peers[uav_id] = _Peer(uav_id)
+        return peer
 
     def on_state(self, key: str, payload: bytes | Oversized, now_s: float) -> str:
         """Feed one peer's UavState; returns "used", "own", "foreign", "misdated",
@@ -183,7 +187,7 @@ class PeerTable:
             c.states_invalid += 1
             return a.verdict
         st = a.msg
-        peer = self._peers.setdefault(st.uav_id, _Peer(st.uav_id))
+        peer = self._peer(st.uav_id)
         peer.state, peer.state_received_s = st, now_s
         return "used"
 
@@ -203,7 +207,7 @@ class PeerTable:
             return
         if uav_id == self.own_id:
             return
-        peer = self._peers.setdefault(uav_id, _Peer(uav_id))
+        peer = self._peer(uav_id)
         if alive:
             if not peer.alive or peer.withdrawn:
                 self._warn.warn(f"alive-{uav_id}", now_s, "peer UAV %d is alive", uav_id,

@@ -157,9 +157,12 @@ def predict_positions(
         return np.empty((n_v, n_t, 2)), np.empty((n_v, n_t, 2, 2)) if covariance else None
     stamps = np.array([state.stamp_s for state in states])
     dt = np.maximum(0.0, times[None, :] - stamps[:, None])
-    dts, which = np.unique(dt.ravel(), return_inverse=True)
-    which = which.reshape(n_v, n_t)
-    F_Q = [_transition_and_noise(model, float(d)) for d in dts]
+    # Distinct dt in first-seen order: a dict, at half np.unique's cost for a plan's few
+    # dozen values (the lookup, not the order, decides each F).
+    index: dict[float, int] = {}
+    which = np.array([index.setdefault(d, len(index)) for d in dt.ravel().tolist()],
+                     dtype=np.intp).reshape(n_v, n_t)
+    F_Q = [_transition_and_noise(model, d) for d in index]
     F = np.stack([f for f, _ in F_Q])[which]  # (V, T, 6, 6)
     x = np.stack([state.x for state in states])[:, None, :, None]  # (V, 1, 6, 1)
     x_prior = (F @ x)[..., 0]  # x = F x

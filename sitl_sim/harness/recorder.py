@@ -76,7 +76,7 @@ class PeriodRecord:
 
 def _positions(value: object, name: str, rows: int) -> np.ndarray:
     p = np.asarray(value, dtype=np.float64)
-    if p.shape != (rows, 3) or not np.all(np.isfinite(p)):
+    if p.shape != (rows, 3) or not np.isfinite(p).all():
         raise ValueError(f"{name}: expected ({rows}, 3) finite positions, got shape {p.shape}")
     return p
 
@@ -172,7 +172,7 @@ def command_stats(arrivals_s, period_s: float) -> CommandStats:
     if not (math.isfinite(period_s) and period_s > 0):
         raise ValueError(f"period_s: must be a finite number > 0, got {period_s!r}")
     t = np.sort(np.asarray(arrivals_s, dtype=np.float64).ravel())
-    if not np.all(np.isfinite(t)):
+    if not np.isfinite(t).all():
         raise ValueError("arrivals_s: every arrival time must be finite")
     if len(t) < 2:
         return CommandStats(len(t), float(t[0]) if len(t) else None, 0.0, 0.0, 0.0, math.nan)
