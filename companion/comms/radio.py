@@ -264,26 +264,44 @@ def fan_weights(
     other than 2, 3 or 4, a non-finite coordinate or length, a negative length, an
     overflowing weight) goes through the numpy path, which gives the value or the
     error."""
+    w = _fan_compiled(hub_m, hub_is_uav, spokes_m, spokes_is_uav, inside_m, radio)
+    if w is not None:
+        return w
+    return _fan_weights_numpy(hub_m, hub_is_uav, spokes_m, spokes_is_uav, inside_m, radio)
+
+
+def _kernel_radio(radio: RadioParams) -> tuple | None:
+    """The kernels' one-radio parameters (coef, alpha, floor, W_pb, W_ph, cut, range,
+    cut weight); None for an exponent they do not take (2, 3 and 4 are repeated
+    products, as `_power`)."""
+    alpha = radio.path_loss_exponent
+    if alpha not in (2.0, 3.0, 4.0):
+        return None
+    return (float(link_constant(radio, None, 1)), int(alpha), radio.min_uav_altitude_m,
+            radio.building_penalty_per_m, radio.height_penalty, radio.range_policy == "cut",
+            radio.max_range_m, radio.range_cut_weight)
+
+
+def _fan_compiled(hub_m, hub_is_uav, spokes_m, spokes_is_uav, inside_m, radio: RadioParams
+                  ) -> np.ndarray | None:
+    """`fan_weights` by `_fan_kernel`, or None for input it cannot take (other shapes,
+    dtypes or exponents; a non-finite or negative value; an overflow)."""
+    params = _kernel_radio(radio)
     try:
         hub = np.asarray(hub_m, dtype=np.float64)
         spokes = np.asarray(spokes_m, dtype=np.float64)
         lb = np.asarray(inside_m, dtype=np.float64)
     except (TypeError, ValueError):
-        hub = spokes = lb = np.empty(0)  # the numpy path names the bad input
+        return None
     flags = np.asarray(spokes_is_uav)
-    alpha = radio.path_loss_exponent
-    if (alpha in (2.0, 3.0, 4.0) and hub.ndim == 2 and hub.shape[1] == 3
-            and spokes.ndim == 3 and spokes.shape[0] == hub.shape[0] and spokes.shape[2] == 3
+    if not (params is not None and hub.ndim == 2 and hub.shape[1] == 3 and spokes.ndim == 3
+            and spokes.shape[0] == hub.shape[0] and spokes.shape[2] == 3
             and flags.dtype == np.bool_ and flags.shape == spokes.shape[1:2]
             and lb.shape == spokes.shape[:2]):
-        out = np.empty(lb.shape)
-        if _fan_kernel(hub, bool(hub_is_uav), spokes, flags, lb,
-                       float(link_constant(radio, None, 1)), int(alpha),
-                       radio.min_uav_altitude_m, radio.building_penalty_per_m,
-                       radio.height_penalty, radio.range_policy == "cut", radio.max_range_m,
-                       radio.range_cut_weight, out):
-            return out
-    return _fan_weights_numpy(hub_m, hub_is_uav, spokes_m, spokes_is_uav, inside_m, radio)
+        return None
+    out = np.empty(lb.shape)
+    ok = _fan_kernel(hub, bool(hub_is_uav), spokes, flags, lb, *params, out)
+    return out if ok else None
 
 
 @njit(cache=True, nogil=True)
@@ -391,14 +409,14 @@ def _rows_compiled(pos_m, n_rows, is_uav, inside_m, radio: RadioParams) -> np.nd
     """Rows 0..n_rows - 1 (None: all) of the one-radio `weight_matrix` by `_rows_kernel`,
     or None for input it cannot take (other shapes, dtypes or exponents; a non-finite or
     negative value; an overflow): the numpy path then gives the value or the error."""
+    params = _kernel_radio(radio)
     try:
         pos = np.asarray(pos_m, dtype=np.float64)
         lb = np.asarray(inside_m, dtype=np.float64)
     except (TypeError, ValueError):
         return None
     flags = np.asarray(is_uav)
-    alpha = radio.path_loss_exponent
-    if pos.ndim < 2 or pos.shape[-1] != 3 or alpha not in (2.0, 3.0, 4.0):
+    if params is None or pos.ndim < 2 or pos.shape[-1] != 3:
         return None
     n = pos.shape[-2]
     rows = n if n_rows is None else n_rows
@@ -408,11 +426,8 @@ def _rows_compiled(pos_m, n_rows, is_uav, inside_m, radio: RadioParams) -> np.nd
             or lb.size == 0:
         return None
     out = np.empty(lb.shape)
-    ok = _rows_kernel(pos.reshape(-1, n, 3), flags, lb.reshape(-1, rows, n),
-                      float(link_constant(radio, None, n)), int(alpha),
-                      radio.min_uav_altitude_m, radio.building_penalty_per_m,
-                      radio.height_penalty, radio.range_policy == "cut", radio.max_range_m,
-                      radio.range_cut_weight, out.reshape(-1, rows, n))
+    ok = _rows_kernel(pos.reshape(-1, n, 3), flags, lb.reshape(-1, rows, n), *params,
+                      out.reshape(-1, rows, n))
     return out if ok else None
 
 
