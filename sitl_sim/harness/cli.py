@@ -12,6 +12,7 @@ given in full, in every subcommand: abbreviations are refused (``allow_abbrev=Fa
 from __future__ import annotations
 
 import argparse
+import gc
 import importlib
 import sys
 
@@ -65,6 +66,20 @@ def _command_of(argv: list[str]) -> str | None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """The console script (``argv`` None: the process's own) or a call with ``argv``."""
+    try:
+        return _main(argv)
+    finally:
+        if argv is None:
+            # The process ends next, and the interpreter's last collection would walk
+            # every object numpy, scipy and numba loaded (0.25-0.3 s after a fast-time
+            # mission) to find no garbage: they are frozen out of its reach. Every
+            # command has closed its outputs by now; atexit handlers and reference
+            # counts still run as before.
+            gc.freeze()
+
+
+def _main(argv: list[str] | None) -> int:
     words = sys.argv[1:] if argv is None else list(argv)
     parser = build_parser(_command_of(words))
     args = parser.parse_args(words)

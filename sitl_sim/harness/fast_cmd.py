@@ -23,6 +23,7 @@ processes that warm up while the mission flies (`sitl_sim.harness.plot_workers`)
 from __future__ import annotations
 
 import argparse
+import gc
 import logging
 import os
 import sys
@@ -82,21 +83,43 @@ def run(args: argparse.Namespace) -> int:
     from protocol.scenario import load_scenario
     from sitl_sim.harness.plot_workers import start_plot_workers
 
-    threads = plan_threads(args.plan_threads)
-    if threads > 1:
-        # A plan thread leaving a compiled kernel waits for the GIL until the thread
-        # holding it reaches a kernel of its own or the switch interval ends (5 ms by
-        # default, a whole plan): 0.1 ms lets the threads interleave.
-        sys.setswitchinterval(1e-4)
-    scenario = load_scenario(args.scenario)
-    out = check_out_dir(args.out or default_out_dir("fast"))
-    # The plots' processes import matplotlib on the idle core while the mission flies.
-    plotter = None if args.no_plots else start_plot_workers()
+    # Loading (numpy, scipy, numba, the city and its roads) makes some 140,000 objects
+    # that live as long as the process, and the collector's full passes over them while
+    # loading cost about 0.15 s to find nothing. So it is paused until the first period,
+    # when what was loaded is frozen out of its reach (`_collector_back`), as the daemon
+    # does once it has loaded (companion.daemon.service); then it runs as before, over
+    # what the mission allocates.
+    gc.disable()
     try:
-        return _fly(args, scenario, out, threads, plotter)
+        threads = plan_threads(args.plan_threads)
+        if threads > 1:
+            # A plan thread leaving a compiled kernel waits for the GIL until the thread
+            # holding it reaches a kernel of its own or the switch interval ends (5 ms by
+            # default, a whole plan): 0.1 ms lets the threads interleave.
+            sys.setswitchinterval(1e-4)
+        scenario = load_scenario(args.scenario)
+        out = check_out_dir(args.out or default_out_dir("fast"))
+        # The plots' processes import matplotlib on the idle core while the mission flies.
+        plotter = None if args.no_plots else start_plot_workers()
+        try:
+            return _fly(args, scenario, out, threads, plotter)
+        finally:
+            if plotter is not None:
+                plotter.close()
     finally:
-        if plotter is not None:
-            plotter.close()
+        gc.enable()
+
+
+def _collector_back(on_period):
+    """``on_period`` (or nothing) after, at the first period, the loaded objects are
+    frozen and the collector paused by `run` runs again."""
+    def hook(world, record):
+        if not gc.isenabled():
+            gc.freeze()
+            gc.enable()
+        if on_period is not None:
+            on_period(world, record)
+    return hook
 
 
 def _fly(args, scenario, out, threads: int, plotter) -> int:
@@ -107,7 +130,7 @@ def _fly(args, scenario, out, threads: int, plotter) -> int:
         scenario, args.duration, args.seed, args.planner, metric=args.metric,
         horizon_s=args.horizon, speed_m_s=args.speed, max_turn_rate_rad_s=args.max_turn_rate,
         n_uavs=args.uavs, aircraft_start_s=args.aircraft_start, progress=not args.quiet,
-        autopilot=args.autopilot, on_period=on_period,
+        autopilot=args.autopilot, on_period=_collector_back(on_period),
         record_dir=out if args.record else None, plan_threads=threads), scenario)
     summ = write_outputs(result, out, plots=not args.no_plots, plotter=plotter)
     if not args.quiet:

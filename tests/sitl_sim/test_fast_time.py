@@ -258,3 +258,24 @@ def test_cli(tmp_path):
                          capture_output=True, text=True, timeout=240)
     assert bad.returncode == 2 and "--out" in bad.stderr and "is not a folder" in bad.stderr
     assert bad.stderr.count("\n") == 1
+
+
+def test_cli_in_process_leaves_the_collector_running(tmp_path):
+    """`relay-sim fast` pauses the garbage collector while it loads and freezes what it
+    loaded at the first period; called in a process that goes on (argv given), it leaves
+    the collector running, after a mission and after a refused flag alike, and freezes
+    nothing more on its way out."""
+    import gc
+
+    from sitl_sim.harness.cli import main
+
+    assert gc.isenabled()
+    code = main(["fast", "--duration", "1", "--planner", "random", "--no-plots", "--quiet",
+                 "--plan-threads", "1", "--out", str(tmp_path / "ok")])
+    assert code == 0 and gc.isenabled()
+    assert json.loads((tmp_path / "ok" / "summary.json").read_text())["periods"] == 2
+    frozen = gc.get_freeze_count()
+    assert frozen > 0  # what the mission's setup loaded
+    assert main(["fast", "--plan-threads", "0", "--out", str(tmp_path / "bad")]) == 2
+    assert gc.isenabled() and gc.get_freeze_count() == frozen
+    gc.unfreeze()
