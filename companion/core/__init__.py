@@ -8,7 +8,7 @@ a `CompanionCore` into a `ControlCycle`; everything they need is importable from
 from companion.core.admission import SequenceGuard
 from companion.core.commanding import TickCommand, command_at
 from companion.core.companion import CompanionCore
-from companion.core.control_cycle import ControlCycle, CycleOutput, InlineRunner
+from companion.core.control_cycle import ControlCycle, CycleOutput, InlineRunner, PlanJob
 from companion.core.counters import Counters
 from companion.core.link_supervisor import LinkState, LinkSupervisor
 from companion.core.own_state import predict_own_state
@@ -32,7 +32,7 @@ from companion.core.recording import (
 )
 
 __all__ = [
-    "CompanionCore", "ControlCycle", "CycleOutput", "InlineRunner", "CorePolicy",
+    "CompanionCore", "ControlCycle", "CycleOutput", "InlineRunner", "PlanJob", "CorePolicy",
     "ConfigError", "Counters", "SequenceGuard", "LinkState", "LinkSupervisor", "TickCommand",
     "command_at", "predict_own_state", "circle_track", "extend_track", "PlanOutcome",
     "PlanOutput", "PlanRequest", "StepOutput", "solve", "warm_up_request", "known_outcome",

@@ -26,12 +26,30 @@ from collections.abc import Callable
 from concurrent.futures import Future
 from dataclasses import dataclass
 
+import numpy as np
+
 from companion.core.commanding import TickCommand
 from companion.core.plan_cycle import PlanOutcome, PlanOutput, PlanRequest, solve
 
-__all__ = ["InlineRunner", "ControlCycle", "CycleOutput"]
+__all__ = ["InlineRunner", "ControlCycle", "CycleOutput", "PlanJob"]
 
 Job = Callable[[], PlanOutcome]
+
+
+@dataclass(frozen=True, eq=False)
+class PlanJob:
+    """One plan handed to a runner: `solve` of ``request`` with the core's generator,
+    which the call advances, and the budget and clock of its tick. A runner calls it;
+    one that solves elsewhere (`sitl_sim.harness.plan_pool`'s worker processes) makes the
+    same call there and puts the generator's state back."""
+
+    request: PlanRequest
+    rng: np.random.Generator
+    budget_s: float | None
+    clock: Callable[[], float]
+
+    def __call__(self) -> PlanOutcome:
+        return solve(self.request, self.rng, budget_s=self.budget_s, clock=self.clock)
 
 
 class InlineRunner:
@@ -145,9 +163,7 @@ class ControlCycle:
             budget = max(0.0, deadline_s - self.now())
             clock = self.planner_clock or self.now
 
-        def job() -> PlanOutcome:
-            return solve(request, rng, budget_s=budget, clock=clock)
-
+        job: Job = PlanJob(request, rng, budget, clock)
         if self.wrap_job is not None:
             job = self.wrap_job(job)
         self._request = request

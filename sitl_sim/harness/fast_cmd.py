@@ -14,8 +14,9 @@ is uploaded as each autopilot's geofence and verified before GUIDED / OFFBOARD, 
 relay-companion does. --mcap FILE writes the mission as a Foxglove scene, --live streams
 it (paced: --live-pace) over Foxglove's WebSocket server (docs/FOXGLOVE.md). --record:
 each companion keeps a flight record in DIR (companion-<N>.mcap), which `relay-sim
-replay` re-runs exactly. --plan-threads N solves each period's plans on N threads
-(default: the machine's cores, at most 2); the records do not depend on it
+replay` re-runs exactly. Each period's plans are solved in a worker process while the
+aircraft fly (--plan-processes N; 0 keeps them in the mission's process), or on
+--plan-threads N threads; the records do not depend on it
 (`sitl_sim.harness.plan_pool`). Unless --no-plots, the plots are drawn by two worker
 processes that warm up while the mission flies (`sitl_sim.harness.plot_workers`).
 """
@@ -61,22 +62,34 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--record", action="store_true",
                    help="a flight record per companion in DIR (companion-<N>.mcap), for "
                         "relay-sim replay")
+    p.add_argument("--plan-processes", type=int, default=None, metavar="N",
+                   help="solve each period's plans in N worker processes while the "
+                        "aircraft fly (default: 1 on a machine of 2 or more cores, else 0: "
+                        "in the mission's process); the results do not depend on it")
     p.add_argument("--plan-threads", type=int, default=None, metavar="N",
-                   help="solve each period's plans on N threads (default: the machine's "
-                        "cores, at most 2); the results do not depend on it")
+                   help="solve each period's plans on N threads instead (default 1); the "
+                        "results do not depend on it")
     add_scene_arguments(p, pace=True)
     return p
 
 
-def plan_threads(value: int | None) -> int:
-    """--plan-threads: N >= 1, or the machine's cores (at most 2) when unset."""
+def plan_runners(processes: int | None, threads: int | None) -> tuple[int, int]:
+    """--plan-processes and --plan-threads: (processes >= 0, threads >= 1). Unset, the
+    plans go to one worker process on a machine of two or more cores (the mission's
+    own process holds the GIL; plan threads gain nothing: plan_pool), else they stay in
+    the mission's process."""
     from protocol.errors import ProtocolError
 
-    if value is None:
-        return max(1, min(2, os.cpu_count() or 1))
-    if value < 1:
-        raise ProtocolError("--plan-threads", f"must be an integer >= 1, got {value}")
-    return value
+    if processes is not None and processes < 0:
+        raise ProtocolError("--plan-processes", f"must be an integer >= 0, got {processes}")
+    if threads is not None and threads < 1:
+        raise ProtocolError("--plan-threads", f"must be an integer >= 1, got {threads}")
+    if processes and threads is not None and threads > 1:
+        raise ProtocolError("--plan-threads", "give --plan-processes or --plan-threads, "
+                                              "not both")
+    if processes is None:
+        processes = 0 if (threads or 1) > 1 or (os.cpu_count() or 1) < 2 else 1
+    return processes, threads or 1
 
 
 def run(args: argparse.Namespace) -> int:
@@ -91,7 +104,7 @@ def run(args: argparse.Namespace) -> int:
     # what the mission allocates.
     gc.disable()
     try:
-        threads = plan_threads(args.plan_threads)
+        processes, threads = plan_runners(args.plan_processes, args.plan_threads)
         if threads > 1:
             # A plan thread leaving a compiled kernel waits for the GIL until the thread
             # holding it reaches a kernel of its own or the switch interval ends (5 ms by
@@ -99,13 +112,21 @@ def run(args: argparse.Namespace) -> int:
             sys.setswitchinterval(1e-4)
         scenario = load_scenario(args.scenario)
         out = check_out_dir(args.out or default_out_dir("fast"))
-        # The plots' processes import matplotlib on the idle core while the mission flies.
+        # The plan workers load while the world is built (sitl_sim.harness.plan_pool),
+        # and the plots' processes import matplotlib on what the mission leaves.
+        runner = None
+        if processes:
+            from sitl_sim.harness.plan_pool import ProcessRunner
+
+            runner = ProcessRunner(processes, scenario, args.planner)
         plotter = None if args.no_plots else start_plot_workers()
         try:
-            return _fly(args, scenario, out, threads, plotter)
+            return _fly(args, scenario, out, runner, threads, plotter)
         finally:
             if plotter is not None:
                 plotter.close()
+            if runner is not None:
+                runner.shutdown()
     finally:
         gc.enable()
 
@@ -122,7 +143,7 @@ def _collector_back(on_period):
     return hook
 
 
-def _fly(args, scenario, out, threads: int, plotter) -> int:
+def _fly(args, scenario, out, runner, threads: int, plotter) -> int:
     from sitl_sim.harness.fast_mission import run_fast
     from sitl_sim.harness.mission import format_summary, write_outputs
 
@@ -131,7 +152,8 @@ def _fly(args, scenario, out, threads: int, plotter) -> int:
         horizon_s=args.horizon, speed_m_s=args.speed, max_turn_rate_rad_s=args.max_turn_rate,
         n_uavs=args.uavs, aircraft_start_s=args.aircraft_start, progress=not args.quiet,
         autopilot=args.autopilot, on_period=_collector_back(on_period),
-        record_dir=out if args.record else None, plan_threads=threads), scenario)
+        record_dir=out if args.record else None, plan_threads=threads,
+        plan_runner=runner), scenario)
     summ = write_outputs(result, out, plots=not args.no_plots, plotter=plotter)
     if not args.quiet:
         print(format_summary(summ, out), file=sys.stderr)

@@ -126,6 +126,8 @@ def run_fast(
     autopilot: str = "ardupilot",
     record_dir: Path | None = None,
     plan_threads: int = 1,
+    plan_processes: int = 0,
+    plan_runner=None,
 ):
     """A whole mission in fast time; returns its `MissionResult` (writes nothing).
 
@@ -137,8 +139,9 @@ def run_fast(
     summary replays that start. ``autopilot`` picks the stand-in's profile and the
     companions' autopilot type ("ardupilot" or "px4"). ``record_dir``: each companion
     keeps a flight record there (``companion-<N>.mcap``, for `relay-sim replay`).
-    ``plan_threads`` > 1 solves each period's plans on that many threads, with the same
-    records (`sitl_sim.harness.plan_pool`).
+    ``plan_threads`` > 1 solves each period's plans on that many threads, and
+    ``plan_processes`` > 0 in that many worker processes, with the same records
+    (`sitl_sim.harness.plan_pool`); ``plan_runner`` is such a pool, already started.
     """
     from sitl_sim.harness.mission import AUTOPILOT_CHOICES, PLANNER_CHOICES, MissionResult
 
@@ -155,7 +158,8 @@ def run_fast(
     wall0 = time.perf_counter()
     world = FastWorld(sc, seed=seed, planner=planner, city=city, obstruction=obstruction,
                       aircraft_start_s=aircraft_start_s, autopilot=autopilot,
-                      record_dir=record_dir, plan_threads=plan_threads)
+                      record_dir=record_dir, plan_threads=plan_threads,
+                      plan_processes=plan_processes, plan_runner=plan_runner)
     n_periods = max(1, int(math.floor(duration_s / world.period_s + 1e-9)))
     bar = None
     if progress:
@@ -169,6 +173,10 @@ def run_fast(
                 on_period(world, rec)
             if bar is not None:
                 bar.update(1)
+    except BaseException:
+        if world.plan_runner is not None:  # its threads or processes end with the mission
+            world.plan_runner.shutdown()
+        raise
     finally:
         if bar is not None:
             bar.close()

@@ -40,7 +40,10 @@ One control period [t_k, t_(k+1)) of T_s:
        published, and read by the peers before the next tick (the bus delivers within
        milliseconds). The harness records the reports from the diag topic in one
        `sitl_sim.harness.diagnostics.ReportLog` per UAV, as in a real-time run, and a
-       last one when the mission ends;
+       last one when the mission ends. With a plan pool (``plan_processes``, or
+       ``plan_threads`` > 1: `sitl_sim.harness.plan_pool`) the plans are solved while
+       step 4 runs and collected after it, in UAV order, before the next tick, and what
+       they published is read then, as of t_k; the records are the same;
     4. the autopilots fly to t_(k+1), one physics step at a time; their telemetry
        reaches the companions with the simulated time it was produced at. A HEARTBEAT
        (or a reply) is handed over at once and the companion's link supervision runs
@@ -181,7 +184,8 @@ class FastWorld:
                  aircraft_start_s: float | Mapping[int, float] = 0.0,
                  score_airspace: Airspace | None = None,
                  autopilot: str = "ardupilot", faults: FaultPlan | None = None,
-                 record_dir: Path | None = None, plan_threads: int = 1) -> None:
+                 record_dir: Path | None = None, plan_threads: int = 1,
+                 plan_processes: int = 0, plan_runner=None) -> None:
         from companion.comms.obstruction import Obstruction
         from companion.core import CompanionCore, ControlCycle, CorePolicy, RecordingCore
         from protocol import keys
@@ -240,13 +244,29 @@ class FastWorld:
         scored = score_airspace or scenario.airspace or Airspace()
         self.airspace_monitor = AirspaceMonitor(scored, tuple(u.id for u in scenario.uavs))
         self._monitor_every = max(1, int(round(self.rate_hz / _MONITOR_RATE_HZ)))
-        # plan_threads > 1: the period's plans on a pool (sitl_sim.harness.plan_pool);
-        # the records are the same with one thread or several.
-        self.plan_runner = None
-        if plan_threads != 1:
+        # plan_processes > 0 or plan_threads > 1 (or a runner given): the period's plans
+        # off the main loop (sitl_sim.harness.plan_pool), collected before the next
+        # tick; the records are the same either way.
+        if plan_processes and plan_threads != 1:
+            raise ProtocolError("plan_processes", "plans go to worker processes or to "
+                                                  "threads, not both")
+        self.plan_runner = plan_runner
+        if plan_runner is not None:
+            if obstruction is None and hasattr(plan_runner, "share"):
+                plan_runner.share(self.obstruction)  # built from the city, as the workers'
+        elif plan_processes:
+            from sitl_sim.harness.plan_pool import ProcessRunner
+
+            self.plan_runner = ProcessRunner(plan_processes, scenario, planner,
+                                             self.obstruction)
+        elif plan_threads != 1:
             from sitl_sim.harness.plan_pool import PooledRunner
 
             self.plan_runner = PooledRunner(plan_threads)
+        if self.plan_runner is not None and self.faults.loss_prob > 0.0:
+            # Losses are drawn in delivery order, which a pool changes (`_collect`).
+            raise ProtocolError("faults", "message loss needs the plans inline")
+        self._collect_at: float | None = None  # UNIX time of the plans still out
         self.uavs: list[_Uav] = []
         for u in scenario.uavs:
             ap = make_autopilot(AutopilotConfig.from_scenario(scenario, u.id,
@@ -446,10 +466,14 @@ class FastWorld:
         """Run control period k; returns its `PeriodRecord`."""
         t = self.k * self.period_s
         now = self.epoch_s + t
+        if self._collect_at is not None:  # the states the last ticks published, as of then
+            for uav in self.uavs:
+                self._drain(uav, self._collect_at)
         self._apply_uav_loss()
         self._ground_until(t)
         rec = self.recorder.record(t, np.array([u.autopilot.state.pos_enu_m for u in self.uavs]),
                                    self.truth_m)
+        self._collect()
         if t + _EPS_S >= self._next_heartbeat_s:
             for uav in self.uavs:
                 self._to_autopilot(uav, companion_heartbeat(), t, recorded=False)
@@ -462,21 +486,37 @@ class FastWorld:
             uav.cycle_wall_s.append(time.perf_counter() - wall0)
             self._exchange(uav, uav.outgoing, t)
             uav.outgoing[:] = []
-        if self.plan_runner is not None:  # the pool's plans, collected in UAV order
-            planning = [u for u in self.uavs if u.cycle.planning]
-            for uav, wall_s in zip(planning, self.plan_runner.settle(), strict=True):
-                uav.cycle_wall_s[-1] += wall_s
-                uav.cycle.collect()
-        for uav in self.uavs:  # the plans and states published, read before the next tick
-            self._drain(uav, now)
+        if self.plan_runner is None:
+            for uav in self.uavs:  # the plans and states published, read before the next tick
+                self._drain(uav, now)
+        else:  # the pool's plans are solved while the aircraft fly (`_collect`)
+            self._collect_at = now
         self._fly(t, t + self.period_s)
         self.k += 1
         self.t_s = self.k * self.period_s
         return rec
 
+    def _collect(self) -> None:
+        """The pool's plans of the last period, collected in UAV order, and what they
+        published read as of its tick. It runs after this period's fixes and the
+        recorder, just before the ticks, so the plans are solved while the aircraft fly,
+        the traffic moves and the fixes are read (the peers' states are read before the
+        fixes, as inline). A companion's tracker and its peer table are apart, so the
+        records are those of the inline order (tests/sitl_sim/test_fast_time.py)."""
+        if self._collect_at is None:
+            return
+        planning = [u for u in self.uavs if u.cycle.planning]
+        for uav, wall_s in zip(planning, self.plan_runner.settle(), strict=True):
+            uav.cycle_wall_s[-1] += wall_s
+            uav.cycle.collect()
+        for uav in self.uavs:
+            self._drain(uav, self._collect_at)
+        self._collect_at = None
+
     def finish(self) -> None:
-        """End the mission: every companion's last report, as at its shutdown, and its
-        flight record closed."""
+        """End the mission: the last plans collected, every companion's last report, as
+        at its shutdown, and its flight record closed."""
+        self._collect()
         now = self.epoch_s + self.t_s
         if self.plan_runner is not None:
             self.plan_runner.shutdown()
@@ -500,6 +540,7 @@ class FastWorld:
             return
         from sitl_sim.harness.recorder import MissionRecorder
 
+        self._collect()  # the lost UAV's last plan is collected with its peers'
         gone = self.uavs.pop(0)
         log.info("UAV %d lost at t = %.1f s", gone.id, self.t_s)
         self._records_before += self.recorder.records

@@ -1,4 +1,5 @@
-"""Fast time's plans of one period on a pool of threads, released in UAV order.
+"""Fast time's plans of one period off the main loop, released in UAV order: on a pool of
+threads (`PooledRunner`) or in worker processes (`ProcessRunner`).
 
 Theory of operation. In a control period every companion ticks, and each tick freezes
 the inputs of its next plan (`companion.core.control_cycle`, step 3). No plan of the
@@ -21,15 +22,38 @@ time on one, and a whole `relay-sim fast --duration 120 --no-plots` 7.47 s again
 
 A tick's report (every ``diag_every_ticks``) now comes before its plan is collected,
 as the daemon's does while its worker thread plans.
+
+With a pooled runner the world collects the period's plans after the period has flown
+and the next period's fixes are in, just before the next tick, when the daemon's plans,
+solved on their worker threads, are in too (`FastWorld._collect`). A plan is needed
+only at the next tick, so it is solved while the aircraft fly.
+
+`ProcessRunner` solves the plans in ``workers`` processes, so they overlap with the
+rest of the period, which holds the GIL. Each job is a `companion.core.PlanJob`; its
+worker makes the same `solve` call on the same inputs, with the generator's state sent
+along and sent back. Sending a plan's inputs and its answer costs the caller about
+0.2-0.3 ms. The obstruction model is each worker's own, built once as the world builds
+its own, and a plan that uses it goes without it. A worker that is gone (killed,
+crashed) is replaced by solving its plans inline, with a warning, from the generator
+state they were given. Measured on the 2-core reference machine, `relay-sim fast
+--duration 120` with plots: 4.78 s with one worker process against 5.22 s inline
+(medians of 6 interleaved pairs; the same timeseries.csv). Two workers are slower than
+one there: three busy processes share two cores.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import logging
+import multiprocessing
+import signal
 import time
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 
-__all__ = ["PooledRunner"]
+__all__ = ["PooledRunner", "ProcessRunner"]
+
+log = logging.getLogger(__name__)
 
 
 class PooledRunner:
@@ -72,3 +96,137 @@ class PooledRunner:
     def shutdown(self, wait: bool = True) -> None:
         self.settle()
         self._pool.shutdown(wait=wait)
+
+
+def _with_obstruction(request, obstruction):
+    return dataclasses.replace(request, inputs=dataclasses.replace(
+        request.inputs, obstruction=obstruction))
+
+
+def _serve(conn, scenario, planner: str, obstruction) -> None:
+    """A worker: the obstruction model (``obstruction``, or built from the scenario's
+    city as `FastWorld` builds its own), one warm-up plan so the kernels are loaded
+    before the first real one, then each (request, generator, budget, frozen time)
+    received, answered with (kind, outcome or error, the generator's state, wall s)."""
+    import numpy as np
+
+    from companion.control.planners import make_planner
+    from companion.core.plan_cycle import solve, warm_up_request
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
+    if obstruction is None:
+        from companion.comms.obstruction import Obstruction
+        from protocol.buildings import load_city
+
+        obstruction = Obstruction(load_city(scenario))
+    # A throw-away generator, as the daemon's warm-up (companion.daemon.service).
+    solve(warm_up_request(scenario, scenario.uavs[0].id, make_planner(planner), obstruction),
+          np.random.default_rng(0), budget_s=None, clock=lambda: 0.0)
+    while True:
+        try:
+            request, shared, rng, budget_s, now_s = conn.recv()
+        except EOFError:
+            return
+        if shared:
+            request = _with_obstruction(request, obstruction)
+        t0 = time.perf_counter()
+        try:
+            out = ("ok", solve(request, rng, budget_s=budget_s, clock=lambda t=now_s: t))
+        except Exception as exc:  # noqa: BLE001 - raised again from the plan's future
+            out = ("error", exc)
+        conn.send((*out, rng.bit_generator.state, time.perf_counter() - t0))
+
+
+class ProcessRunner:
+    """The plans of one period in ``workers`` processes (module docstring); the
+    period's k-th plan goes to worker k mod ``workers``. Only plans of frozen time: their
+    clock is read once, at submission, and is constant while they are solved, as in the
+    caller.
+
+    Each worker holds an obstruction model: ``obstruction``, or, when None, its own,
+    built from ``scenario``'s city as `FastWorld` builds one; `share` names the caller's
+    copy of it, and a plan that uses that copy goes without it. The workers start at
+    once, so they load while the caller builds its world."""
+
+    def __init__(self, workers: int, scenario, planner: str, obstruction=None) -> None:
+        if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+            raise ValueError(f"workers: expected an integer >= 1, got {workers!r}")
+        ctx = multiprocessing.get_context("spawn")  # no inherited threads or locks
+        self._obstruction = obstruction
+        self._conns: list = []
+        self._procs: list = []
+        for _ in range(workers):
+            ours, theirs = ctx.Pipe()
+            proc = ctx.Process(target=_serve, daemon=True, name="relay-sim-plan",
+                               args=(theirs, scenario, planner, obstruction))
+            proc.start()
+            theirs.close()
+            self._conns.append(ours)
+            self._procs.append(proc)
+        self._pending: list[tuple[object, object, Future]] = []
+
+    def share(self, obstruction) -> None:
+        """``obstruction`` is the caller's copy of the workers' own model (built from the
+        same city the same way)."""
+        self._obstruction = obstruction
+
+    def submit(self, job) -> Future:
+        from companion.core import PlanJob
+
+        if not isinstance(job, PlanJob):
+            raise TypeError(f"job: expected a PlanJob, got {type(job).__name__}")
+        if job.budget_s is not None:
+            raise ValueError("job: a plan in a worker process needs frozen time (no budget)")
+        inputs = job.request.inputs
+        shared = inputs.obstruction is not None and inputs.obstruction is self._obstruction
+        request = _with_obstruction(job.request, None) if shared else job.request
+        conn = self._conns[len(self._pending) % len(self._conns)]
+        try:
+            conn.send((request, shared, job.rng, None, float(job.clock())))
+        except OSError:
+            conn = None  # the worker is gone: settle solves it inline
+        outer: Future = Future()
+        self._pending.append((conn, job, outer))
+        return outer
+
+    def settle(self) -> list[float]:
+        """Wait for every plan submitted since the last call and complete their futures
+        in submission order; returns each plan's wall time (s), in that order (NaN for
+        a plan that raised)."""
+        pending, self._pending = self._pending, []
+        walls = []
+        for conn, job, outer in pending:
+            reply = None
+            if conn is not None:
+                try:
+                    reply = conn.recv()
+                except (EOFError, OSError):
+                    pass
+            if reply is None:
+                log.warning("plan worker gone: the plan for %.2f is solved inline",
+                            job.request.plan_for_s)
+                t0 = time.perf_counter()
+                try:
+                    reply = ("ok", job(), job.rng.bit_generator.state)
+                except Exception as exc:  # noqa: BLE001 - raised from the future
+                    reply = ("error", exc, job.rng.bit_generator.state)
+                reply = (*reply, time.perf_counter() - t0)
+            kind, value, state, wall_s = reply
+            job.rng.bit_generator.state = state
+            if kind == "ok":
+                outer.set_result(value)
+                walls.append(wall_s)
+            else:
+                outer.set_exception(value)
+                walls.append(float("nan"))
+        return walls
+
+    def shutdown(self, wait: bool = True) -> None:  # noqa: ARG002 - the runner API
+        self.settle()
+        for conn in self._conns:
+            conn.close()  # the worker sees EOF and returns
+        for proc in self._procs:
+            proc.join(timeout=5.0)
+            if proc.is_alive():
+                proc.terminate()
+                proc.join()

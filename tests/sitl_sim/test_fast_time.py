@@ -70,14 +70,18 @@ def test_same_seed_same_mission(scenario, city, obstruction, ga_mission):
     assert other.records[-1].ground_pos_m.tolist() != ga_mission.records[-1].ground_pos_m.tolist()
 
 
-def test_plans_on_two_threads_give_the_same_mission(scenario, city, obstruction, ga_run):
-    # Each period's plans are independent and are collected in UAV order
-    # (sitl_sim.harness.plan_pool): the records, the commands and every companion's
-    # final counters do not change.
+@pytest.mark.parametrize("pool", [{"plan_threads": 2}, {"plan_processes": 1},
+                                  {"plan_processes": 2}])
+def test_plans_off_the_main_loop_give_the_same_mission(scenario, city, obstruction, ga_run,
+                                                         pool):
+    # Each period's plans are independent, solved while the aircraft fly, and collected
+    # in UAV order before the next tick (sitl_sim.harness.plan_pool), on threads or in
+    # worker processes: the records, the commands and every companion's final counters
+    # do not change.
     ga_mission, world = ga_run
     worlds = []
     pooled = run_fast(scenario, 8.0, seed=3, planner="ga", city=city, obstruction=obstruction,
-                      plan_threads=2, on_period=lambda w, rec: worlds.append(w))
+                      on_period=lambda w, rec: worlds.append(w), **pool)
     assert _series(pooled) == _series(ga_mission)
     for uid in ga_mission.uav_ids:
         np.testing.assert_array_equal(pooled.command_arrivals_s[uid],
@@ -279,3 +283,23 @@ def test_cli_in_process_leaves_the_collector_running(tmp_path):
     assert main(["fast", "--plan-threads", "0", "--out", str(tmp_path / "bad")]) == 2
     assert gc.isenabled() and gc.get_freeze_count() == frozen
     gc.unfreeze()
+
+
+def test_message_loss_needs_the_plans_inline(scenario):
+    # FaultPlan draws its losses in delivery order, which a plan pool changes.
+    from sitl_sim.harness.fast_time import FastWorld
+    from sitl_sim.harness.fault_plan import FaultPlan
+
+    with pytest.raises(ProtocolError, match="inline"):
+        FastWorld(scenario, plan_threads=2, faults=FaultPlan(loss_prob=0.1, loss_seed=1))
+
+
+def test_cli_refuses_bad_plan_runners(tmp_path, capsys):
+    from sitl_sim.harness.cli import main
+
+    for argv, flag in ((["--plan-processes", "-1"], "--plan-processes"),
+                       (["--plan-threads", "0"], "--plan-threads"),
+                       (["--plan-processes", "1", "--plan-threads", "2"], "not both")):
+        assert main(["fast", *argv, "--out", str(tmp_path / "x")]) == 2
+        err = capsys.readouterr().err
+        assert flag in err and err.count("\n") == 1, err

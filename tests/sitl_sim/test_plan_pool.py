@@ -1,8 +1,10 @@
-"""The fast-time plan pool: futures completed only at settle, in submission order."""
+"""The fast-time plan pools: futures completed only at settle, in submission order; worker
+processes that solve as inline and hand the generator back."""
 
 import threading
 import time
 
+import numpy as np
 import pytest
 
 from sitl_sim.harness.plan_pool import PooledRunner
@@ -47,3 +49,105 @@ def test_an_error_reaches_its_future_only():
 def test_bad_thread_counts(threads):
     with pytest.raises(ValueError, match="threads"):
         PooledRunner(threads)
+
+
+# -- worker processes ----------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def jobs():
+    """Three real plan jobs of the default scenario's UAVs after a few periods, with
+    their generators (a copy of each, to solve inline)."""
+    import copy
+
+    from companion.core import PlanJob
+    from protocol.scenario import load_scenario
+    from sitl_sim.harness.fast_time import FastWorld
+    from sitl_sim.scenarios import DEFAULT_SCENARIO
+
+    scenario = load_scenario(DEFAULT_SCENARIO)
+    world = FastWorld(scenario, seed=2)
+    for _ in range(5):
+        world.step()
+    now = world.epoch_s + world.t_s
+    out = []
+    for uav in world.uavs:
+        request = uav.core.prepare_plan(now + world.period_s, now)
+        assert request is not None
+        out.append((PlanJob(request, copy.deepcopy(uav.core.rng), None, lambda: now),
+                    world.obstruction))
+    return out, scenario
+
+
+def _same_outcome(a, b):
+    assert a.beta == b.beta
+    ra, rb = a.result, b.result
+    assert (ra.command_rad_s, ra.cost, ra.evaluations, ra.safety) == \
+        (rb.command_rad_s, rb.cost, rb.evaluations, rb.safety)
+    np.testing.assert_array_equal(ra.commands_rad_s, rb.commands_rad_s)
+    np.testing.assert_array_equal(ra.positions_m, rb.positions_m)
+
+
+@pytest.mark.parametrize("given", [True, False])
+def test_worker_processes_solve_as_inline_and_hand_the_generator_back(jobs, given):
+    # The workers' obstruction model: the caller's, or their own from the city.
+    import copy
+
+    from sitl_sim.harness.plan_pool import ProcessRunner
+
+    jobs, scenario = jobs
+    obstruction = jobs[0][1]
+    if given:
+        runner = ProcessRunner(2, scenario, "ga", obstruction)
+    else:
+        runner = ProcessRunner(2, scenario, "ga")
+        runner.share(obstruction)
+    inline = []
+    for job, _ in jobs:
+        twin = copy.deepcopy(job.rng)
+        inline.append((type(job)(job.request, twin, None, job.clock)(), twin))
+    futs = [runner.submit(job) for job, _ in jobs]
+    assert not any(f.done() for f in futs)
+    walls = runner.settle()
+    assert len(walls) == 3 and all(w > 0 for w in walls)
+    for (job, _), fut, (want, twin) in zip(jobs, futs, inline, strict=True):
+        _same_outcome(fut.result(), want)
+        # The generator is where solving inline left it: the next plan draws the same.
+        assert job.rng.bit_generator.state == twin.bit_generator.state
+    runner.shutdown()
+    assert all(not p.is_alive() for p in runner._procs)
+
+
+def test_a_worker_gone_is_replaced_by_solving_inline(jobs, caplog):
+    import copy
+
+    from sitl_sim.harness.plan_pool import ProcessRunner
+
+    jobs, scenario = jobs
+    job = jobs[1][0]
+    job = type(job)(job.request, copy.deepcopy(job.rng), None, job.clock)
+    twin = type(job)(job.request, copy.deepcopy(job.rng), None, job.clock)
+    runner = ProcessRunner(1, scenario, "ga", jobs[1][1])
+    runner._procs[0].kill()
+    runner._procs[0].join()
+    fut = runner.submit(job)
+    with caplog.at_level("WARNING"):
+        runner.settle()
+    assert "plan worker gone" in caplog.text
+    _same_outcome(fut.result(), twin())
+    assert job.rng.bit_generator.state == twin.rng.bit_generator.state
+    runner.shutdown()
+
+
+def test_worker_processes_refuse_what_they_cannot_solve(jobs):
+    from sitl_sim.harness.plan_pool import ProcessRunner
+
+    jobs, scenario = jobs
+    for workers in (0, -1, 1.0, True):
+        with pytest.raises(ValueError, match="workers"):
+            ProcessRunner(workers, scenario, "ga")
+    runner = ProcessRunner(1, scenario, "ga")
+    with pytest.raises(TypeError, match="PlanJob"):
+        runner.submit(lambda: 1)
+    job = jobs[2][0]
+    with pytest.raises(ValueError, match="frozen time"):
+        runner.submit(type(job)(job.request, job.rng, 0.3, job.clock))
+    runner.shutdown()
