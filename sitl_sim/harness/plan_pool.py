@@ -56,6 +56,16 @@ __all__ = ["PooledRunner", "ProcessRunner"]
 log = logging.getLogger(__name__)
 
 
+def _complete(outer: Future, ok: bool, value: object, wall_s: float) -> float:
+    """Complete a plan's future with its answer (``ok``) or its error; the plan's wall
+    time as `settle` reports it (NaN for an error)."""
+    if ok:
+        outer.set_result(value)
+        return wall_s
+    outer.set_exception(value)
+    return float("nan")
+
+
 class PooledRunner:
     """The plans of one period on ``threads`` threads (module docstring)."""
 
@@ -84,13 +94,8 @@ class PooledRunner:
         walls = []
         for inner, outer in pending:
             exc = inner.exception()
-            if exc is None:
-                out, wall_s = inner.result()
-                outer.set_result(out)
-                walls.append(wall_s)
-            else:
-                outer.set_exception(exc)
-                walls.append(float("nan"))
+            out, wall_s = inner.result() if exc is None else (exc, 0.0)
+            walls.append(_complete(outer, exc is None, out, wall_s))
         return walls
 
     def shutdown(self, wait: bool = True) -> None:
@@ -213,12 +218,7 @@ class ProcessRunner:
                 reply = (*reply, time.perf_counter() - t0)
             kind, value, state, wall_s = reply
             job.rng.bit_generator.state = state
-            if kind == "ok":
-                outer.set_result(value)
-                walls.append(wall_s)
-            else:
-                outer.set_exception(value)
-                walls.append(float("nan"))
+            walls.append(_complete(outer, kind == "ok", value, wall_s))
         return walls
 
     def shutdown(self, wait: bool = True) -> None:  # noqa: ARG002 - the runner API
