@@ -112,21 +112,14 @@ def run(args: argparse.Namespace) -> int:
             sys.setswitchinterval(1e-4)
         scenario = load_scenario(args.scenario)
         out = check_out_dir(args.out or default_out_dir("fast"))
-        # The plan workers load while the world is built (sitl_sim.harness.plan_pool),
-        # and the plots' processes import matplotlib on what the mission leaves.
-        runner = None
-        if processes:
-            from sitl_sim.harness.plan_pool import ProcessRunner
-
-            runner = ProcessRunner(processes, scenario, args.planner)
+        # The plots' processes import matplotlib on what the mission leaves; the plan
+        # workers start once the world is built (FastWorld).
         plotter = None if args.no_plots else start_plot_workers()
         try:
-            return _fly(args, scenario, out, runner, threads, plotter)
+            return _fly(args, scenario, out, processes, threads, plotter)
         finally:
             if plotter is not None:
                 plotter.close()
-            if runner is not None:
-                runner.shutdown()
     finally:
         gc.enable()
 
@@ -143,7 +136,7 @@ def _collector_back(on_period):
     return hook
 
 
-def _fly(args, scenario, out, runner, threads: int, plotter) -> int:
+def _fly(args, scenario, out, processes: int, threads: int, plotter) -> int:
     from sitl_sim.harness.fast_mission import run_fast
     from sitl_sim.harness.mission import format_summary, write_outputs
 
@@ -153,7 +146,7 @@ def _fly(args, scenario, out, runner, threads: int, plotter) -> int:
         n_uavs=args.uavs, aircraft_start_s=args.aircraft_start, progress=not args.quiet,
         autopilot=args.autopilot, on_period=_collector_back(on_period),
         record_dir=out if args.record else None, plan_threads=threads,
-        plan_runner=runner), scenario)
+        plan_processes=processes), scenario)
     summ = write_outputs(result, out, plots=not args.no_plots, plotter=plotter)
     if not args.quiet:
         print(format_summary(summ, out), file=sys.stderr)

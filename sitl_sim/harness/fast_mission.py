@@ -127,7 +127,6 @@ def run_fast(
     record_dir: Path | None = None,
     plan_threads: int = 1,
     plan_processes: int = 0,
-    plan_runner=None,
 ):
     """A whole mission in fast time; returns its `MissionResult` (writes nothing).
 
@@ -141,7 +140,7 @@ def run_fast(
     keeps a flight record there (``companion-<N>.mcap``, for `relay-sim replay`).
     ``plan_threads`` > 1 solves each period's plans on that many threads, and
     ``plan_processes`` > 0 in that many worker processes, with the same records
-    (`sitl_sim.harness.plan_pool`); ``plan_runner`` is such a pool, already started.
+    (`sitl_sim.harness.plan_pool`).
     """
     from sitl_sim.harness.mission import AUTOPILOT_CHOICES, PLANNER_CHOICES, MissionResult
 
@@ -159,7 +158,7 @@ def run_fast(
     world = FastWorld(sc, seed=seed, planner=planner, city=city, obstruction=obstruction,
                       aircraft_start_s=aircraft_start_s, autopilot=autopilot,
                       record_dir=record_dir, plan_threads=plan_threads,
-                      plan_processes=plan_processes, plan_runner=plan_runner)
+                      plan_processes=plan_processes)
     n_periods = max(1, int(math.floor(duration_s / world.period_s + 1e-9)))
     bar = None
     if progress:

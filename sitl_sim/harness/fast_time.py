@@ -185,7 +185,7 @@ class FastWorld:
                  score_airspace: Airspace | None = None,
                  autopilot: str = "ardupilot", faults: FaultPlan | None = None,
                  record_dir: Path | None = None, plan_threads: int = 1,
-                 plan_processes: int = 0, plan_runner=None) -> None:
+                 plan_processes: int = 0) -> None:
         from companion.comms.obstruction import Obstruction
         from companion.core import CompanionCore, ControlCycle, CorePolicy, RecordingCore
         from protocol import keys
@@ -244,17 +244,18 @@ class FastWorld:
         scored = score_airspace or scenario.airspace or Airspace()
         self.airspace_monitor = AirspaceMonitor(scored, tuple(u.id for u in scenario.uavs))
         self._monitor_every = max(1, int(round(self.rate_hz / _MONITOR_RATE_HZ)))
-        # plan_processes > 0 or plan_threads > 1 (or a runner given): the period's plans
-        # off the main loop (sitl_sim.harness.plan_pool), collected before the next
-        # tick; the records are the same either way.
+        # plan_processes > 0 or plan_threads > 1: the period's plans off the main loop
+        # (sitl_sim.harness.plan_pool), collected before the next tick; the records are
+        # the same either way. The worker processes start here, once the world's
+        # obstruction model and numba are loaded, so that forked workers have both.
         if plan_processes and plan_threads != 1:
             raise ProtocolError("plan_processes", "plans go to worker processes or to "
                                                   "threads, not both")
-        self.plan_runner = plan_runner
-        if plan_runner is not None:
-            if obstruction is None and hasattr(plan_runner, "share"):
-                plan_runner.share(self.obstruction)  # built from the city, as the workers'
-        elif plan_processes:
+        if (plan_processes or plan_threads != 1) and self.faults.loss_prob > 0.0:
+            # Losses are drawn in delivery order, which a pool changes (`_collect`).
+            raise ProtocolError("faults", "message loss needs the plans inline")
+        self.plan_runner = None
+        if plan_processes:
             from sitl_sim.harness.plan_pool import ProcessRunner
 
             self.plan_runner = ProcessRunner(plan_processes, scenario, planner,
@@ -263,9 +264,6 @@ class FastWorld:
             from sitl_sim.harness.plan_pool import PooledRunner
 
             self.plan_runner = PooledRunner(plan_threads)
-        if self.plan_runner is not None and self.faults.loss_prob > 0.0:
-            # Losses are drawn in delivery order, which a pool changes (`_collect`).
-            raise ProtocolError("faults", "message loss needs the plans inline")
         self._collect_at: float | None = None  # UNIX time of the plans still out
         self.uavs: list[_Uav] = []
         for u in scenario.uavs:

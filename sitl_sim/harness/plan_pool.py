@@ -32,21 +32,23 @@ only at the next tick, so it is solved while the aircraft fly.
 rest of the period, which holds the GIL. Each job is a `companion.core.PlanJob`; its
 worker makes the same `solve` call on the same inputs, with the generator's state sent
 along and sent back. Sending a plan's inputs and its answer costs the caller about
-0.2-0.3 ms. The obstruction model is each worker's own, built once as the world builds
-its own, and a plan that uses it goes without it. A worker that is gone (killed,
-crashed) is replaced by solving its plans inline, with a warning, from the generator
-state they were given. Measured on the 2-core reference machine, `relay-sim fast
---duration 120` with plots: 4.78 s with one worker process against 5.22 s inline
-(medians of 6 interleaved pairs; the same timeseries.csv). Two workers are slower than
-one there: three busy processes share two cores.
+0.2-0.3 ms. The world starts the workers once it is built, forked where they can be
+(`sitl_sim.harness.worker_start`): a copy of the world's process, with its modules, numba
+and the obstruction model loaded, so a worker is ready after one warm-up plan (about
+0.12 s) where a spawned one took about 1 s of a core. A plan that uses the world's
+obstruction model goes without it, and its worker puts back its own copy. A worker that
+is gone (killed, crashed) is replaced by solving its plans inline, with a warning, from
+the generator state they were given. Measured on the 2-core reference machine,
+`relay-sim fast --duration 120` with plots: 3.95 s with forked workers against 5.08 s with
+spawned ones, plan and plot workers both (medians of 5 interleaved pairs; the same
+timeseries.csv). Two workers are slower than one there: three busy processes share two
+cores.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import logging
-import multiprocessing
-import signal
 import time
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -109,29 +111,22 @@ def _with_obstruction(request, obstruction):
 
 
 def _serve(conn, scenario, planner: str, obstruction) -> None:
-    """A worker: the obstruction model (``obstruction``, or built from the scenario's
-    city as `FastWorld` builds its own), one warm-up plan so the kernels are loaded
-    before the first real one, then each (request, generator, budget, frozen time)
-    received, answered with (kind, outcome or error, the generator's state, wall s)."""
+    """A worker: one warm-up plan, so the planner's kernels are loaded before the first
+    real one, then each (request, generator, budget, frozen time) received, answered with
+    (kind, outcome or error, the generator's state, wall s). ``obstruction`` is the
+    caller's model: inherited by a forked worker, a copy in a spawned one."""
     import numpy as np
 
     from companion.control.planners import make_planner
     from companion.core.plan_cycle import solve, warm_up_request
+    from sitl_sim.harness.worker_start import child_setup, receive
 
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
-    if obstruction is None:
-        from companion.comms.obstruction import Obstruction
-        from protocol.buildings import load_city
-
-        obstruction = Obstruction(load_city(scenario))
+    child_setup()
     # A throw-away generator, as the daemon's warm-up (companion.daemon.service).
     solve(warm_up_request(scenario, scenario.uavs[0].id, make_planner(planner), obstruction),
           np.random.default_rng(0), budget_s=None, clock=lambda: 0.0)
-    while True:
-        try:
-            request, shared, rng, budget_s, now_s = conn.recv()
-        except EOFError:
-            return
+    while (job := receive(conn)) is not None:
+        request, shared, rng, budget_s, now_s = job
         if shared:
             request = _with_obstruction(request, obstruction)
         t0 = time.perf_counter()
@@ -148,15 +143,18 @@ class ProcessRunner:
     clock is read once, at submission, and is constant while they are solved, as in the
     caller.
 
-    Each worker holds an obstruction model: ``obstruction``, or, when None, its own,
-    built from ``scenario``'s city as `FastWorld` builds one; `share` names the caller's
-    copy of it, and a plan that uses that copy goes without it. The workers start at
-    once, so they load while the caller builds its world."""
+    ``obstruction`` is the caller's obstruction model: a plan that uses it goes without
+    it, and its worker puts back its own copy. The workers are forked where they can be
+    (`sitl_sim.harness.worker_start`; ``start_method`` names one), so a runner made once
+    the world is built has workers that are ready at once."""
 
-    def __init__(self, workers: int, scenario, planner: str, obstruction=None) -> None:
+    def __init__(self, workers: int, scenario, planner: str, obstruction,
+                 start_method: str | None = None) -> None:
+        from sitl_sim.harness.worker_start import context
+
         if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
             raise ValueError(f"workers: expected an integer >= 1, got {workers!r}")
-        ctx = multiprocessing.get_context("spawn")  # no inherited threads or locks
+        ctx = context(start_method)
         self._obstruction = obstruction
         self._conns: list = []
         self._procs: list = []
@@ -169,11 +167,6 @@ class ProcessRunner:
             self._conns.append(ours)
             self._procs.append(proc)
         self._pending: list[tuple[object, object, Future]] = []
-
-    def share(self, obstruction) -> None:
-        """``obstruction`` is the caller's copy of the workers' own model (built from the
-        same city the same way)."""
-        self._obstruction = obstruction
 
     def submit(self, job) -> Future:
         from companion.core import PlanJob
@@ -222,11 +215,11 @@ class ProcessRunner:
         return walls
 
     def shutdown(self, wait: bool = True) -> None:  # noqa: ARG002 - the runner API
+        """Settle, then stop the workers at once: they hold nothing to save, and letting
+        an interpreter wind down costs more than a period."""
+        from sitl_sim.harness.worker_start import stop
+
         self.settle()
+        stop(self._procs)
         for conn in self._conns:
-            conn.close()  # the worker sees EOF and returns
-        for proc in self._procs:
-            proc.join(timeout=5.0)
-            if proc.is_alive():
-                proc.terminate()
-                proc.join()
+            conn.close()

@@ -3,9 +3,10 @@
 Theory of operation. Drawing a mission's two plots inline costs about 1.3 s of one core
 on the 2-core reference machine: 0.66 s to import matplotlib and load its fonts, then
 0.2-0.3 s per figure. A fast-time mission holds the GIL, so it runs on one core and the
-other is mostly idle. `PlotWorkers` starts its processes before the mission ("spawn": a
-fresh interpreter, with none of the parent's threads or locks), and each imports the
-drawing stack and renders a small figure meanwhile (`sitl_sim.harness.plots.warm_up`).
+other is mostly idle. `PlotWorkers` starts its processes before the mission, forked where
+they can be (`sitl_sim.harness.worker_start`: a copy of the caller, with the mission's
+modules loaded), and each imports the drawing stack and renders a small figure meanwhile
+(`sitl_sim.harness.plots.warm_up`).
 When the mission ends, each worker draws one figure, both at the same time, with the
 jobs `write_outputs` runs inline (`sitl_sim.harness.plots.figure_jobs`). So the files
 are byte for byte those drawn inline (tests/sitl_sim/test_plot_workers.py).
@@ -18,8 +19,6 @@ None and the caller draws inline.
 from __future__ import annotations
 
 import logging
-import multiprocessing
-import signal
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -48,13 +47,12 @@ def _warm_up() -> None:
 def _serve(conn) -> None:
     """A worker: warm up, then draw each (function, args) received and send back
     ("ok", path) or ("error", exception)."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
+    from sitl_sim.harness.worker_start import child_setup, receive
+
+    child_setup()
     _warm_up()
-    while True:
-        try:
-            fn, args = conn.recv()
-        except EOFError:
-            return
+    while (job := receive(conn)) is not None:
+        fn, args = job
         try:
             reply = ("ok", fn(*args))
         except Exception as exc:  # noqa: BLE001 - raised again by Drawing.result
@@ -94,8 +92,10 @@ class PlotWorkers:
     """Two warm plotting processes (module docstring); a context manager. Each is a
     process and a pipe, with no thread in the caller."""
 
-    def __init__(self) -> None:
-        ctx = multiprocessing.get_context("spawn")
+    def __init__(self, start_method: str | None = None) -> None:
+        from sitl_sim.harness.worker_start import context
+
+        ctx = context(start_method)
         self._conns, self._procs = [], []
         for _ in range(2):
             ours, theirs = ctx.Pipe()
@@ -129,10 +129,9 @@ class PlotWorkers:
     def close(self) -> None:
         """Stop the workers at once: they hold nothing to save (a drawing waited for is
         on disk), and letting two interpreters wind down would cost more than a plot."""
-        for proc in self._procs:
-            proc.terminate()
-        for proc in self._procs:
-            proc.join()
+        from sitl_sim.harness.worker_start import stop
+
+        stop(self._procs)
         for conn in self._conns:
             conn.close()
 

@@ -86,20 +86,16 @@ def _same_outcome(a, b):
     np.testing.assert_array_equal(ra.positions_m, rb.positions_m)
 
 
-@pytest.mark.parametrize("given", [True, False])
-def test_worker_processes_solve_as_inline_and_hand_the_generator_back(jobs, given):
-    # The workers' obstruction model: the caller's, or their own from the city.
+@pytest.mark.parametrize("start_method", ["fork", "spawn"])
+def test_worker_processes_solve_as_inline_and_hand_the_generator_back(jobs, start_method):
+    # The workers' obstruction model: inherited by a fork, a copy in a spawned process.
     import copy
 
     from sitl_sim.harness.plan_pool import ProcessRunner
 
     jobs, scenario = jobs
     obstruction = jobs[0][1]
-    if given:
-        runner = ProcessRunner(2, scenario, "ga", obstruction)
-    else:
-        runner = ProcessRunner(2, scenario, "ga")
-        runner.share(obstruction)
+    runner = ProcessRunner(2, scenario, "ga", obstruction, start_method=start_method)
     inline = []
     for job, _ in jobs:
         twin = copy.deepcopy(job.rng)
@@ -143,8 +139,8 @@ def test_worker_processes_refuse_what_they_cannot_solve(jobs):
     jobs, scenario = jobs
     for workers in (0, -1, 1.0, True):
         with pytest.raises(ValueError, match="workers"):
-            ProcessRunner(workers, scenario, "ga")
-    runner = ProcessRunner(1, scenario, "ga")
+            ProcessRunner(workers, scenario, "ga", None)
+    runner = ProcessRunner(1, scenario, "ga", None)
     with pytest.raises(TypeError, match="PlanJob"):
         runner.submit(lambda: 1)
     job = jobs[2][0]

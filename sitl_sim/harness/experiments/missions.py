@@ -286,6 +286,7 @@ def fly_mission(spec: MissionSpec) -> MissionOutcome:
         rec = world.step()
         w, g = rec.with_uavs, rec.ground_only
         rows.append((rec.t_s, w.mgmc, g.mgmc, w.weak_links, g.weak_links, w.gmc, w.wcc))
+    world.finish()  # the last plans collected (with a plan pool), as run_fast ends
     data = np.array(rows, dtype=np.float64)
     # A UAV's first tick loads or compiles the kernels: not an iteration time.
     steps = np.concatenate([np.asarray(u.cycle_wall_s[1:]) for u in every]) * 1e3
