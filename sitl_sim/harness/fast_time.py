@@ -504,7 +504,8 @@ class FastWorld:
         if self._collect_at is None:
             return
         planning = [u for u in self.uavs if u.cycle.planning]
-        for uav, wall_s in zip(planning, self.plan_runner.settle(), strict=True):
+        # Each plan is collected as soon as it is in, while the later ones are solved.
+        for uav, wall_s in zip(planning, self.plan_runner.settled(), strict=True):
             uav.cycle_wall_s[-1] += wall_s
             uav.cycle.collect()
         for uav in self.uavs:

@@ -92,13 +92,17 @@ class PooledRunner:
         """Wait for every plan submitted since the last call and complete their futures
         in submission order; returns each plan's wall time (s), in that order (NaN for
         a plan that raised)."""
-        pending, self._pending = self._pending, []
-        walls = []
-        for inner, outer in pending:
+        return list(self.settled())
+
+    def settled(self):
+        """`settle`, one plan at a time: each plan's future is completed, and its wall
+        time yielded, as soon as it and the plans before it are done. A plan not reached
+        (the caller stopped early) stays for the next call."""
+        for _ in range(len(self._pending)):
+            inner, outer = self._pending.pop(0)
             exc = inner.exception()
             out, wall_s = inner.result() if exc is None else (exc, 0.0)
-            walls.append(_complete(outer, exc is None, out, wall_s))
-        return walls
+            yield _complete(outer, exc is None, out, wall_s)
 
     def shutdown(self, wait: bool = True) -> None:
         self.settle()
@@ -110,10 +114,24 @@ def _with_obstruction(request, obstruction):
         request.inputs, obstruction=obstruction))
 
 
+def _generator(generators: dict, state: dict):
+    """A generator in ``state`` (a bit generator's state): the worker keeps one per kind
+    of bit generator and sets its state, which draws exactly as the caller's generator
+    would: a state's trip through the pipe costs 5 us, a generator's 70 us."""
+    import numpy as np
+
+    kind = state["bit_generator"]
+    rng = generators.get(kind)
+    if rng is None:
+        rng = generators[kind] = np.random.Generator(getattr(np.random, kind)())
+    rng.bit_generator.state = state
+    return rng
+
+
 def _serve(conn, scenario, planner: str, obstruction) -> None:
     """A worker: one warm-up plan, so the planner's kernels are loaded before the first
-    real one, then each (request, generator, budget, frozen time) received, answered with
-    (kind, outcome or error, the generator's state, wall s). ``obstruction`` is the
+    real one, then each (request, generator's state, budget, frozen time) received,
+    answered with (kind, outcome or error, the generator's state, wall s). ``obstruction`` is the
     caller's model: inherited by a forked worker, a copy in a spawned one."""
     import numpy as np
 
@@ -125,8 +143,10 @@ def _serve(conn, scenario, planner: str, obstruction) -> None:
     # A throw-away generator, as the daemon's warm-up (companion.daemon.service).
     solve(warm_up_request(scenario, scenario.uavs[0].id, make_planner(planner), obstruction),
           np.random.default_rng(0), budget_s=None, clock=lambda: 0.0)
+    generators: dict[str, np.random.Generator] = {}
     while (job := receive(conn)) is not None:
-        request, shared, rng, budget_s, now_s = job
+        request, shared, state, budget_s, now_s = job
+        rng = _generator(generators, state)
         if shared:
             request = _with_obstruction(request, obstruction)
         t0 = time.perf_counter()
@@ -180,7 +200,8 @@ class ProcessRunner:
         request = _with_obstruction(job.request, None) if shared else job.request
         conn = self._conns[len(self._pending) % len(self._conns)]
         try:
-            conn.send((request, shared, job.rng, None, float(job.clock())))
+            conn.send((request, shared, job.rng.bit_generator.state, None,
+                       float(job.clock())))
         except OSError:
             conn = None  # the worker is gone: settle solves it inline
         outer: Future = Future()
@@ -191,9 +212,15 @@ class ProcessRunner:
         """Wait for every plan submitted since the last call and complete their futures
         in submission order; returns each plan's wall time (s), in that order (NaN for
         a plan that raised)."""
-        pending, self._pending = self._pending, []
-        walls = []
-        for conn, job, outer in pending:
+        return list(self.settled())
+
+    def settled(self):
+        """`settle`, one plan at a time: each plan's future is completed, and its wall
+        time yielded, as soon as its answer is in, while the later ones are solved. A plan
+        not reached (the caller stopped early) stays for the next call, its answer still
+        in the pipe, in order."""
+        for _ in range(len(self._pending)):
+            conn, job, outer = self._pending.pop(0)
             reply = None
             if conn is not None:
                 try:
@@ -211,8 +238,7 @@ class ProcessRunner:
                 reply = (*reply, time.perf_counter() - t0)
             kind, value, state, wall_s = reply
             job.rng.bit_generator.state = state
-            walls.append(_complete(outer, kind == "ok", value, wall_s))
-        return walls
+            yield _complete(outer, kind == "ok", value, wall_s)
 
     def shutdown(self, wait: bool = True) -> None:  # noqa: ARG002 - the runner API
         """Settle, then stop the workers at once: they hold nothing to save, and letting

@@ -147,3 +147,25 @@ def test_worker_processes_refuse_what_they_cannot_solve(jobs):
     with pytest.raises(ValueError, match="frozen time"):
         runner.submit(type(job)(job.request, job.rng, 0.3, job.clock))
     runner.shutdown()
+
+
+def test_plans_not_reached_by_an_early_stop_stay_for_the_next_settle(jobs):
+    # Collecting one plan at a time and stopping early must not lose the rest: their
+    # answers are still in the pipe, in order.
+    import copy
+
+    from sitl_sim.harness.plan_pool import ProcessRunner
+
+    jobs, scenario = jobs
+    runner = ProcessRunner(1, scenario, "ga", jobs[0][1], start_method="fork")
+    inline = []
+    for job, _ in jobs:
+        twin = copy.deepcopy(job.rng)
+        inline.append(type(job)(job.request, twin, None, job.clock)())
+    futs = [runner.submit(job) for job, _ in jobs]
+    first = next(runner.settled())
+    assert first > 0 and futs[0].done() and not futs[1].done()
+    assert len(runner.settle()) == 2
+    for fut, want in zip(futs, inline, strict=True):
+        _same_outcome(fut.result(), want)
+    runner.shutdown()
