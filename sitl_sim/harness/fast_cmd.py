@@ -112,7 +112,7 @@ def run(args: argparse.Namespace) -> int:
             sys.setswitchinterval(1e-4)
         scenario = load_scenario(args.scenario)
         out = check_out_dir(args.out or default_out_dir("fast"))
-        # The plots' processes import matplotlib on what the mission leaves; the plan
+        # The plot worker imports matplotlib on what the mission leaves; the plan
         # workers start once the world is built (FastWorld).
         plotter = None if args.no_plots else start_plot_workers()
         try:
