@@ -8,7 +8,10 @@ helper started by "fork" is a copy of its caller, with everything the caller has
 (the modules, numba's compiler, the world's obstruction model), so it is ready at once.
 Forking is safe only from a process with one thread, since a lock another thread holds
 would stay held in the copy; `context` forks where the platform can and the caller has
-one thread, and spawns otherwise, with the same results either way.
+one Python thread, and spawns otherwise, with the same results either way. (Threads of
+native libraries are not counted: numpy's OpenBLAS pool is stopped before a fork by the
+handler OpenBLAS installs, `pthread_atfork` in its driver/others/memory.c, and the
+helpers call nothing else that runs threads.)
 
 A forked helper shares the caller's objects until it writes to them. `child_setup`
 freezes them out of the cyclic collector's reach, so the helper's collections neither
