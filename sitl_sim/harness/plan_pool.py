@@ -68,7 +68,17 @@ def _complete(outer: Future, ok: bool, value: object, wall_s: float) -> float:
     return float("nan")
 
 
-class PooledRunner:
+class _Runner:
+    """What both runners share: `settle` is their `settled`, waited for."""
+
+    def settle(self) -> list[float]:
+        """Wait for every plan submitted since the last call and complete their futures
+        in submission order; returns each plan's wall time (s), in that order (NaN for
+        a plan that raised)."""
+        return list(self.settled())
+
+
+class PooledRunner(_Runner):
     """The plans of one period on ``threads`` threads (module docstring)."""
 
     def __init__(self, threads: int) -> None:
@@ -87,12 +97,6 @@ class PooledRunner:
 
         self._pending.append((self._pool.submit(timed), outer))
         return outer
-
-    def settle(self) -> list[float]:
-        """Wait for every plan submitted since the last call and complete their futures
-        in submission order; returns each plan's wall time (s), in that order (NaN for
-        a plan that raised)."""
-        return list(self.settled())
 
     def settled(self):
         """`settle`, one plan at a time: each plan's future is completed, and its wall
@@ -131,8 +135,9 @@ def _generator(generators: dict, state: dict):
 def _serve(conn, scenario, planner: str, obstruction) -> None:
     """A worker: one warm-up plan, so the planner's kernels are loaded before the first
     real one, then each (request, generator's state, budget, frozen time) received,
-    answered with (kind, outcome or error, the generator's state, wall s). ``obstruction`` is the
-    caller's model: inherited by a forked worker, a copy in a spawned one."""
+    answered with (kind, outcome or error, the generator's state, wall s).
+    ``obstruction`` is the caller's model: inherited by a forked worker, a copy in a
+    spawned one."""
     import numpy as np
 
     from companion.control.planners import make_planner
@@ -157,7 +162,7 @@ def _serve(conn, scenario, planner: str, obstruction) -> None:
         conn.send((*out, rng.bit_generator.state, time.perf_counter() - t0))
 
 
-class ProcessRunner:
+class ProcessRunner(_Runner):
     """The plans of one period in ``workers`` processes (module docstring); the
     period's k-th plan goes to worker k mod ``workers``. Only plans of frozen time: their
     clock is read once, at submission, and is constant while they are solved, as in the
@@ -207,12 +212,6 @@ class ProcessRunner:
         outer: Future = Future()
         self._pending.append((conn, job, outer))
         return outer
-
-    def settle(self) -> list[float]:
-        """Wait for every plan submitted since the last call and complete their futures
-        in submission order; returns each plan's wall time (s), in that order (NaN for
-        a plan that raised)."""
-        return list(self.settled())
 
     def settled(self):
         """`settle`, one plan at a time: each plan's future is completed, and its wall
